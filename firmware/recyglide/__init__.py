@@ -1,0 +1,1 @@
+# RecyGlide firmware package: pure logic modules plus hardware layers (hal_*).

@@ -1,0 +1,99 @@
+# Main loop: service the links, run the device tick at 100 Hz, push status.
+
+import time
+
+from recyglide.device import Device
+
+PERIOD_MS = 10
+
+
+def _all_closed(links):
+    for link in links:
+        if not link.closed:
+            return False
+    return True
+
+
+def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
+    """Run until every link has closed or until(now) is true."""
+    nxt = hal.ticks_ms()
+    while True:
+        for link in links:
+            link.service()
+        now = hal.ticks_ms()
+        late = hal.ticks_diff(now, nxt)
+        if late >= 0:
+            device.tick(now)
+            # Resynchronise after a stall instead of bursting catch-up ticks.
+            nxt = now + period_ms if late > period_ms else nxt + period_ms
+            if device.status_due(now):
+                frame = device.status_frame(now)
+                for link in links:
+                    link.send(frame)
+            if until is not None and until(now):
+                return
+            if links and _all_closed(links):
+                return
+        else:
+            time.sleep_ms(1) if hasattr(time, "sleep_ms") else time.sleep(0.001)
+
+
+def main():
+    from recyglide import config
+    from recyglide.hal_esp32 import Esp32Hal
+
+    hal = Esp32Hal()
+    device = Device(hal, config.FileSystem(), caps_flags=0)
+    links = []
+    try:
+        from recyglide.link_ble import BleLink
+
+        links.append(BleLink(device))
+    except ImportError:
+        pass
+    try:
+        import os
+
+        os.stat("serial_link")  # the flag file `cohaptics flash --serial-link` writes
+        from recyglide.link_serial import SerialLink
+
+        links.append(SerialLink(device))
+    except OSError:
+        pass
+    for link in links:
+        link.start()
+    try:
+        loop(device, links, hal)
+    except KeyboardInterrupt:
+        # The host wants the REPL (mpremote). The hardware watchdog cannot be
+        # stopped once started, so reboot once into maintenance mode instead.
+        hal.safe()
+        enter_maintenance()
+    except Exception:
+        hal.safe()
+        raise
+    finally:
+        for link in links:
+            link.stop()
+
+
+MAINTENANCE_FLAG = "maintenance"
+
+
+def enter_maintenance():
+    import machine
+
+    with open(MAINTENANCE_FLAG, "w") as f:
+        f.write("1")
+    machine.reset()
+
+
+def maintenance_requested():
+    """True once after enter_maintenance(): boot to the REPL, no watchdog."""
+    import os
+
+    try:
+        os.remove(MAINTENANCE_FLAG)
+        return True
+    except OSError:
+        return False

@@ -1,0 +1,282 @@
+# RecyGlide device core: frame handler, state machine and the 100 Hz tick.
+#
+# Hardware is reached only through `hal` (ticks_ms, ticks_diff, servo(i, ns),
+# motor(i, pct), feed(), battery_pct()). The hot path, handle() of a valid
+# SETPOINT plus tick(), allocates nothing: tests run it under heap_lock().
+
+from array import array
+
+import cohaptics_protocol as P
+from recyglide import config
+from recyglide.fivebar import ServoMap
+from recyglide.patterns import PatternBank, Player, threshold_map
+
+FW_VERSION = (0, 1, 0)
+MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
+
+_GEOMETRY_KEYS = (
+    P.CFG_S1_PULSE_MIN, P.CFG_S1_PULSE_MAX, P.CFG_S1_TRIM, P.CFG_S1_DIR, P.CFG_S1_NEUTRAL,
+    P.CFG_S2_PULSE_MIN, P.CFG_S2_PULSE_MAX, P.CFG_S2_TRIM, P.CFG_S2_DIR, P.CFG_S2_NEUTRAL,
+    P.CFG_AXIS_SEP, P.CFG_PROXIMAL, P.CFG_DISTAL, P.CFG_CONTACT_Y, P.CFG_HOME_POS,
+    P.CFG_HOME_LIFT, P.CFG_US_PER_90, P.CFG_SLEW_DEG_S,
+)
+
+
+class Device:
+    def __init__(self, hal, fs=None, caps_flags=0):
+        self.hal = hal
+        self.store = config.ConfigStore(fs) if fs is not None else None
+        self.flags = 0
+        cfg, patterns, ok = self.store.load() if self.store else (config.defaults(), [], True)
+        if not ok:
+            self.flags |= P.FLAG_CONFIG_DEFAULTED
+        self.bank = PatternBank()
+        try:
+            self.bank.from_list(patterns)
+        except Exception:
+            self.flags |= P.FLAG_CONFIG_DEFAULTED
+        self.player = Player(self.bank, hal.ticks_diff)
+        self.cfg = cfg
+        if self._configure(cfg):
+            # Stored geometry the linkage cannot use: fall back to defaults.
+            self.cfg = config.defaults()
+            self._configure(self.cfg)
+            self.flags |= P.FLAG_CONFIG_DEFAULTED
+        self.caps = P.encode_caps_payload(FW_VERSION, caps_flags | (P.CAP_PERSIST if fs is not None else 0))
+        self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
+        self.target = array("i", [0, 0])  # servo targets, ns
+        self.pulse = array("i", [0, 0])  # servo outputs after slew, ns
+        self.mix = bytearray(2)  # pattern intensities before thresholds
+        self.out = bytearray(2)  # motor duties written
+        self.state = P.STATE_IDLE
+        self.seq = 0
+        self.position = 0
+        self.depth = 0
+        self.slot = 0
+        self.frame_errors = 0
+        self.envelope_errors = 0
+        self.direct_on = False
+        self.direct_until = 0
+        self.direct_timed = False
+        self.direct = bytearray(2)
+        self.status_buf = bytearray(P.STATUS_LEN)
+        now = hal.ticks_ms()
+        self.boot_ms = now
+        self.last_rx = now
+        self.last_tick = now
+        self.last_status = now
+        self.servos.home(self.target)
+        self.pulse[0] = self.target[0]
+        self.pulse[1] = self.target[1]
+        self.tick(now)
+
+    # configuration (float work allowed: not the 100 Hz path) -------------------
+    def _configure(self, cfg):
+        try:
+            servos = ServoMap(cfg)
+            step = servos.max_step_ns(cfg[P.CFG_SLEW_DEG_S], 1)
+        except Exception:
+            return P.ERR_OUT_OF_RANGE
+        self.servos = servos
+        self.step_per_ms = step
+        self.timeout = cfg[P.CFG_LINK_TIMEOUT_MS]
+        self.status_period = cfg[P.CFG_STATUS_PERIOD_MS]
+        self.thr1 = cfg[P.CFG_M1_THRESHOLD]
+        self.thr2 = cfg[P.CFG_M2_THRESHOLD]
+        return 0
+
+    # frames -----------------------------------------------------------------------
+    def handle(self, buf, n):
+        """Handle the command in buf[0:n]. Returns the reply frame, or None
+        for an accepted SETPOINT. Never raises."""
+        try:
+            if n >= 1 and buf[0] == P.OP_SETPOINT:
+                err = P.decode_setpoint_into(buf, n, self.sp)
+                if err == 0:
+                    err = self._apply_setpoint()
+                    if err == 0:
+                        return None
+                return self._error(buf, n, err)
+            return self._command(buf, n)
+        except Exception:
+            return self._error(buf, n, P.ERR_INTERNAL)
+
+    def _error(self, buf, n, code):
+        if self.frame_errors < 0xFFFF:
+            self.frame_errors += 1
+        return P.encode_error(buf[1] if n > 1 else 0, code, buf[0] if n else 0)
+
+    def _apply_setpoint(self):
+        sp = self.sp
+        vib = sp[3]
+        if vib != P.VIB_OFF and vib != P.VIB_KEEP and self.bank.count(vib) == 0:
+            return P.ERR_BAD_SLOT
+        now = self.hal.ticks_ms()
+        self.last_rx = now
+        self.seq = sp[0]
+        self.position = sp[1]
+        self.depth = sp[2]
+        if self.servos.pulses(sp[1], sp[2], self.target):
+            self.flags |= P.FLAG_CLAMPED
+        else:
+            self.flags &= ~P.FLAG_CLAMPED
+        self.state = P.STATE_ACTIVE
+        if vib == P.VIB_OFF:
+            self.player.stop()
+            self.direct_on = False
+            self.slot = 0
+        elif vib != P.VIB_KEEP:
+            self.direct_on = False
+            self.player.ensure(vib, now)
+            self.slot = vib
+        return 0
+
+    def _command(self, buf, n):
+        try:
+            op, seq, args = P.decode_command(bytes(buf[:n]))
+        except P.ProtocolError as e:
+            return self._error(buf, n, e.code)
+        now = self.hal.ticks_ms()
+        err = 0
+        reply = None
+        if op == P.OP_VIBRATE:
+            self.player.stop()
+            self.slot = 0
+            self.direct[0] = args[0]
+            self.direct[1] = args[1]
+            self.direct_on = True
+            self.direct_timed = args[2] > 0
+            self.direct_until = now + args[2]
+        elif op == P.OP_PLAY:
+            loops = -1 if args[2] == P.LOOPS_DEFAULT else args[2]
+            err = self.player.play(args[0], args[1], loops, now)
+            if err == 0:
+                self.direct_on = False
+                self.slot = args[0]
+        elif op == P.OP_DEFINE:
+            err = self._define(args)
+        elif op == P.OP_STOP:
+            self._stop_all()
+            self.state = P.STATE_IDLE
+        elif op == P.OP_GET_CONFIG:
+            reply = P.encode_config_value(seq, args[0], self.cfg[args[0]])
+        elif op == P.OP_SET_CONFIG:
+            err = self._set_config(args[0], args[1])
+        elif op == P.OP_SAVE_CONFIG:
+            err = self.store.save(self.cfg, self.bank.to_list()) if self.store else P.ERR_STORAGE
+        elif op == P.OP_GET_CAPS:
+            reply = P.encode_caps(seq, self.caps)
+        elif op == P.OP_GET_STATUS:
+            self.seq = seq
+            reply = bytes(self.status_frame(now))
+        # HEARTBEAT needs nothing beyond refreshing the link watchdog below.
+        if err:
+            return self._error(buf, n, err)
+        self.last_rx = now
+        self.seq = seq
+        if self.state == P.STATE_SAFE:
+            self.state = P.STATE_IDLE
+        return reply if reply is not None else P.encode_ack(seq, op)
+
+    def _define(self, args):
+        slot, total, first, loops, segs = args
+        if first == 0:
+            err = self.bank.begin(slot, total, -1 if loops == P.LOOPS_DEFAULT else loops)
+            if err:
+                return err
+        for i in range(len(segs)):
+            s = segs[i]
+            err = self.bank.put(slot, first + i, s[0], s[1], s[2], s[3], s[4])
+            if err:
+                return err
+        return 0
+
+    def _set_config(self, key, value):
+        old = self.cfg[key]
+        self.cfg[key] = value
+        if key in _GEOMETRY_KEYS or key in (P.CFG_LINK_TIMEOUT_MS, P.CFG_STATUS_PERIOD_MS,
+                                            P.CFG_M1_THRESHOLD, P.CFG_M2_THRESHOLD):
+            err = self._configure(self.cfg)
+            if err:
+                self.cfg[key] = old
+                return err
+            if self.state == P.STATE_ACTIVE:
+                self.servos.pulses(self.position, self.depth, self.target)
+            else:
+                self.servos.home(self.target)
+        return 0
+
+    def _stop_all(self):
+        self.player.stop()
+        self.direct_on = False
+        self.slot = 0
+        self.servos.home(self.target)
+
+    # 100 Hz path ---------------------------------------------------------------------
+    def tick(self, now):
+        """Advance patterns, apply slew, write actuators, feed the watchdog."""
+        hal = self.hal
+        dt = hal.ticks_diff(now, self.last_tick)
+        if dt < 0:
+            dt = 0
+        elif dt > MAX_TICK_MS:
+            dt = MAX_TICK_MS
+        self.last_tick = now
+        if self.state != P.STATE_SAFE and hal.ticks_diff(now, self.last_rx) > self.timeout:
+            self._enter_safe(now)
+        mix = self.mix
+        if self.direct_on:
+            if self.direct_timed and hal.ticks_diff(now, self.direct_until) >= 0:
+                self.direct_on = False
+                mix[0] = 0
+                mix[1] = 0
+            else:
+                mix[0] = self.direct[0]
+                mix[1] = self.direct[1]
+        else:
+            self.player.tick(now, mix)
+        out = self.out
+        out[0] = threshold_map(mix[0], self.thr1)
+        out[1] = threshold_map(mix[1], self.thr2)
+        hal.motor(0, out[0])
+        hal.motor(1, out[1])
+        step = self.step_per_ms * dt
+        for i in range(2):
+            p = self.pulse[i]
+            t = self.target[i]
+            if t > p + step:
+                p += step
+            elif t < p - step:
+                p -= step
+            else:
+                p = t
+            self.pulse[i] = p
+            hal.servo(i, p)
+        hal.feed()
+
+    def _enter_safe(self, now):
+        # Link lost: contact home, a short cue, then motors off (the cue slot
+        # plays once and ends with both motors at 0).
+        self.state = P.STATE_SAFE
+        self.flags |= P.FLAG_LINK_LOST
+        self.direct_on = False
+        self.servos.home(self.target)
+        self.player.play(P.SLOT_LINK_LOST, 100, 1, now)
+        self.slot = P.SLOT_LINK_LOST
+
+    # status ----------------------------------------------------------------------------
+    def status_due(self, now):
+        if self.status_period == 0:
+            return False
+        if self.hal.ticks_diff(now, self.last_status) >= self.status_period:
+            self.last_status = now
+            return True
+        return False
+
+    def status_frame(self, now):
+        P.pack_status_into(
+            self.status_buf, self.seq, self.state, self.flags, self.position, self.depth,
+            self.mix[0], self.mix[1], self.slot, self.frame_errors, self.envelope_errors,
+            self.hal.battery_pct(), self.hal.ticks_diff(now, self.boot_ms),
+        )
+        return self.status_buf

@@ -1,0 +1,39 @@
+# Emulated RecyGlide for the MicroPython unix port: the firmware's own device
+# code behind the emulated hardware layer, on a real-time clock, talking the
+# serial envelope over stdin/stdout (a pseudo-terminal in practice).
+#
+#   micropython -m recyglide.emu_main [config-dir]
+
+import sys
+import time
+
+from recyglide import app, config
+from recyglide.device import Device
+from recyglide.hal_emu import EmuHal
+from recyglide.link_serial import SerialLink
+
+
+class RealClockHal(EmuHal):
+    def ticks_ms(self):
+        return time.ticks_ms()
+
+    def ticks_diff(self, a, b):
+        return time.ticks_diff(a, b)
+
+    def _record(self, kind, index, value):
+        pass  # a long-running emulator keeps only the latest outputs
+
+
+def main(argv):
+    root = argv[1] if len(argv) > 1 else ""
+    hal = RealClockHal()
+    device = Device(hal, config.FileSystem(root) if root else None)
+    link = SerialLink(device)
+    link.start()
+    try:
+        app.loop(device, [link], hal)
+    finally:
+        link.stop()
+
+
+main(sys.argv)

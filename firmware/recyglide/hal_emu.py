@@ -1,0 +1,128 @@
+# Emulated hardware layer: a virtual clock, actuators that record every write
+# into a preallocated trace, and an in-memory filesystem that can be cut
+# (power loss) at any write step. Runs under MicroPython and CPython.
+
+from array import array
+
+TICKS_PERIOD = 1 << 30  # MicroPython's time.ticks_ms() wraps here
+TICKS_HALF = TICKS_PERIOD >> 1
+
+KIND_SERVO = 1
+KIND_MOTOR = 2
+KIND_WDT = 3
+
+
+def ticks_diff(a, b):
+    # Same semantics as MicroPython's time.ticks_diff on wrapped ticks.
+    return ((a - b + TICKS_HALF) & (TICKS_PERIOD - 1)) - TICKS_HALF
+
+
+def ticks_add(a, d):
+    return (a + d) & (TICKS_PERIOD - 1)
+
+
+class EmuHal:
+    """Actuator writes go to a ring of (t_ms, kind, index, value) records.
+    The device only calls ticks_ms/ticks_diff/servo/motor/feed/battery."""
+
+    def __init__(self, start_ms=0, trace_capacity=8192):
+        self.now = start_ms & (TICKS_PERIOD - 1)
+        self.cap = trace_capacity
+        self.trace = array("i", range(4 * trace_capacity))
+        self.n = 0
+        self.dropped = 0
+        self.servo_ns = array("i", [0, 0])
+        self.motor_pct = bytearray(2)
+        self.feeds = 0
+        self.battery = 255  # unknown
+
+    # clock ---------------------------------------------------------------
+    def ticks_ms(self):
+        return self.now
+
+    def ticks_diff(self, a, b):
+        return ticks_diff(a, b)
+
+    def advance(self, ms):
+        self.now = (self.now + ms) & (TICKS_PERIOD - 1)
+
+    # actuators (hot path: no allocation) ------------------------------------
+    def _record(self, kind, index, value):
+        if self.n >= self.cap:
+            self.dropped += 1
+            return
+        i = self.n << 2
+        self.trace[i] = self.now
+        self.trace[i + 1] = kind
+        self.trace[i + 2] = index
+        self.trace[i + 3] = value
+        self.n += 1
+
+    def servo(self, index, pulse_ns):
+        self.servo_ns[index] = pulse_ns
+        self._record(KIND_SERVO, index, pulse_ns)
+
+    def motor(self, index, pct):
+        self.motor_pct[index] = pct
+        self._record(KIND_MOTOR, index, pct)
+
+    def feed(self):
+        self.feeds += 1
+
+    def battery_pct(self):
+        return self.battery
+
+    # reading the trace (not hot path) ----------------------------------------
+    def drain(self):
+        """Return the recorded writes as a list of tuples and clear them."""
+        out = []
+        for k in range(self.n):
+            i = k << 2
+            out.append((self.trace[i], self.trace[i + 1], self.trace[i + 2], self.trace[i + 3]))
+        self.n = 0
+        return out
+
+
+class PowerCut(Exception):
+    pass
+
+
+class MemFS:
+    """In-memory filesystem with the ConfigStore's four calls. With cut_at=k
+    the k-th mutating step (counting from 0) loses power: a write keeps only
+    part of its data, a rename does not happen, and PowerCut is raised."""
+
+    def __init__(self, files=None, cut_at=-1):
+        self.files = dict(files or {})
+        self.cut_at = cut_at
+        self.steps = 0
+
+    def _step(self):
+        k = self.steps
+        self.steps += 1
+        return k == self.cut_at
+
+    def read(self, name):
+        return self.files.get(name)
+
+    def write(self, name, data):
+        # A write is three steps on flash: create/truncate, data, metadata.
+        if self._step():
+            raise PowerCut()
+        self.files[name] = b""
+        if self._step():
+            raise PowerCut()
+        self.files[name] = bytes(data[: len(data) // 2])
+        if self._step():
+            raise PowerCut()
+        self.files[name] = bytes(data)
+
+    def rename(self, old, new):
+        if self._step():
+            raise PowerCut()
+        self.files[new] = self.files.pop(old)
+
+    def remove(self, name):
+        if self._step():
+            raise PowerCut()
+        self.files.pop(name, None)

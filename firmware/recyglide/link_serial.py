@@ -1,0 +1,100 @@
+# USB-serial link: protocol frames in COBS + CRC-16 envelopes over stdin and
+# stdout. Ctrl-C is disabled while it runs so frame bytes never interrupt
+# the firmware; a host that wants the REPL back (mpremote sends CR, Ctrl-C)
+# starts an envelope with 0x0D 0x03, which no valid envelope can (a 13-byte
+# COBS block cannot begin with the 5-byte PLAY opcode), and the link exits.
+
+import sys
+
+import cohaptics_protocol as P
+
+MAX_ENVELOPE = P.MAX_FRAME + 4  # frame + CRC + COBS overhead
+
+
+class ReplRequested(KeyboardInterrupt):
+    pass
+
+
+class SerialLink:
+    def __init__(self, device, rx=None, tx=None):
+        import select
+
+        self.device = device
+        self.rx = rx if rx is not None else sys.stdin.buffer
+        self.tx = tx if tx is not None else sys.stdout.buffer
+        self.poll = select.poll()
+        self.poll.register(self.rx, select.POLLIN)
+        self.raw = bytearray(MAX_ENVELOPE)
+        self.n = 0
+        self.overflow = False
+        self.frame = bytearray(MAX_ENVELOPE)
+        self.one = bytearray(1)
+        self.closed = False
+
+    def start(self):
+        try:
+            import micropython
+
+            micropython.kbd_intr(-1)
+        except (ImportError, AttributeError):
+            pass
+
+    def stop(self):
+        try:
+            import micropython
+
+            micropython.kbd_intr(3)
+        except (ImportError, AttributeError):
+            pass
+
+    def service(self, budget=64):
+        """Read what is waiting (at most budget bytes) and handle whole frames."""
+        while budget > 0 and not self.closed and self.poll.poll(0):
+            budget -= 1
+            if not self.rx.readinto(self.one):
+                self.closed = True  # EOF: the host side went away
+                return
+            self._byte(self.one[0])
+
+    def _byte(self, b):
+        if b != 0:
+            if self.n == 1 and self.raw[0] == 0x0D and b == 0x03:
+                raise ReplRequested()
+            if self.n < MAX_ENVELOPE:
+                self.raw[self.n] = b
+                self.n += 1
+            else:
+                self.overflow = True
+            return
+        n = self.n
+        self.n = 0
+        if n == 0:
+            return
+        if self.overflow:
+            self.overflow = False
+            self._bad()
+            return
+        m = P.cobs_decode_into(self.raw, n, self.frame)
+        if m < 3:
+            self._bad()
+            return
+        f = self.frame
+        if P.crc16(f, m - 2) != (f[m - 2] | (f[m - 1] << 8)):
+            self._bad()
+            return
+        reply = self.device.handle(f, m - 2)
+        if reply is not None:
+            self.send(reply)
+
+    def _bad(self):
+        d = self.device
+        if d.envelope_errors < 0xFFFF:
+            d.envelope_errors += 1
+
+    def send(self, frame):
+        try:
+            self.tx.write(P.wrap(frame))
+            if hasattr(self.tx, "flush"):
+                self.tx.flush()
+        except OSError:
+            self.closed = True

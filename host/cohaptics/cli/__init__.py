@@ -1,0 +1,60 @@
+"""The ``cohaptics`` command line.
+
+Each subcommand lives in its own module here and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` to a
+callable taking the parsed arguments and returning an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+from cohaptics.errors import CohapticsError
+
+# Order is the order shown in --help.
+SUBCOMMANDS = (
+    "demo", "experiment", "emulate", "scan", "info", "pattern", "render", "config",
+    "flash", "calibrate", "run",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="cohaptics",
+        description="CoHaptics: RecyGlide haptic display, APF collision avoidance and the paper's experiments.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Run 'cohaptics COMMAND --help' for examples.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module("cohaptics.cli." + name)
+        except ModuleNotFoundError as e:
+            if e.name == "cohaptics.cli." + name:
+                continue  # subcommand not part of this build
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except CohapticsError as e:
+        print("cohaptics %s: error: %s" % (args.command, e), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cohaptics %s: interrupted" % args.command, file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

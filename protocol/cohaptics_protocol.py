@@ -1,0 +1,626 @@
+# CoHaptics wire protocol codec: the one definition shared by the RecyGlide
+# firmware (MicroPython) and the host SDK (CPython). See PROTOCOL.md.
+#
+# Portability rules: no typing, no dataclasses, no f-strings, struct and
+# plain byte indexing only. The setpoint decoder used by the device's 100 Hz
+# path writes into a caller-owned list and allocates nothing.
+
+import struct
+
+PROTO_MAJOR = 1
+PROTO_MINOR = 0
+
+# --- GATT layout -----------------------------------------------------------
+SERVICE_UUID = "c0a70001-5e1d-4b7a-9f3c-52ec0bada701"
+COMMAND_UUID = "c0a70002-5e1d-4b7a-9f3c-52ec0bada701"
+EVENT_UUID = "c0a70003-5e1d-4b7a-9f3c-52ec0bada701"
+CAPS_UUID = "c0a70004-5e1d-4b7a-9f3c-52ec0bada701"
+DEVICE_NAME = "RecyGlide"
+
+MAX_FRAME = 20  # default ATT payload: no host or OS ever splits a frame
+
+# --- command opcodes (host -> device) ----------------------------------------
+OP_SETPOINT = 0x01
+OP_VIBRATE = 0x02
+OP_PLAY = 0x03
+OP_DEFINE = 0x04
+OP_STOP = 0x05
+OP_GET_CONFIG = 0x06
+OP_SET_CONFIG = 0x07
+OP_SAVE_CONFIG = 0x08
+OP_HEARTBEAT = 0x09
+OP_GET_CAPS = 0x0A
+OP_GET_STATUS = 0x0B
+# 0x10-0x1F: reserved for the authentication handshake (CAP_AUTH).
+OP_AUTH_FIRST = 0x10
+OP_AUTH_LAST = 0x1F
+
+# --- event opcodes (device -> host) -------------------------------------------
+EV_STATUS = 0x80
+EV_ERROR = 0x81
+EV_ACK = 0x82
+EV_CONFIG = 0x83
+EV_CAPS = 0x84
+
+# --- error codes ---------------------------------------------------------------
+ERR_TOO_SHORT = 1
+ERR_TOO_LONG = 2
+ERR_UNKNOWN_OPCODE = 3
+ERR_OUT_OF_RANGE = 4
+ERR_BAD_SLOT = 5
+ERR_PATTERN_ORDER = 6
+ERR_PATTERN_TOO_LARGE = 7
+ERR_BAD_CONFIG_KEY = 8
+ERR_READ_ONLY = 9
+ERR_STORAGE = 10
+ERR_BAD_CRC = 11
+ERR_BAD_ENVELOPE = 12
+ERR_NOT_AUTHENTICATED = 13
+ERR_AUTH_FAILED = 14
+ERR_REPLAY = 15
+ERR_RATE_LIMITED = 16
+ERR_BAD_STATE = 17
+ERR_INTERNAL = 18
+
+ERROR_NAMES = {
+    ERR_TOO_SHORT: "frame too short",
+    ERR_TOO_LONG: "frame too long",
+    ERR_UNKNOWN_OPCODE: "unknown opcode",
+    ERR_OUT_OF_RANGE: "field out of range",
+    ERR_BAD_SLOT: "bad pattern slot",
+    ERR_PATTERN_ORDER: "pattern chunk out of order",
+    ERR_PATTERN_TOO_LARGE: "pattern too large",
+    ERR_BAD_CONFIG_KEY: "unknown config key",
+    ERR_READ_ONLY: "read-only",
+    ERR_STORAGE: "storage failure",
+    ERR_BAD_CRC: "bad CRC in envelope",
+    ERR_BAD_ENVELOPE: "malformed envelope",
+    ERR_NOT_AUTHENTICATED: "not authenticated",
+    ERR_AUTH_FAILED: "authentication failed",
+    ERR_REPLAY: "replayed or stale command",
+    ERR_RATE_LIMITED: "rate limited",
+    ERR_BAD_STATE: "not allowed in this state",
+    ERR_INTERNAL: "internal firmware error (frame ignored)",
+}
+
+# --- setpoint units and limits ------------------------------------------------
+POS_MAX = 7500  # contact position along the stroke, 0.01 mm units (75 mm)
+DEPTH_MAX = 40  # contact depth, 0.1 mm units (4 mm)
+VIB_OFF = 0x00  # setpoint vibration byte: motors off
+VIB_KEEP = 0xFF  # setpoint vibration byte: leave vibration as it is
+
+# --- pattern slots ----------------------------------------------------------------
+SLOT_NONE = 0
+SLOT_SLIDE = 1  # mode 1, d > d_AT: slide only, no vibration
+SLOT_NEAR = 2  # mode 2, d_ACT < d <= d_AT: one motor at 40 %
+SLOT_CRITICAL = 3  # mode 3, d <= d_ACT (FDCM): both motors at 70 %
+SLOT_PULSE = 4
+SLOT_DOUBLE_PULSE = 5
+SLOT_RAMP = 6
+SLOT_LINK_LOST = 7
+BUILTIN_SLOTS = 7
+USER_SLOT_FIRST = 8
+USER_SLOT_LAST = 15
+N_SLOTS = 16
+MAX_SEGMENTS = 16  # per pattern
+SEG_SIZE = 6  # u16 duration ms, u8 m1 start, u8 m1 end, u8 m2 start, u8 m2 end
+SEGS_PER_CHUNK = 2
+INTENSITY_MAX = 100  # percent
+SCALE_MAX = 200  # percent, play-pattern intensity scale
+SLOT_NAMES = {
+    SLOT_SLIDE: "slide",
+    SLOT_NEAR: "near",
+    SLOT_CRITICAL: "critical",
+    SLOT_PULSE: "pulse",
+    SLOT_DOUBLE_PULSE: "double-pulse",
+    SLOT_RAMP: "ramp",
+    SLOT_LINK_LOST: "link-lost",
+}
+
+# --- device states --------------------------------------------------------------
+STATE_IDLE = 0
+STATE_ACTIVE = 1
+STATE_SAFE = 2
+STATE_NAMES = {STATE_IDLE: "idle", STATE_ACTIVE: "active", STATE_SAFE: "safe"}
+
+# status flags
+FLAG_CONFIG_DEFAULTED = 0x01  # config file missing or corrupt at boot
+FLAG_LINK_LOST = 0x02  # the link watchdog has tripped since boot
+FLAG_CLAMPED = 0x04  # last setpoint was clamped into the workspace
+FLAG_AUTHENTICATED = 0x08
+
+# capability flags
+CAP_AUTH = 0x0001  # device supports the authentication handshake
+CAP_AUTH_REQUIRED = 0x0002  # actuation refused until authenticated
+CAP_PERSIST = 0x0004  # config persisted to flash
+CAP_BATTERY = 0x0008
+
+# --- configuration keys -------------------------------------------------------------
+# (key, name, minimum, maximum, default); every value is an int32 on the wire.
+# Lengths are micrometres, angles tenths of a degree, pulses microseconds.
+CFG_LINK_TIMEOUT_MS = 1
+CFG_STATUS_PERIOD_MS = 2
+CFG_SLEW_DEG_S = 3
+CFG_M1_THRESHOLD = 4
+CFG_M2_THRESHOLD = 5
+CFG_S1_PULSE_MIN = 6
+CFG_S1_PULSE_MAX = 7
+CFG_S1_TRIM = 8
+CFG_S1_DIR = 9
+CFG_S1_NEUTRAL = 10
+CFG_S2_PULSE_MIN = 11
+CFG_S2_PULSE_MAX = 12
+CFG_S2_TRIM = 13
+CFG_S2_DIR = 14
+CFG_S2_NEUTRAL = 15
+CFG_AXIS_SEP = 16
+CFG_PROXIMAL = 17
+CFG_DISTAL = 18
+CFG_CONTACT_Y = 19
+CFG_HOME_POS = 20
+CFG_HOME_LIFT = 21
+CFG_US_PER_90 = 22
+
+CONFIG_KEYS = (
+    (CFG_LINK_TIMEOUT_MS, "link_timeout_ms", 100, 10000, 500),
+    (CFG_STATUS_PERIOD_MS, "status_period_ms", 0, 5000, 100),
+    (CFG_SLEW_DEG_S, "slew_deg_s", 10, 3000, 600),
+    (CFG_M1_THRESHOLD, "m1_threshold_pct", 0, 100, 20),
+    (CFG_M2_THRESHOLD, "m2_threshold_pct", 0, 100, 20),
+    (CFG_S1_PULSE_MIN, "s1_pulse_min_us", 400, 2600, 500),
+    (CFG_S1_PULSE_MAX, "s1_pulse_max_us", 400, 2600, 2500),
+    (CFG_S1_TRIM, "s1_trim_ddeg", -300, 300, 0),
+    (CFG_S1_DIR, "s1_direction", -1, 1, 1),
+    (CFG_S1_NEUTRAL, "s1_neutral_ddeg", -1800, 1800, 1400),
+    (CFG_S2_PULSE_MIN, "s2_pulse_min_us", 400, 2600, 500),
+    (CFG_S2_PULSE_MAX, "s2_pulse_max_us", 400, 2600, 2500),
+    (CFG_S2_TRIM, "s2_trim_ddeg", -300, 300, 0),
+    (CFG_S2_DIR, "s2_direction", -1, 1, 1),
+    (CFG_S2_NEUTRAL, "s2_neutral_ddeg", -1800, 1800, 400),
+    (CFG_AXIS_SEP, "axis_sep_um", 2000, 80000, 20000),
+    (CFG_PROXIMAL, "proximal_um", 5000, 100000, 25000),
+    (CFG_DISTAL, "distal_um", 5000, 150000, 50000),
+    (CFG_CONTACT_Y, "contact_y_um", 5000, 200000, 45000),
+    (CFG_HOME_POS, "home_pos", 0, POS_MAX, 0),
+    (CFG_HOME_LIFT, "home_lift_um", 0, 10000, 3000),
+    (CFG_US_PER_90, "us_per_90deg", 300, 2000, 1000),
+)
+
+CONFIG_BY_KEY = {}
+CONFIG_BY_NAME = {}
+for _row in CONFIG_KEYS:
+    CONFIG_BY_KEY[_row[0]] = _row
+    CONFIG_BY_NAME[_row[1]] = _row
+_DIRECTION_KEYS = (CFG_S1_DIR, CFG_S2_DIR)
+
+
+def check_config(key, value):
+    """Return 0 if value is acceptable for key, else an ERR_* code."""
+    row = CONFIG_BY_KEY.get(key)
+    if row is None:
+        return ERR_BAD_CONFIG_KEY
+    if value < row[2] or value > row[3]:
+        return ERR_OUT_OF_RANGE
+    if key in _DIRECTION_KEYS and value == 0:
+        return ERR_OUT_OF_RANGE
+    return 0
+
+
+class ProtocolError(Exception):
+    """A frame or field the protocol does not allow; .code is an ERR_* code."""
+
+    def __init__(self, code, message=None):
+        super().__init__(message or ERROR_NAMES.get(code, "protocol error"))
+        self.code = code
+
+
+# --- command frames ------------------------------------------------------------------
+# opcode -> (frame length, field names, struct format of the payload after op+seq)
+# DEFINE is the one variable-length command: a 6-byte header plus 1 or 2 segments.
+COMMANDS = {
+    OP_SETPOINT: (6, ("position", "depth", "vib"), "<HBB"),
+    OP_VIBRATE: (6, ("m1", "m2", "duration_ms"), "<BBH"),
+    OP_PLAY: (5, ("slot", "scale", "loops"), "<BBB"),
+    OP_DEFINE: (18, ("slot", "total", "first", "loops", "segments"), None),
+    OP_STOP: (2, (), ""),
+    OP_GET_CONFIG: (3, ("key",), "<B"),
+    OP_SET_CONFIG: (7, ("key", "value"), "<Bi"),
+    OP_SAVE_CONFIG: (2, (), ""),
+    OP_HEARTBEAT: (2, (), ""),
+    OP_GET_CAPS: (2, (), ""),
+    OP_GET_STATUS: (2, (), ""),
+}
+DEFINE_HEADER = 6
+LOOPS_DEFAULT = 0xFF  # PLAY/DEFINE loops byte: use the slot's default loop count
+
+
+def _check_len(op, n):
+    if n > MAX_FRAME:
+        return ERR_TOO_LONG
+    if n < 2:
+        return ERR_TOO_SHORT
+    spec = COMMANDS.get(op)
+    if spec is None:
+        return ERR_UNKNOWN_OPCODE
+    if op == OP_DEFINE:
+        if n < DEFINE_HEADER + SEG_SIZE:
+            return ERR_TOO_SHORT
+        if n > DEFINE_HEADER + SEGS_PER_CHUNK * SEG_SIZE:
+            return ERR_TOO_LONG
+        if (n - DEFINE_HEADER) % SEG_SIZE:
+            return ERR_TOO_SHORT
+        return 0
+    if n < spec[0]:
+        return ERR_TOO_SHORT
+    if n > spec[0]:
+        return ERR_TOO_LONG
+    return 0
+
+
+def _vib_ok(vib):
+    return vib == VIB_OFF or vib == VIB_KEEP or 1 <= vib < N_SLOTS
+
+
+def decode_setpoint_into(buf, n, out):
+    """Hot-path decoder: validate a SETPOINT frame held in buf[0:n] and write
+    [seq, position, depth, vib] into the caller's list out. Returns 0 or an
+    ERR_* code (out untouched on error). Allocates nothing."""
+    if n > MAX_FRAME:
+        return ERR_TOO_LONG
+    if n < 6:
+        return ERR_TOO_SHORT
+    if n > 6:
+        return ERR_TOO_LONG
+    if buf[0] != OP_SETPOINT:
+        return ERR_UNKNOWN_OPCODE
+    pos = buf[2] | (buf[3] << 8)
+    if pos > POS_MAX or buf[4] > DEPTH_MAX:
+        return ERR_OUT_OF_RANGE
+    vib = buf[5]
+    if not (vib == VIB_OFF or vib == VIB_KEEP or 1 <= vib < N_SLOTS):
+        return ERR_BAD_SLOT
+    out[0] = buf[1]
+    out[1] = pos
+    out[2] = buf[4]
+    out[3] = vib
+    return 0
+
+
+def _check_segment(dur, a1, b1, a2, b2):
+    if dur < 1:
+        return ERR_OUT_OF_RANGE
+    for v in (a1, b1, a2, b2):
+        if v > INTENSITY_MAX:
+            return ERR_OUT_OF_RANGE
+    return 0
+
+
+def _check_fields(op, args):
+    """Range checks shared by the encoders and decode_command; 0 or ERR_*."""
+    if op == OP_SETPOINT:
+        if not (0 <= args[0] <= POS_MAX and 0 <= args[1] <= DEPTH_MAX):
+            return ERR_OUT_OF_RANGE
+        if not _vib_ok(args[2]):
+            return ERR_BAD_SLOT
+    elif op == OP_VIBRATE:
+        if not (0 <= args[0] <= INTENSITY_MAX and 0 <= args[1] <= INTENSITY_MAX):
+            return ERR_OUT_OF_RANGE
+        if not 0 <= args[2] <= 0xFFFF:
+            return ERR_OUT_OF_RANGE
+    elif op == OP_PLAY:
+        if not 1 <= args[0] < N_SLOTS:
+            return ERR_BAD_SLOT
+        if not 0 <= args[1] <= SCALE_MAX:
+            return ERR_OUT_OF_RANGE
+        if not 0 <= args[2] <= 0xFF:
+            return ERR_OUT_OF_RANGE
+    elif op == OP_DEFINE:
+        slot, total, first, loops, segs = args
+        if not USER_SLOT_FIRST <= slot <= USER_SLOT_LAST:
+            return ERR_READ_ONLY if 1 <= slot <= BUILTIN_SLOTS else ERR_BAD_SLOT
+        if total < 1 or total > MAX_SEGMENTS or first + len(segs) > total:
+            return ERR_PATTERN_TOO_LARGE
+        if not 0 <= loops <= 0xFF:
+            return ERR_OUT_OF_RANGE
+        for s in segs:
+            if len(s) != 5:
+                return ERR_OUT_OF_RANGE
+            if not 0 <= s[0] <= 0xFFFF or min(s) < 0:
+                return ERR_OUT_OF_RANGE
+            e = _check_segment(s[0], s[1], s[2], s[3], s[4])
+            if e:
+                return e
+    elif op == OP_GET_CONFIG:
+        if args[0] not in CONFIG_BY_KEY:
+            return ERR_BAD_CONFIG_KEY
+    elif op == OP_SET_CONFIG:
+        return check_config(args[0], args[1])
+    return 0
+
+
+def decode_command(frame):
+    """Decode any command frame into (opcode, seq, args tuple).
+    Raises ProtocolError with the exact ERR_* code on any defect."""
+    n = len(frame)
+    op = frame[0] if n else 0
+    err = _check_len(op, n)
+    if err:
+        raise ProtocolError(err)
+    seq = frame[1]
+    if op == OP_DEFINE:
+        segs = []
+        i = DEFINE_HEADER
+        while i < n:
+            segs.append(struct.unpack_from("<HBBBB", frame, i))
+            i += SEG_SIZE
+        args = (frame[2], frame[3], frame[4], frame[5], tuple(segs))
+    else:
+        args = struct.unpack_from(COMMANDS[op][2], frame, 2)
+    err = _check_fields(op, args)
+    if err:
+        raise ProtocolError(err)
+    return op, seq, args
+
+
+def encode_command(op, seq, *args):
+    """Encode a command frame after the same checks the device applies."""
+    spec = COMMANDS.get(op)
+    if spec is None:
+        raise ProtocolError(ERR_UNKNOWN_OPCODE)
+    if not 0 <= seq <= 0xFF:
+        raise ProtocolError(ERR_OUT_OF_RANGE, "sequence must be 0..255")
+    if len(args) != len(spec[1]):
+        raise ProtocolError(ERR_OUT_OF_RANGE, "wrong number of fields")
+    err = _check_fields(op, args)
+    if err:
+        raise ProtocolError(err)
+    if op == OP_DEFINE:
+        slot, total, first, loops, segs = args
+        if not 1 <= len(segs) <= SEGS_PER_CHUNK:
+            raise ProtocolError(ERR_PATTERN_TOO_LARGE, "1 or 2 segments per DEFINE frame")
+        out = bytearray(struct.pack("<BBBBBB", op, seq, slot, total, first, loops))
+        for s in segs:
+            out.extend(struct.pack("<HBBBB", s[0], s[1], s[2], s[3], s[4]))
+        return bytes(out)
+    return bytes(bytearray((op, seq))) + struct.pack(spec[2], *args)
+
+
+def encode_setpoint(seq, position, depth, vib):
+    return encode_command(OP_SETPOINT, seq, position, depth, vib)
+
+
+def split_pattern(segments):
+    """Split a pattern's segments into DEFINE chunks: [(first, segs), ...]."""
+    if not 1 <= len(segments) <= MAX_SEGMENTS:
+        raise ProtocolError(ERR_PATTERN_TOO_LARGE, "a pattern has 1..%d segments" % MAX_SEGMENTS)
+    chunks = []
+    for first in range(0, len(segments), SEGS_PER_CHUNK):
+        chunks.append((first, tuple(tuple(s) for s in segments[first:first + SEGS_PER_CHUNK])))
+    return chunks
+
+
+# --- events -------------------------------------------------------------------------
+STATUS_FORMAT = "<BBBBHBBBBHHBI"
+STATUS_FIELDS = ("seq", "state", "flags", "position", "depth", "m1", "m2", "slot",
+                 "frame_errors", "envelope_errors", "battery", "uptime_ms")
+STATUS_LEN = 19
+BATTERY_UNKNOWN = 0xFF
+CAPS_FORMAT = "<BBBBBHBBBHBBB"
+CAPS_FIELDS = ("proto_major", "proto_minor", "fw_major", "fw_minor", "fw_patch", "flags",
+               "n_slots", "user_slot_first", "max_segments", "stroke", "depth_max",
+               "motors", "servos")
+CAPS_MIN_LEN = 7  # major, minor, firmware version, flags: the part every version has
+
+
+def pack_status_into(buf, seq, state, flags, position, depth, m1, m2, slot,
+                     frame_errors, envelope_errors, battery, uptime_ms):
+    """Device side: fill a preallocated bytearray(STATUS_LEN)."""
+    struct.pack_into(STATUS_FORMAT, buf, 0, EV_STATUS, seq, state, flags, position, depth,
+                     m1, m2, slot, frame_errors & 0xFFFF, envelope_errors & 0xFFFF,
+                     battery, uptime_ms & 0xFFFFFFFF)
+
+
+def encode_error(seq, code, op):
+    return bytes(bytearray((EV_ERROR, seq & 0xFF, code, op & 0xFF)))
+
+
+def encode_ack(seq, op):
+    return bytes(bytearray((EV_ACK, seq & 0xFF, op & 0xFF)))
+
+
+def encode_config_value(seq, key, value):
+    return struct.pack("<BBBi", EV_CONFIG, seq & 0xFF, key, value)
+
+
+def encode_caps_payload(fw_version, flags, proto=None):
+    """The capabilities record: GATT-readable as is, and the body of EV_CAPS."""
+    major, minor = proto if proto else (PROTO_MAJOR, PROTO_MINOR)
+    return struct.pack(CAPS_FORMAT, major, minor, fw_version[0], fw_version[1], fw_version[2],
+                       flags, N_SLOTS, USER_SLOT_FIRST, MAX_SEGMENTS, POS_MAX, DEPTH_MAX, 2, 2)
+
+
+def encode_caps(seq, payload):
+    return bytes(bytearray((EV_CAPS, seq & 0xFF))) + payload
+
+
+def decode_caps_payload(data):
+    """Decode by length: fields a newer device appends are ignored, fields an
+    older device lacks are absent from the dict."""
+    if len(data) < CAPS_MIN_LEN:
+        raise ProtocolError(ERR_TOO_SHORT, "capabilities record too short")
+    out = {}
+    off = 0
+    for i in range(len(CAPS_FIELDS)):
+        fmt = "<" + CAPS_FORMAT[i + 1]
+        size = struct.calcsize(fmt)
+        if off + size > len(data):
+            break
+        out[CAPS_FIELDS[i]] = struct.unpack_from(fmt, data, off)[0]
+        off += size
+    return out
+
+
+def decode_event(frame):
+    """Decode a device event into a dict with at least 'event' and 'seq'."""
+    n = len(frame)
+    if n < 2:
+        raise ProtocolError(ERR_TOO_SHORT)
+    if n > MAX_FRAME:
+        raise ProtocolError(ERR_TOO_LONG)
+    ev = frame[0]
+    if ev == EV_STATUS:
+        if n < STATUS_LEN:
+            raise ProtocolError(ERR_TOO_SHORT)
+        vals = struct.unpack_from(STATUS_FORMAT, frame, 0)
+        out = {"event": "status"}
+        for i in range(len(STATUS_FIELDS)):
+            out[STATUS_FIELDS[i]] = vals[i + 1]
+        return out
+    if ev == EV_ERROR:
+        if n != 4:
+            raise ProtocolError(ERR_TOO_SHORT if n < 4 else ERR_TOO_LONG)
+        return {"event": "error", "seq": frame[1], "code": frame[2], "op": frame[3]}
+    if ev == EV_ACK:
+        if n != 3:
+            raise ProtocolError(ERR_TOO_SHORT if n < 3 else ERR_TOO_LONG)
+        return {"event": "ack", "seq": frame[1], "op": frame[2]}
+    if ev == EV_CONFIG:
+        if n != 7:
+            raise ProtocolError(ERR_TOO_SHORT if n < 7 else ERR_TOO_LONG)
+        _, seq, key, value = struct.unpack("<BBBi", frame)
+        return {"event": "config", "seq": seq, "key": key, "value": value}
+    if ev == EV_CAPS:
+        out = decode_caps_payload(frame[2:])
+        out["event"] = "caps"
+        out["seq"] = frame[1]
+        return out
+    raise ProtocolError(ERR_UNKNOWN_OPCODE)
+
+
+# --- serial envelope: COBS(frame + CRC-16/CCITT-FALSE little-endian) + 0x00 ---------
+def crc16(data, n=-1, crc=0xFFFF):
+    """CRC-16/CCITT-FALSE over data[0:n] (all of it by default); no allocation."""
+    if n < 0:
+        n = len(data)
+    for i in range(n):
+        crc ^= data[i] << 8
+        for _ in range(8):
+            if crc & 0x8000:
+                crc = ((crc << 1) ^ 0x1021) & 0xFFFF
+            else:
+                crc = (crc << 1) & 0xFFFF
+    return crc
+
+
+def cobs_decode_into(src, n, dst):
+    """Decode the COBS block src[0:n] into dst; return the decoded length or
+    -1 if malformed or too long for dst. Allocates nothing (device link)."""
+    i = 0
+    o = 0
+    cap = len(dst)
+    while i < n:
+        code = src[i]
+        if code == 0 or i + code > n:
+            return -1
+        j = i + 1
+        end = i + code
+        while j < end:
+            if o >= cap:
+                return -1
+            dst[o] = src[j]
+            o += 1
+            j += 1
+        i = end
+        if code != 0xFF and i < n:
+            if o >= cap:
+                return -1
+            dst[o] = 0
+            o += 1
+    return o
+
+
+def cobs_encode(data):
+    out = bytearray(1)
+    code_at = 0
+    code = 1
+    for b in data:
+        if b == 0:
+            out[code_at] = code
+            code_at = len(out)
+            out.append(0)
+            code = 1
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:
+                out[code_at] = code
+                code_at = len(out)
+                out.append(0)
+                code = 1
+    out[code_at] = code
+    return bytes(out)
+
+
+def cobs_decode(data):
+    out = bytearray()
+    i = 0
+    n = len(data)
+    while i < n:
+        code = data[i]
+        if code == 0 or i + code > n:
+            raise ProtocolError(ERR_BAD_ENVELOPE)
+        out.extend(data[i + 1:i + code])
+        i += code
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def wrap(frame):
+    """Frame -> serial envelope, delimiter included."""
+    c = crc16(frame)
+    return cobs_encode(bytes(frame) + bytes(bytearray((c & 0xFF, c >> 8)))) + b"\x00"
+
+
+def unwrap(envelope):
+    """Envelope (without the 0x00 delimiter) -> frame, or ProtocolError
+    (ERR_BAD_ENVELOPE, ERR_BAD_CRC, ERR_TOO_SHORT, ERR_TOO_LONG)."""
+    if len(envelope) > MAX_FRAME + 4:
+        raise ProtocolError(ERR_TOO_LONG)
+    raw = cobs_decode(envelope)
+    if len(raw) < 3:
+        raise ProtocolError(ERR_TOO_SHORT)
+    c = raw[-2] | (raw[-1] << 8)
+    if crc16(raw, len(raw) - 2) != c:
+        raise ProtocolError(ERR_BAD_CRC)
+    return raw[:-2]
+
+
+class EnvelopeReader:
+    """Accumulates a byte stream and yields frames; bad envelopes are dropped
+    and counted (self.bad), never returned."""
+
+    def __init__(self, limit=64):
+        self.buf = bytearray()
+        self.limit = limit
+        self.bad = 0
+        self.overflow = False
+
+    def feed(self, data):
+        frames = []
+        for b in data:
+            if b == 0:
+                if self.buf and not self.overflow:
+                    try:
+                        frames.append(unwrap(bytes(self.buf)))
+                    except ProtocolError:
+                        self.bad += 1
+                elif self.overflow:
+                    self.bad += 1
+                self.buf = bytearray()
+                self.overflow = False
+            elif len(self.buf) < self.limit:
+                self.buf.append(b)
+            else:
+                self.overflow = True
+        return frames
