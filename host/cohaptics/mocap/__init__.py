@@ -1,0 +1,107 @@
+"""Motion capture: tracker->base calibration, 1€ filtering, sample checks, pose sources.
+
+Typical use, once per control tick::
+
+    tracker = HandTracker(open_source("udp:7700"), RigidFit.load("calib.json"))
+    est = tracker.update(now)
+    if not est.ok:
+        stop_robot(reason=est.reason)  # protective stop: zero velocity
+    else:
+        use(est.position)  # base frame, metres, filtered
+
+HandTracker keeps the safety-relevant order in one place: every sample goes
+through the SampleGuard first (tracker clock, tracker frame), is then
+transformed to the base frame and filtered; any fault resets the filter so
+it never smooths across a gap or glitch. ``position`` is None whenever ok is
+False: there is no stale "last known" position to mistake for the hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .calibration import CalibrationError, CalibrationWarning, RigidFit, fit_rigid
+from .guard import SampleGuard, Verdict
+from .one_euro import OneEuroFilter
+from .sources import (
+    PoseSample,
+    PoseSource,
+    PoseSourceError,
+    ReplaySource,
+    SimulatedHandSource,
+    UdpPoseSource,
+    decode_packet,
+    encode_packet,
+    open_source,
+)
+
+__all__ = [
+    "CalibrationError",
+    "CalibrationWarning",
+    "HandEstimate",
+    "HandTracker",
+    "OneEuroFilter",
+    "PoseSample",
+    "PoseSource",
+    "PoseSourceError",
+    "ReplaySource",
+    "RigidFit",
+    "SampleGuard",
+    "SimulatedHandSource",
+    "UdpPoseSource",
+    "Verdict",
+    "decode_packet",
+    "encode_packet",
+    "fit_rigid",
+    "open_source",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class HandEstimate:
+    """What the controller gets each tick.
+
+    ok False means protective stop; reason and code say why (see guard).
+    position: filtered hand position in the base frame (metres) or None.
+    sample: the raw sample in the base frame (None if missing).
+    """
+
+    ok: bool
+    position: np.ndarray | None
+    reason: str | None
+    code: str | None
+    sample: PoseSample | None
+
+
+class HandTracker:
+    """Source -> guard -> calibration -> 1€ filter, with a reset on every fault.
+
+    fit: tracker->base transform (``RigidFit.identity()`` for a source that
+    already reports in the base frame, such as the simulated hand).
+    filter: the OneEuroFilter to use (default parameters if None).
+    """
+
+    def __init__(self, source: PoseSource, fit: RigidFit | None = None, guard: SampleGuard | None = None,
+                 filter: OneEuroFilter | None = None) -> None:
+        self.source = source
+        self.fit = fit if fit is not None else RigidFit.identity()
+        self.guard = guard if guard is not None else SampleGuard()
+        self.filter = filter if filter is not None else OneEuroFilter()
+        self.verdict: Verdict | None = None
+
+    def update(self, now: float) -> HandEstimate:
+        """Read the newest sample and judge it at controller time ``now``."""
+        raw = self.source.read()
+        v = self.guard.check(raw, now)
+        self.verdict = v
+        sample = None if raw is None else self.fit.transform_sample(raw)
+        if not v.ok:
+            self.filter.reset()
+            return HandEstimate(False, None, v.reason, v.code, sample)
+        pos = self.filter(sample.t, sample.position)
+        return HandEstimate(True, pos, None, None, sample)
+
+    def close(self) -> None:
+        self.source.close()

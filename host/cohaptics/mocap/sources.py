@@ -1,0 +1,533 @@
+"""Hand pose sources: a UDP tracker bridge, a CSV replay and a simulated hand.
+
+Every source answers ``read()`` without blocking with the newest
+:class:`PoseSample` it has, or ``None`` if it has never had one. When no new
+data has arrived, ``read()`` returns the same sample again; its timestamp then
+ages, and :class:`~cohaptics.mocap.guard.SampleGuard` declares it stale. A
+source never invents a fresh sample and never reports "no hand" as "hand far
+away".
+
+Timestamps (``PoseSample.t``) are seconds on the consumer's clock (by default
+``time.monotonic``), so the guard can compare them with "now".
+
+UDP packet format (version ``CHP1``)
+------------------------------------
+One pose per datagram, little-endian, no padding::
+
+    offset size type      field
+    0      4    bytes     magic b"CHP1"
+    4      4    u32       sequence number (wraps at 2**32)
+    8      8    f64       timestamp, seconds, sender's monotonic clock
+    16     12   3 x f32   position x, y, z in metres, tracker frame
+    28     16   4 x f32   orientation quaternion w, x, y, z (tracker frame)
+    44     1    u8        tracker id (optional)
+
+A datagram is exactly 44 bytes (no tracker id) or 45 bytes (with tracker id).
+Any other size or a wrong magic is malformed: it is counted and dropped.
+A bridge that has lost tracking sends NaN in the position (or stops sending);
+it never repeats the last good pose as if it were new.
+"""
+
+from __future__ import annotations
+
+import abc
+import csv
+import math
+import socket
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from cohaptics.errors import CohapticsError
+
+__all__ = [
+    "PACKET_MAGIC",
+    "PACKET_SIZE",
+    "PACKET_SIZE_WITH_ID",
+    "PoseSample",
+    "PoseSource",
+    "PoseSourceError",
+    "ReplaySource",
+    "SimulatedHandSource",
+    "UdpPoseSource",
+    "UdpStats",
+    "decode_packet",
+    "encode_packet",
+    "open_source",
+]
+
+Clock = Callable[[], float]
+
+PACKET_MAGIC = b"CHP1"
+_PACKET = struct.Struct("<4sId3f4f")
+_PACKET_ID = struct.Struct("<4sId3f4fB")
+PACKET_SIZE = _PACKET.size  # 44
+PACKET_SIZE_WITH_ID = _PACKET_ID.size  # 45
+
+# A sequence number this far behind the last one means the sender restarted,
+# not that the network reordered a packet.
+_REORDER_WINDOW = 64
+
+
+class PoseSourceError(CohapticsError, ValueError):
+    """A pose source could not be opened or its input is invalid."""
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSample:
+    """One tracker sample.
+
+    t: seconds on the consumer's clock. position: (3,) metres.
+    orientation: (4,) quaternion w, x, y, z, or None if the source has none.
+    id: tracker id if known. source_t: the sender's own timestamp (UDP).
+    seq: the sender's sequence number (UDP).
+    Arrays are stored as read-only float64 copies.
+    """
+
+    t: float
+    position: np.ndarray
+    orientation: np.ndarray | None = None
+    id: int | None = None
+    source_t: float | None = None
+    seq: int | None = None
+
+    def __post_init__(self) -> None:
+        p = np.array(self.position, dtype=np.float64).reshape(-1)
+        if p.shape != (3,):
+            raise ValueError("PoseSample.position must have 3 elements, got %d" % p.size)
+        object.__setattr__(self, "position", _readonly(p))
+        object.__setattr__(self, "t", float(self.t))
+        if self.orientation is not None:
+            q = np.array(self.orientation, dtype=np.float64).reshape(-1)
+            if q.shape != (4,):
+                raise ValueError("PoseSample.orientation must have 4 elements (w, x, y, z), got %d" % q.size)
+            object.__setattr__(self, "orientation", _readonly(q))
+
+
+class PoseSource(abc.ABC):
+    """Interface of every pose source (also a context manager)."""
+
+    @abc.abstractmethod
+    def read(self) -> PoseSample | None:
+        """Newest sample, without blocking; None if none has arrived yet."""
+
+    def close(self) -> None:
+        """Release resources; read() must not be called afterwards."""
+
+    def __enter__(self) -> "PoseSource":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------- UDP
+
+
+def encode_packet(seq: int, t: float, position, orientation=(1.0, 0.0, 0.0, 0.0),
+                  tracker_id: int | None = None) -> bytes:
+    """Build one ``CHP1`` datagram (see the module docstring)."""
+    x, y, z = (float(v) for v in position)
+    qw, qx, qy, qz = (float(v) for v in orientation)
+    seq &= 0xFFFFFFFF
+    if tracker_id is None:
+        return _PACKET.pack(PACKET_MAGIC, seq, float(t), x, y, z, qw, qx, qy, qz)
+    if not 0 <= tracker_id <= 255:
+        raise ValueError("tracker_id must be 0..255, got %r" % (tracker_id,))
+    return _PACKET_ID.pack(PACKET_MAGIC, seq, float(t), x, y, z, qw, qx, qy, qz, tracker_id)
+
+
+def decode_packet(data: bytes) -> tuple[int, float, np.ndarray, np.ndarray, int | None]:
+    """Parse one datagram into (seq, timestamp, position, quaternion, tracker_id).
+
+    Raises PoseSourceError for a wrong size or magic.
+    """
+    n = len(data)
+    if n == PACKET_SIZE:
+        fields = _PACKET.unpack(data)
+        tid = None
+    elif n == PACKET_SIZE_WITH_ID:
+        fields = _PACKET_ID.unpack(data)
+        tid = fields[10]
+    else:
+        raise PoseSourceError("packet is %d bytes, expected %d or %d" % (n, PACKET_SIZE, PACKET_SIZE_WITH_ID))
+    if fields[0] != PACKET_MAGIC:
+        raise PoseSourceError("bad magic %r, expected %r" % (fields[0], PACKET_MAGIC))
+    pos = np.array(fields[3:6], dtype=np.float64)
+    quat = np.array(fields[6:10], dtype=np.float64)
+    return fields[1], fields[2], pos, quat, tid
+
+
+@dataclass
+class UdpStats:
+    """Counters of a UdpPoseSource (all datagrams, including dropped ones)."""
+
+    received: int = 0
+    accepted: int = 0
+    malformed: int = 0
+    dropped_old: int = 0  # duplicate or reordered sequence number
+    other_id: int = 0  # valid packet from a tracker id we do not follow
+    restarts: int = 0  # sequence jumped back: sender restarted
+    last_error: str | None = field(default=None)
+
+
+class UdpPoseSource(PoseSource):
+    """Receives ``CHP1`` datagrams on a UDP port (see the module docstring).
+
+    host: address to bind. The default is loopback, so only a bridge on this
+    machine can inject hand positions; bind "0.0.0.0" (or one interface) on
+    purpose for a bridge on another machine. port 0 picks a free port (see
+    ``address``).
+
+    timestamps: "receive" (default) stamps each sample with ``clock()`` at the
+    moment read() takes it off the socket; this works across machines but does
+    not see latency inside the tracker or bridge, and read() must be called at
+    the control rate. "source" uses the sender's timestamp as is; only valid
+    when the sender stamps with the same clock (``time.monotonic`` on the same
+    host), and then the guard sees the true age including bridge latency.
+
+    tracker_id: if set, packets from other ids (or without an id) are ignored.
+    Without it, send one tracker per port.
+
+    Duplicate and reordered packets (sequence number not newer than the last
+    accepted, within a window of 64) are dropped and counted; a larger jump
+    back is taken as a sender restart and accepted.
+    """
+
+    MAX_PACKETS_PER_READ = 4096  # bound on the drain loop of one read()
+
+    def __init__(self, port: int, host: str = "127.0.0.1", *, timestamps: str = "receive",
+                 tracker_id: int | None = None, clock: Clock = time.monotonic) -> None:
+        if timestamps not in ("receive", "source"):
+            raise PoseSourceError("timestamps must be 'receive' or 'source', got %r" % (timestamps,))
+        if not 0 <= int(port) <= 65535:
+            raise PoseSourceError("UDP port must be 0..65535, got %r" % (port,))
+        self._clock = clock
+        self._timestamps = timestamps
+        self._tracker_id = tracker_id
+        self._last_seq: int | None = None
+        self._latest: PoseSample | None = None
+        self.stats = UdpStats()
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((host, int(port)))
+        except OSError as e:
+            sock.close()
+            raise PoseSourceError("cannot listen on UDP %s:%s (%s); pick another port or stop the other listener"
+                                  % (host, port, e.strerror or e)) from None
+        sock.setblocking(False)
+        self._sock: socket.socket | None = sock
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port)."""
+        if self._sock is None:
+            raise PoseSourceError("UDP source is closed")
+        return self._sock.getsockname()[:2]
+
+    def _is_new(self, seq: int) -> bool:
+        if self._last_seq is None:
+            return True
+        diff = (seq - self._last_seq) & 0xFFFFFFFF
+        if 0 < diff < 0x80000000:
+            return True
+        if diff == 0 or (0x100000000 - diff) <= _REORDER_WINDOW:
+            return False
+        self.stats.restarts += 1
+        return True
+
+    def _handle(self, data: bytes, now: float) -> None:
+        st = self.stats
+        st.received += 1
+        try:
+            seq, ts, pos, quat, tid = decode_packet(data)
+        except PoseSourceError as e:
+            st.malformed += 1
+            st.last_error = str(e)
+            return
+        if self._tracker_id is not None and tid != self._tracker_id:
+            st.other_id += 1
+            return
+        if not self._is_new(seq):
+            st.dropped_old += 1
+            return
+        self._last_seq = seq
+        st.accepted += 1
+        t = ts if self._timestamps == "source" else now
+        self._latest = PoseSample(t, pos, quat, tid, ts, seq)
+
+    def read(self) -> PoseSample | None:
+        if self._sock is None:
+            raise PoseSourceError("UDP source is closed")
+        now = self._clock()
+        for _ in range(self.MAX_PACKETS_PER_READ):
+            try:
+                data = self._sock.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:  # e.g. ICMP errors on some platforms: not data
+                self.stats.last_error = str(e)
+                break
+            self._handle(data, now)
+        return self._latest
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+# ------------------------------------------------------------------------ replay
+
+_POS_COLS = ("t", "x", "y", "z")
+_QUAT_COLS = ("qw", "qx", "qy", "qz")
+
+
+class ReplaySource(PoseSource):
+    """Plays back a CSV recording against a clock.
+
+    The file has a header naming at least ``t,x,y,z`` (seconds, metres) and
+    optionally all of ``qw,qx,qy,qz`` and ``id``; names are case-insensitive,
+    other columns are ignored, blank lines and lines starting with ``#`` are
+    skipped. ``t`` must strictly increase. ``nan`` is accepted as a value and
+    replayed as is (a recorded tracking loss), so the guard sees it.
+
+    Playback starts at the first read() (or at start()): the first row is due
+    at once and row i at ``t_i - t_0`` later on ``clock``. Sample timestamps are
+    mapped into the clock's domain, so a gap in the recording shows up as stale
+    data. After the last row, read() keeps returning it (it goes stale) unless
+    ``loop`` is set.
+    """
+
+    def __init__(self, path: str | Path, *, clock: Clock = time.monotonic, loop: bool = False) -> None:
+        self._path = Path(path)
+        self._clock = clock
+        self._loop = loop
+        self._t, self._pos, self._quat, self._ids = self._load(self._path)
+        self._start: float | None = None
+        self._index = -1
+        self._cycle = 0
+        self._latest: PoseSample | None = None
+
+    @staticmethod
+    def _load(path: Path):
+        name = str(path)
+        try:
+            fh = open(path, newline="", encoding="utf-8")
+        except OSError as e:
+            raise PoseSourceError("%s: cannot open (%s)" % (name, e.strerror or e)) from None
+        with fh:
+            try:
+                rows = list(csv.reader(fh))
+            except (csv.Error, UnicodeDecodeError) as e:
+                raise PoseSourceError("%s: not a readable CSV file (%s)" % (name, e)) from None
+        lines = [(i + 1, r) for i, r in enumerate(rows)
+                 if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
+        if not lines:
+            raise PoseSourceError("%s: empty file; expected a header t,x,y,z[,qw,qx,qy,qz] and rows" % name)
+        hline, header = lines[0]
+        cols = [c.strip().lower() for c in header]
+        missing = [c for c in _POS_COLS if c not in cols]
+        if missing:
+            raise PoseSourceError("%s line %d: header lacks column(s) %s; expected t,x,y,z[,qw,qx,qy,qz]"
+                                  % (name, hline, ",".join(missing)))
+        have_q = [c for c in _QUAT_COLS if c in cols]
+        if have_q and len(have_q) != 4:
+            raise PoseSourceError("%s line %d: quaternion needs all of qw,qx,qy,qz, found only %s"
+                                  % (name, hline, ",".join(have_q)))
+        want = list(_POS_COLS) + (list(_QUAT_COLS) if have_q else [])
+        idx = [cols.index(c) for c in want]
+        id_idx = cols.index("id") if "id" in cols else None
+        data = []
+        ids = []
+        prev_t = -math.inf
+        for lineno, row in lines[1:]:
+            if len(row) != len(cols):
+                raise PoseSourceError("%s line %d: %d fields, header has %d" % (name, lineno, len(row), len(cols)))
+            vals = []
+            for c, j in zip(want, idx):
+                try:
+                    vals.append(float(row[j]))
+                except ValueError:
+                    raise PoseSourceError("%s line %d: column %s is not a number: %r"
+                                          % (name, lineno, c, row[j].strip())) from None
+            t = vals[0]
+            if not math.isfinite(t):
+                raise PoseSourceError("%s line %d: timestamp t must be finite, got %r" % (name, lineno, row[idx[0]]))
+            if t <= prev_t:
+                raise PoseSourceError("%s line %d: timestamps must strictly increase (t=%g after %g)"
+                                      % (name, lineno, t, prev_t))
+            prev_t = t
+            if id_idx is not None:
+                s = row[id_idx].strip()
+                try:
+                    ids.append(int(s) if s else None)
+                except ValueError:
+                    raise PoseSourceError("%s line %d: id is not an integer: %r" % (name, lineno, s)) from None
+            else:
+                ids.append(None)
+            data.append(vals)
+        if not data:
+            raise PoseSourceError("%s: header but no data rows" % name)
+        arr = np.asarray(data, dtype=np.float64)
+        quat = arr[:, 4:8] if have_q else None
+        return arr[:, 0], arr[:, 1:4], quat, ids
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last row."""
+        return float(self._t[-1] - self._t[0])
+
+    @property
+    def finished(self) -> bool:
+        """True once the last row has been played (never when looping)."""
+        return not self._loop and self._index == len(self._t) - 1
+
+    def start(self) -> None:
+        """Start (or restart) playback now."""
+        self._start = self._clock()
+        self._index = -1
+        self._cycle = 0
+        self._latest = None
+
+    def read(self) -> PoseSample | None:
+        if self._start is None:
+            self.start()
+        now = self._clock()
+        t0 = self._t[0]
+        # A loop lasts one recording plus one mean sample period, so the last
+        # and first rows do not share a time.
+        n = len(self._t)
+        period = self.duration + (self.duration / (n - 1) if n > 1 else 1.0)
+        elapsed = now - self._start
+        cycle = 0
+        if self._loop and elapsed >= period:
+            cycle = int(elapsed // period)
+            elapsed -= cycle * period
+        # 1 ns slack so float rounding of "clock - start" never delays a row.
+        i = int(np.searchsorted(self._t - t0, elapsed + 1e-9, side="right")) - 1
+        if i < 0:
+            return self._latest
+        if i != self._index or cycle != self._cycle:
+            self._index, self._cycle = i, cycle
+            q = None if self._quat is None else self._quat[i]
+            t = self._start + cycle * period + (self._t[i] - t0)
+            self._latest = PoseSample(t, self._pos[i], q, self._ids[i])
+        return self._latest
+
+
+# ---------------------------------------------------------------------- sim hand
+
+
+class SimulatedHandSource(PoseSource):
+    """A simple simulated hand in the robot base frame, sampled like a tracker.
+
+    mode "circle": a horizontal circle of ``radius`` around ``center`` taking
+    ``circle_period`` seconds. "walk": a seeded, bounded random walk (an
+    Ornstein-Uhlenbeck velocity, ``speed`` m/s typical, kept inside a cube of
+    half-size ``extent`` around ``center``). "static": the hand rests at
+    ``center``. Samples are produced on the tracker grid (``period``, 2 ms by
+    default) at the clock's current time, so reading twice within one period
+    returns the same sample. The walk is deterministic for a seed and a
+    sequence of read times. Orientation is identity. This is a test and demo
+    source; the worker model of the experiments lives elsewhere.
+    """
+
+    MODES = ("circle", "walk", "static")
+    _MAX_STEPS_PER_READ = 10000  # after a longer pause the walk restarts its velocity
+
+    def __init__(self, mode: str = "walk", *, clock: Clock = time.monotonic, seed: int = 0,
+                 center=(0.6, 0.0, 0.2), radius: float = 0.15, circle_period: float = 4.0,
+                 speed: float = 0.3, extent: float = 0.25, period: float = 0.002) -> None:
+        if mode not in self.MODES:
+            raise PoseSourceError("unknown sim mode %r; use one of %s" % (mode, ", ".join(self.MODES)))
+        if period <= 0 or circle_period <= 0 or extent <= 0 or speed < 0 or radius < 0:
+            raise PoseSourceError("sim hand: period, circle_period and extent must be > 0, speed and radius >= 0")
+        self.mode = mode
+        self._clock = clock
+        self._center = np.asarray(center, dtype=np.float64).reshape(3)
+        self._radius = float(radius)
+        self._circle_period = float(circle_period)
+        self._speed = float(speed)
+        self._extent = float(extent)
+        self._period = float(period)
+        self._rng = np.random.default_rng(seed)
+        self._k: int | None = None  # index of the last produced tracker tick
+        self._pos = self._center.copy()
+        self._vel = np.zeros(3)
+        self._latest: PoseSample | None = None
+        self._identity = np.array([1.0, 0.0, 0.0, 0.0])
+
+    def _circle(self, t: float) -> np.ndarray:
+        a = 2.0 * math.pi * t / self._circle_period
+        return self._center + self._radius * np.array([math.cos(a), math.sin(a), 0.0])
+
+    def _walk_step(self) -> None:
+        dt = self._period
+        theta = 2.0  # 1/s: velocity correlation time 0.5 s
+        sigma = self._speed * math.sqrt(2.0 * theta)
+        self._vel += -theta * self._vel * dt + sigma * math.sqrt(dt) * self._rng.standard_normal(3)
+        self._pos += self._vel * dt
+        # Reflect at the walls of the box so the hand stays in the workspace.
+        lo, hi = self._center - self._extent, self._center + self._extent
+        below, above = self._pos < lo, self._pos > hi
+        self._pos = np.where(below, 2 * lo - self._pos, np.where(above, 2 * hi - self._pos, self._pos))
+        self._vel = np.where(below | above, -self._vel, self._vel)
+
+    def read(self) -> PoseSample | None:
+        k = math.floor(self._clock() / self._period)
+        if k == self._k:
+            return self._latest
+        if self.mode == "walk":
+            if self._k is None or k < self._k or k - self._k > self._MAX_STEPS_PER_READ:
+                self._vel[:] = 0.0
+                self._walk_step()
+            else:
+                for _ in range(k - self._k):
+                    self._walk_step()
+            pos = self._pos
+        elif self.mode == "circle":
+            pos = self._circle(k * self._period)
+        else:
+            pos = self._center
+        self._k = k
+        self._latest = PoseSample(k * self._period, pos, self._identity)
+        return self._latest
+
+
+# ----------------------------------------------------------------------- factory
+
+
+def open_source(spec: str, *, clock: Clock = time.monotonic) -> PoseSource:
+    """Open a pose source from a string.
+
+    ``udp:PORT`` (binds 127.0.0.1), ``udp:HOST:PORT`` (binds HOST, e.g.
+    0.0.0.0 for a bridge on another machine), ``replay:FILE`` (CSV, see
+    ReplaySource), ``sim`` or ``sim:MODE`` with MODE circle, walk or static.
+    """
+    usage = "use udp:PORT, udp:HOST:PORT, replay:FILE, sim or sim:circle|walk|static"
+    kind, _, rest = spec.partition(":")
+    kind = kind.strip().lower()
+    if kind == "udp":
+        host, _, port = rest.rpartition(":")
+        try:
+            port_n = int(port)
+        except ValueError:
+            raise PoseSourceError("bad mocap source %r: UDP port must be a number; %s" % (spec, usage)) from None
+        return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock)
+    if kind == "replay":
+        if not rest:
+            raise PoseSourceError("bad mocap source %r: missing file name; %s" % (spec, usage))
+        return ReplaySource(rest, clock=clock)
+    if kind == "sim":
+        return SimulatedHandSource(rest or "walk", clock=clock)
+    raise PoseSourceError("unknown mocap source %r; %s" % (spec, usage))
