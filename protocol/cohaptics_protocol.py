@@ -34,6 +34,8 @@ OP_GET_STATUS = 0x0B
 # 0x10-0x1F: reserved for the authentication handshake (CAP_AUTH).
 OP_AUTH_FIRST = 0x10
 OP_AUTH_LAST = 0x1F
+OP_AUTH_HELLO = 0x10  # host nonce -> EV_CHALLENGE
+OP_AUTH_PROVE = 0x11  # host proof -> EV_AUTH_OK or ERR_AUTH_FAILED
 
 # --- event opcodes (device -> host) -------------------------------------------
 EV_STATUS = 0x80
@@ -41,6 +43,8 @@ EV_ERROR = 0x81
 EV_ACK = 0x82
 EV_CONFIG = 0x83
 EV_CAPS = 0x84
+EV_CHALLENGE = 0x85
+EV_AUTH_OK = 0x86
 
 # --- error codes ---------------------------------------------------------------
 ERR_TOO_SHORT = 1
@@ -389,13 +393,14 @@ def encode_setpoint(seq, position, depth, vib):
     return encode_command(OP_SETPOINT, seq, position, depth, vib)
 
 
-def split_pattern(segments):
-    """Split a pattern's segments into DEFINE chunks: [(first, segs), ...]."""
+def split_pattern(segments, per_chunk=SEGS_PER_CHUNK):
+    """Split a pattern's segments into DEFINE chunks: [(first, segs), ...].
+    Authenticated sessions send one segment per chunk (see AUTH_SUFFIX)."""
     if not 1 <= len(segments) <= MAX_SEGMENTS:
         raise ProtocolError(ERR_PATTERN_TOO_LARGE, "a pattern has 1..%d segments" % MAX_SEGMENTS)
     chunks = []
-    for first in range(0, len(segments), SEGS_PER_CHUNK):
-        chunks.append((first, tuple(tuple(s) for s in segments[first:first + SEGS_PER_CHUNK])))
+    for first in range(0, len(segments), per_chunk):
+        chunks.append((first, tuple(tuple(s) for s in segments[first:first + per_chunk])))
     return chunks
 
 
@@ -489,6 +494,15 @@ def decode_event(frame):
             raise ProtocolError(ERR_TOO_SHORT if n < 7 else ERR_TOO_LONG)
         _, seq, key, value = struct.unpack("<BBBi", frame)
         return {"event": "config", "seq": seq, "key": key, "value": value}
+    if ev == EV_CHALLENGE:
+        if n != 2 + DEVICE_ID_LEN + DEVICE_NONCE_LEN:
+            raise ProtocolError(ERR_TOO_SHORT if n < 18 else ERR_TOO_LONG)
+        return {"event": "challenge", "seq": frame[1], "device_id": bytes(frame[2:6]),
+                "nonce": bytes(frame[6:18])}
+    if ev == EV_AUTH_OK:
+        if n != 2 + PROOF_LEN:
+            raise ProtocolError(ERR_TOO_SHORT if n < 18 else ERR_TOO_LONG)
+        return {"event": "auth_ok", "seq": frame[1], "proof": bytes(frame[2:18])}
     if ev == EV_CAPS:
         out = decode_caps_payload(frame[2:])
         out["event"] = "caps"
@@ -624,3 +638,171 @@ class EnvelopeReader:
             else:
                 self.overflow = True
         return frames
+
+
+# --- authentication (see PROTOCOL.md, Security) ----------------------------------
+# Handshake: HMAC-SHA256 challenge-response over a fresh device nonce, with
+# the per-device secret provisioned at flash time. Session: every command
+# after it carries AUTH_SUFFIX = counter u24 LE + 4-byte AES-128-CMAC tag
+# over (frame + counter) with the session key. frame + counter is at most
+# 16 bytes, so the tag is always a single-block CMAC.
+HOST_NONCE_LEN = 8
+DEVICE_NONCE_LEN = 12
+DEVICE_ID_LEN = 4
+PROOF_LEN = 16
+SECRET_LEN = 32
+CTR_LEN = 3
+TAG_LEN = 4
+AUTH_SUFFIX = CTR_LEN + TAG_LEN
+CTR_MAX = 0xFFFFFF
+AUTH_HELLO_LEN = 2 + HOST_NONCE_LEN
+AUTH_PROVE_LEN = 2 + PROOF_LEN
+LABEL_HOST = b"CHv1-host"
+LABEL_DEVICE = b"CHv1-device"
+LABEL_KEY = b"CHv1-session"
+UNAUTHENTICATED_OPS = (OP_GET_CAPS, OP_GET_STATUS)  # read-only, always answered
+
+
+def hmac_sha256(key, msg):
+    """HMAC (RFC 2104) from its definition; MicroPython has no hmac module."""
+    import hashlib
+
+    if len(key) > 64:
+        key = hashlib.sha256(key).digest()
+    key = bytes(key) + bytes(64 - len(key))
+    ipad = bytearray(64)
+    opad = bytearray(64)
+    for i in range(64):
+        ipad[i] = key[i] ^ 0x36
+        opad[i] = key[i] ^ 0x5C
+    inner = hashlib.sha256(bytes(ipad) + bytes(msg)).digest()
+    return hashlib.sha256(bytes(opad) + inner).digest()
+
+
+def auth_transcript(dev_id, dev_nonce, host_nonce):
+    return bytes(dev_id) + bytes(dev_nonce) + bytes(host_nonce)
+
+
+def host_proof(secret, transcript):
+    return hmac_sha256(secret, LABEL_HOST + transcript)[:PROOF_LEN]
+
+
+def device_proof(secret, transcript):
+    return hmac_sha256(secret, LABEL_DEVICE + transcript)[:PROOF_LEN]
+
+
+def session_key(secret, transcript):
+    return hmac_sha256(secret, LABEL_KEY + transcript)[:16]
+
+
+def _dbl(block):
+    # Doubling in GF(2^128) for the CMAC subkeys (RFC 4493 2.3).
+    out = bytearray(16)
+    carry = 0
+    for i in range(15, -1, -1):
+        v = (block[i] << 1) | carry
+        out[i] = v & 0xFF
+        carry = v >> 8
+    if block[0] & 0x80:
+        out[15] ^= 0x87
+    return out
+
+
+class Cmac:
+    """AES-128-CMAC (RFC 4493) for messages of at most one block. `aes` is a
+    factory with MicroPython cryptolib's interface: aes(key, 1) -> object
+    with encrypt(in_buf, out_buf). tag_into() allocates nothing."""
+
+    def __init__(self, key, aes):
+        self.cipher = aes(bytes(key), 1)
+        l_ = bytearray(16)
+        self.cipher.encrypt(bytearray(16), l_)
+        self.k1 = _dbl(l_)
+        self.k2 = _dbl(self.k1)
+        self.block = bytearray(16)
+        self.out = bytearray(16)
+
+    def tag_into(self, msg, n, dst, off):
+        """Write the TAG_LEN-byte tag of msg[0:n] (n <= 16) into dst[off:]."""
+        b = self.block
+        if n == 16:
+            k = self.k1
+            for i in range(16):
+                b[i] = msg[i] ^ k[i]
+        else:
+            k = self.k2
+            for i in range(16):
+                if i < n:
+                    v = msg[i]
+                elif i == n:
+                    v = 0x80
+                else:
+                    v = 0
+                b[i] = v ^ k[i]
+        self.cipher.encrypt(b, self.out)
+        for i in range(TAG_LEN):
+            dst[off + i] = self.out[i]
+
+    def full_tag(self, msg):
+        """The untruncated 16-byte CMAC (for test vectors)."""
+        self.tag_into(msg, len(msg), bytearray(TAG_LEN), 0)
+        return bytes(self.out)
+
+
+def seal(cmac, frame, ctr):
+    """Host side: frame -> frame + counter + tag for an authenticated session."""
+    if len(frame) + AUTH_SUFFIX > MAX_FRAME:
+        raise ProtocolError(ERR_TOO_LONG, "frame too long to authenticate")
+    if not 1 <= ctr <= CTR_MAX:
+        raise ProtocolError(ERR_REPLAY, "session counter exhausted: authenticate again")
+    out = bytearray(frame)
+    out.append(ctr & 0xFF)
+    out.append((ctr >> 8) & 0xFF)
+    out.append(ctr >> 16)
+    out.extend(bytes(TAG_LEN))
+    cmac.tag_into(out, len(out) - TAG_LEN, out, len(out) - TAG_LEN)
+    return bytes(out)
+
+
+class _CpythonAes:
+    """cryptolib.aes stand-in for CPython (ECB only) on the `cryptography`
+    package; MicroPython uses its own cryptolib."""
+
+    def __init__(self, key, mode):
+        from cryptography.hazmat.primitives.ciphers import Cipher, algorithms, modes
+
+        if mode != 1:
+            raise ValueError("only ECB (mode 1) is provided")
+        self._enc = Cipher(algorithms.AES(bytes(key)), modes.ECB()).encryptor()
+
+    def encrypt(self, in_buf, out_buf):
+        out_buf[:] = self._enc.update(bytes(in_buf))
+
+
+def default_aes():
+    try:
+        from cryptolib import aes
+
+        return aes
+    except ImportError:
+        return _CpythonAes
+
+
+def encode_auth_hello(seq, host_nonce):
+    if len(host_nonce) != HOST_NONCE_LEN:
+        raise ProtocolError(ERR_OUT_OF_RANGE, "host nonce must be %d bytes" % HOST_NONCE_LEN)
+    return bytes(bytearray((OP_AUTH_HELLO, seq & 0xFF))) + bytes(host_nonce)
+
+
+def encode_auth_prove(seq, proof):
+    if len(proof) != PROOF_LEN:
+        raise ProtocolError(ERR_OUT_OF_RANGE, "proof must be %d bytes" % PROOF_LEN)
+    return bytes(bytearray((OP_AUTH_PROVE, seq & 0xFF))) + bytes(proof)
+
+
+def encode_challenge(seq, dev_id, dev_nonce):
+    return bytes(bytearray((EV_CHALLENGE, seq & 0xFF))) + bytes(dev_id) + bytes(dev_nonce)
+
+
+def encode_auth_ok(seq, proof):
+    return bytes(bytearray((EV_AUTH_OK, seq & 0xFF))) + bytes(proof)

@@ -11,8 +11,12 @@ from recyglide import config
 from recyglide.fivebar import ServoMap
 from recyglide.patterns import PatternBank, Player, threshold_map
 
-FW_VERSION = (0, 1, 0)
+FW_VERSION = (0, 2, 0)
 MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
+# Token bucket for commands that rebuild the servo table or write flash, so a
+# flood of them cannot starve the 100 Hz path.
+HEAVY_BURST = 8
+HEAVY_REFILL_MS = 100
 
 _GEOMETRY_KEYS = (
     P.CFG_S1_PULSE_MIN, P.CFG_S1_PULSE_MAX, P.CFG_S1_TRIM, P.CFG_S1_DIR, P.CFG_S1_NEUTRAL,
@@ -23,7 +27,9 @@ _GEOMETRY_KEYS = (
 
 
 class Device:
-    def __init__(self, hal, fs=None, caps_flags=0):
+    def __init__(self, hal, fs=None, caps_flags=0, secret=None, rng=None):
+        """secret: (device_id, key) from auth.load_secret(); when given, only
+        capabilities, status and the handshake work until authenticated."""
         self.hal = hal
         self.store = config.ConfigStore(fs) if fs is not None else None
         self.flags = 0
@@ -42,7 +48,15 @@ class Device:
             self.cfg = config.defaults()
             self._configure(self.cfg)
             self.flags |= P.FLAG_CONFIG_DEFAULTED
+        self.auth = None
+        if secret is not None:
+            from recyglide.auth import Auth
+
+            self.auth = Auth(secret[0], secret[1], hal.ticks_diff, rng)
+            caps_flags |= P.CAP_AUTH | P.CAP_AUTH_REQUIRED
         self.caps = P.encode_caps_payload(FW_VERSION, caps_flags | (P.CAP_PERSIST if fs is not None else 0))
+        self.trusted = True  # the frame being handled may actuate
+        self.heavy_tokens = HEAVY_BURST
         self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
         self.target = array("i", [0, 0])  # servo targets, ns
         self.pulse = array("i", [0, 0])  # servo outputs after slew, ns
@@ -65,6 +79,7 @@ class Device:
         self.last_rx = now
         self.last_tick = now
         self.last_status = now
+        self.last_refill = now
         self.servos.home(self.target)
         self.pulse[0] = self.target[0]
         self.pulse[1] = self.target[1]
@@ -90,6 +105,18 @@ class Device:
         """Handle the command in buf[0:n]. Returns the reply frame, or None
         for an accepted SETPOINT. Never raises."""
         try:
+            if self.auth is not None:
+                op = buf[0] if n else 0
+                if P.OP_AUTH_FIRST <= op <= P.OP_AUTH_LAST:
+                    return self._auth_command(buf, n)
+                self.trusted = False
+                if n == 2 and op in P.UNAUTHENTICATED_OPS:
+                    return self._command(buf, n)
+                err = self.auth.verify(buf, n)
+                if err:
+                    return self._error(buf, n, err)
+                self.trusted = True
+                n -= P.AUTH_SUFFIX
             if n >= 1 and buf[0] == P.OP_SETPOINT:
                 err = P.decode_setpoint_into(buf, n, self.sp)
                 if err == 0:
@@ -100,6 +127,42 @@ class Device:
             return self._command(buf, n)
         except Exception:
             return self._error(buf, n, P.ERR_INTERNAL)
+
+    def _auth_command(self, buf, n):
+        op = buf[0]
+        now = self.hal.ticks_ms()
+        if op == P.OP_AUTH_HELLO and n == P.AUTH_HELLO_LEN:
+            err, reply = self.auth.hello(buf[1], bytes(buf[2:n]), now)
+        elif op == P.OP_AUTH_PROVE and n == P.AUTH_PROVE_LEN:
+            err, reply = self.auth.prove(buf[1], bytes(buf[2:n]), now)
+        elif op in (P.OP_AUTH_HELLO, P.OP_AUTH_PROVE):
+            err = P.ERR_TOO_SHORT if n < (P.AUTH_HELLO_LEN if op == P.OP_AUTH_HELLO else P.AUTH_PROVE_LEN) else P.ERR_TOO_LONG
+        else:
+            err = P.ERR_UNKNOWN_OPCODE
+        if err:
+            return self._error(buf, n, err)
+        if self.auth.session:
+            self.flags |= P.FLAG_AUTHENTICATED
+        else:
+            self.flags &= ~P.FLAG_AUTHENTICATED
+        return reply
+
+    def link_reset(self):
+        """The link layer saw a disconnect or a new central: drop the session."""
+        if self.auth is not None:
+            self.auth.reset()
+            self.flags &= ~P.FLAG_AUTHENTICATED
+
+    def _heavy_allowed(self, now):
+        d = self.hal.ticks_diff(now, self.last_refill)
+        if d >= HEAVY_REFILL_MS:
+            add = d // HEAVY_REFILL_MS
+            self.heavy_tokens = min(HEAVY_BURST, self.heavy_tokens + add)
+            self.last_refill = now
+        if self.heavy_tokens <= 0:
+            return False
+        self.heavy_tokens -= 1
+        return True
 
     def _error(self, buf, n, code):
         if self.frame_errors < 0xFFFF:
@@ -139,6 +202,9 @@ class Device:
         now = self.hal.ticks_ms()
         err = 0
         reply = None
+        heavy = op == P.OP_SAVE_CONFIG or (op == P.OP_SET_CONFIG and args[0] in _GEOMETRY_KEYS)
+        if heavy and not self._heavy_allowed(now):
+            return self._error(buf, n, P.ERR_RATE_LIMITED)
         if op == P.OP_VIBRATE:
             self.player.stop()
             self.slot = 0
@@ -172,10 +238,12 @@ class Device:
         # HEARTBEAT needs nothing beyond refreshing the link watchdog below.
         if err:
             return self._error(buf, n, err)
-        self.last_rx = now
-        self.seq = seq
-        if self.state == P.STATE_SAFE:
-            self.state = P.STATE_IDLE
+        if self.trusted:
+            # Only frames that may actuate keep the link watchdog quiet.
+            self.last_rx = now
+            self.seq = seq
+            if self.state == P.STATE_SAFE:
+                self.state = P.STATE_IDLE
         return reply if reply is not None else P.encode_ack(seq, op)
 
     def _define(self, args):

@@ -144,3 +144,36 @@ finally:
 print('ok', r, out[1], out[2], out[3])
 """)
     assert out.split() == ["ok", "0", "3750", "20", "2"]
+
+
+AUTH_SCRIPT = r"""
+import json
+import cohaptics_protocol as P
+A = json.load(open('protocol/golden_vectors.json'))['auth']
+h = bytes.fromhex
+K = h(A['secret'])
+T = P.auth_transcript(h(A['device_id']), h(A['device_nonce']), h(A['host_nonce']))
+res = [P.encode_auth_hello(5, h(A['host_nonce'])).hex() == A['hello'],
+       P.encode_challenge(5, h(A['device_id']), h(A['device_nonce'])).hex() == A['challenge'],
+       P.host_proof(K, T).hex() == A['host_proof'],
+       P.device_proof(K, T).hex() == A['device_proof'],
+       P.session_key(K, T).hex() == A['session_key']]
+c = P.Cmac(P.session_key(K, T), P.default_aes())
+for s in A['sealed']:
+    res.append(P.seal(c, h(s['frame']), s['ctr']).hex() == s['hex'])
+print(res)
+"""
+
+
+def test_auth_vectors_cpython():
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        exec(AUTH_SCRIPT, {})
+    assert buf.getvalue().strip() == str([True] * 7)
+
+
+def test_auth_vectors_micropython():
+    assert run_micropython(AUTH_SCRIPT).strip() == str([True] * 7)
