@@ -17,13 +17,17 @@ class ReplRequested(KeyboardInterrupt):
 
 class SerialLink:
     def __init__(self, device, rx=None, tx=None):
-        import select
-
         self.device = device
         self.rx = rx if rx is not None else sys.stdin.buffer
         self.tx = tx if tx is not None else sys.stdout.buffer
-        self.poll = select.poll()
-        self.poll.register(self.rx, select.POLLIN)
+        if hasattr(self.rx, "any"):
+            self.ready = self.rx.any  # in-memory streams (tests)
+        else:
+            import select
+
+            self.poll = select.poll()
+            self.poll.register(self.rx, select.POLLIN)
+            self.ready = self._poll_ready
         self.raw = bytearray(MAX_ENVELOPE)
         self.n = 0
         self.overflow = False
@@ -49,12 +53,15 @@ class SerialLink:
 
     def service(self, budget=64):
         """Read what is waiting (at most budget bytes) and handle whole frames."""
-        while budget > 0 and not self.closed and self.poll.poll(0):
+        while budget > 0 and not self.closed and self.ready():
             budget -= 1
             if not self.rx.readinto(self.one):
                 self.closed = True  # EOF: the host side went away
                 return
             self._byte(self.one[0])
+
+    def _poll_ready(self):
+        return self.poll.poll(0)
 
     def _byte(self, b):
         if b != 0:

@@ -1,0 +1,39 @@
+"""The firmware's serial link: noise between envelopes is dropped and
+counted while good frames still apply; a flood cannot starve the 100 Hz
+tick; mpremote's interrupt hands the board back. CPython and MicroPython."""
+
+import sys
+
+import cohaptics_protocol as P
+from conftest import ROOT, run_micropython
+
+sys.path.insert(0, str(ROOT / "tests" / "mp"))
+import link_checks  # noqa: E402
+
+
+def test_line_noise_cpython():
+    exact, bad_envelopes, clean, sent = link_checks.noise(seed=3, frames=300)
+    assert exact  # every envelope noise did not touch was applied, in order
+    assert bad_envelopes >= sent - clean and bad_envelopes > 50
+    assert clean > 100
+
+
+def test_line_noise_identical_in_micropython():
+    expect = [link_checks.noise(seed=s, frames=200) for s in (1, 2)]
+    out = run_micropython("import link_checks\nprint([link_checks.noise(seed=s, frames=200) for s in (1, 2)])")
+    assert out.strip() == str(expect)
+
+
+def test_flood_does_not_starve_tick_or_watchdog():
+    ticks, state = link_checks.flood(2000)
+    # 2000 ms of virtual time, every clock read costing 1 ms: ~200 ticks at 100 Hz
+    assert 180 <= ticks <= 202, ticks
+    assert state == P.STATE_ACTIVE
+    out = run_micropython("import link_checks\nprint(link_checks.flood(2000))")
+    mp_ticks, mp_state = eval(out.strip())
+    assert 180 <= mp_ticks <= 202 and mp_state == P.STATE_ACTIVE
+
+
+def test_mpremote_interrupt_returns_to_repl():
+    assert link_checks.repl_escape() == "ack"
+    assert run_micropython("import link_checks\nprint(link_checks.repl_escape())").strip() == "ack"
