@@ -1,0 +1,511 @@
+"""APF controller of the CoHaptics paper (design section 3), as an explicit
+state machine whose current branch is an output.
+
+Branch selection (a behaviour-tree selector, first match wins)::
+
+    tracking invalid / robot state invalid  -> protective_stop   (q_dot = 0)
+    FDCM latched and d <= d_DCT, or d <= d_ACT -> fdcm            (q_dot = 0, free drive)
+    d <= d_AT and theta_C <  theta_OBS         -> collision_I     (eq. 2)
+    d <= d_AT and theta_C >= theta_OBS         -> collision_II    (eq. 3)
+    otherwise                                  -> position        (eq. 1)
+
+``d`` is the distance from the TCP to the *nearest* tracked point; the
+nearest point sets the branch, the obstacle type and the haptic mode, and
+every point inside d_AT adds its own normal repulsion.
+
+Velocities (base frame, m/s), with ``n = (x_R - x_O)/d`` (unit, away from
+the hand) and ``w = exp(-tau d)``:
+
+* position controller ``v_PC = xdot_G + k_PC1 tanh(k_PC2 e)``, ``e = x_G - x_R``
+  (tanh per axis as in the paper, or along e with ``pc_saturation="radial"``),
+  capped at v_max;
+* collision controllers ``v = v_PC (1 - w) + v_rep w``.
+
+**Our reading of v_rep1** (the paper only says "three repulsive forces that
+change the direction of the TCP", defined in an earlier paper we could not
+read): ``v_rep1 = normal + tangential + braking`` with
+
+* normal ``k_normal * g(d) * n``, ``g`` rising linearly from 0 at d_AT to 1 at
+  d_ACT (pushes straight away from the hand);
+* tangential ``k_tangential * t``: ``t`` is the goal direction with its
+  component along ``n`` removed, normalised, so the TCP turns *around* the
+  hand towards the goal. This is not a repulsion in the strict sense; it
+  removes the classic APF local minimum when the goal lies behind the hand.
+  When the goal is (almost) straight behind the hand, the previous turning
+  direction is kept, or, at first, the horizontal direction ``z x n``;
+* braking ``-k_brake * v_R`` against the current TCP velocity.
+
+``v_rep2`` is the normal term only, as the paper says.
+
+Additions of ours, not in the paper:
+
+* TCP speed cap v_max on every branch, applied so that **the commanded
+  velocity's component towards the nearest point never exceeds that of the
+  position controller alone** (if capping would break that, the normal part is
+  restored and the rest shrunk to fit the cap);
+* extra tracked points inside d_AT add ``w_j * k_normal * g(d_j) * n_j``;
+* when the TCP is (almost) at rest, theta_C uses the commanded heading v_PC;
+  with no heading at all the obstacle is type 2 (theta_C = 180 deg);
+* an acceleration ramp ``a_max`` in the position branch only;
+* a small orientation-hold angular velocity, the goal orientation or the
+  orientation at the first step;
+* an invalid or missing hand sample is a protective stop in the same step,
+  never "hand far away".
+
+The Cartesian command ``[v; omega]`` becomes joint speeds through the damped
+least-squares inverse of the TCP Jacobian, then the whole vector is shrunk so
+no joint passes its speed limit. The guarantee above is on the Cartesian
+command ``v_tcp``; the uniform joint-speed shrink keeps its direction.
+
+The step is a pure function of (config, kinematics, controller state, robot
+state, hand, goal, dt) -> (output, new state): :func:`apf_step`. The class
+:class:`APFController` just keeps the state between calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from cohaptics.robot.kinematics import (
+    UR10,
+    Kinematics,
+    dls_solve,
+    orientation_error,
+    scale_joint_speeds,
+    singularity,
+)
+
+from .config import APFConfig
+
+__all__ = [
+    "Branch",
+    "HandSample",
+    "Goal",
+    "ControlOutput",
+    "ControllerState",
+    "apf_step",
+    "APFController",
+]
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+_ZERO6 = np.zeros(6)
+_ZERO6.setflags(write=False)
+_UP = np.array([0.0, 0.0, 1.0])
+_X = np.array([1.0, 0.0, 0.0])
+
+
+class Branch(str, Enum):
+    """Current branch of the behaviour tree (also the haptic display's mode)."""
+
+    POSITION = "position"
+    COLLISION_I = "collision_I"
+    COLLISION_II = "collision_II"
+    FDCM = "fdcm"
+    PROTECTIVE_STOP = "protective_stop"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True, eq=False)
+class HandSample:
+    """Tracked points in the base frame (m), e.g. both hands or skeleton
+    points of several workers, plus the tracking validity.
+
+    ``valid=False`` (with a reason) means "tracking invalid": the controller
+    goes to a protective stop. The controller also accepts a bare array of
+    shape (3,) or (N, 3), ``None`` (= invalid), and any object with ``ok`` or
+    ``valid``, ``position`` or ``points`` and ``reason`` attributes, such as
+    :class:`cohaptics.mocap.HandEstimate`.
+    """
+
+    points: Any
+    valid: bool = True
+    reason: str = ""
+
+    @classmethod
+    def invalid(cls, reason: str) -> "HandSample":
+        return cls(np.zeros((0, 3)), False, reason)
+
+
+@dataclass(frozen=True, eq=False)
+class Goal:
+    """Goal of the TCP: position (m), its velocity for feed-forward (m/s) and
+    an optional orientation (3x3, base frame) to hold. With None the
+    controller keeps holding the last held orientation, at first the TCP's
+    orientation at the first step."""
+
+    position: Any
+    velocity: Any = None
+    orientation: Any = None
+
+
+@dataclass(frozen=True, eq=False)
+class ControlOutput:
+    """Result of one control step.
+
+    qd: (6,) joint speeds to command (rad/s); zero in fdcm and protective_stop.
+    v_tcp: (3,) commanded TCP translational velocity (m/s); omega: (3,) rad/s.
+    branch: the behaviour-tree branch; free_drive: True in fdcm.
+    d_ro: distance to the nearest tracked point (nan when tracking invalid);
+    nearest: its index (-1 if none); distances: (N,) all of them.
+    theta_c: angle between heading and the nearest point, rad (nan outside
+    the avoidance zone); obstacle_type: 1, 2 or 0 (not classified).
+    weight: exp(-tau d) used by the blend (0 outside collision branches).
+    v_pc: (3,) the pure position controller's velocity at this state.
+    reason: human-readable explanation of the branch.
+    """
+
+    qd: np.ndarray
+    v_tcp: np.ndarray
+    omega: np.ndarray
+    branch: Branch
+    free_drive: bool
+    d_ro: float
+    nearest: int
+    theta_c: float
+    obstacle_type: int
+    weight: float
+    reason: str
+    distances: np.ndarray
+    v_pc: np.ndarray
+    tcp_position: np.ndarray
+    joint_scale: float = 1.0
+    sigma_min: float = float("nan")
+    damping: float = 0.0
+    singular: tuple[str, ...] = ()
+
+    @property
+    def protective_stop(self) -> bool:
+        return self.branch is Branch.PROTECTIVE_STOP
+
+    @property
+    def theta_c_deg(self) -> float:
+        return math.degrees(self.theta_c)
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerState:
+    """Everything the controller remembers between steps (explicit, immutable).
+
+    fdcm: the FDCM latch (hysteresis d_ACT / d_DCT), kept through a
+    protective stop. protective: in a protective stop; valid_time: how long
+    tracking has been valid since. hold_R: orientation held when the goal
+    gives none. v_prev: previous commanded TCP velocity (for the ramp).
+    tangent: last turning direction around the nearest point.
+    """
+
+    fdcm: bool = False
+    protective: bool = False
+    valid_time: float = 0.0
+    hold_R: np.ndarray | None = None
+    v_prev: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tangent: np.ndarray | None = None
+    branch: Branch = Branch.POSITION
+    steps: int = 0
+
+
+# --- input normalisation -------------------------------------------------------
+
+
+def _hand_points(hand: Any, allow_empty: bool) -> tuple[np.ndarray | None, str]:
+    """(points (N, 3), "") if usable, else (None, reason)."""
+    if hand is None:
+        return None, "no hand sample (tracking invalid)"
+    if isinstance(hand, HandSample):
+        if not hand.valid:
+            return None, hand.reason or "tracking invalid"
+        pts = hand.points
+    elif hasattr(hand, "valid") or hasattr(hand, "ok"):
+        ok = getattr(hand, "valid", None)
+        if ok is None:
+            ok = getattr(hand, "ok")
+        if not ok:
+            return None, str(getattr(hand, "reason", None) or "tracking invalid")
+        pts = getattr(hand, "points", None)
+        if pts is None:
+            pts = getattr(hand, "position", None)
+        if pts is None:
+            return None, "hand sample marked valid but carries no position"
+    else:
+        pts = hand
+    try:
+        P = np.asarray(pts, dtype=float)
+    except (TypeError, ValueError):
+        return None, "hand points are not numeric"
+    if P.ndim == 1 and P.shape[0] == 3:
+        P = P.reshape(1, 3)
+    if P.ndim != 2 or P.shape[1] != 3:
+        return None, "hand points must have shape (3,) or (N, 3), got %s" % (P.shape,)
+    if P.shape[0] == 0:
+        if allow_empty:
+            return P, ""
+        return None, "no tracked points in a valid sample (set allow_empty to treat that as an empty cell)"
+    if not np.all(np.isfinite(P)):
+        return None, "non-finite hand point (NaN/inf): tracking invalid"
+    return P, ""
+
+
+def _goal(goal: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
+    """(position, velocity, orientation or None), or the reason it is unusable."""
+    try:
+        if isinstance(goal, Goal):
+            p = np.asarray(goal.position, dtype=float)
+            v = _ZERO3 if goal.velocity is None else np.asarray(goal.velocity, dtype=float)
+            R = None if goal.orientation is None else np.asarray(goal.orientation, dtype=float)
+        else:
+            p, v, R = np.asarray(goal, dtype=float), _ZERO3, None
+    except (TypeError, ValueError):
+        return "goal is not numeric"
+    if p.shape != (3,) or v.shape != (3,) or (R is not None and R.shape != (3, 3)):
+        return "goal needs position (3,), velocity (3,) and orientation (3, 3) or None"
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and (R is None or np.all(np.isfinite(R)))):
+        return "goal contains NaN or inf"
+    return p, v, R
+
+
+def _cap(v: np.ndarray, vmax: float) -> np.ndarray:
+    s = math.sqrt(float(v @ v))
+    return v * (vmax / s) if s > vmax else v
+
+
+# --- the step -------------------------------------------------------------------
+
+
+def apf_step(
+    cfg: APFConfig,
+    kin: Kinematics,
+    cstate: ControllerState,
+    robot: Any,
+    hand: Any,
+    goal: Any,
+    dt: float,
+) -> tuple[ControlOutput, ControllerState]:
+    """One control step. ``robot`` has ``q`` and ``qd`` (joint values and
+    speeds, e.g. :class:`cohaptics.robot.base.RobotState`); the TCP pose and
+    velocity are recomputed with ``kin`` so that x_R, v_R and J agree.
+    Returns the output and the new controller state; ``cstate`` is not
+    modified. Bad input (robot state, hand, goal, dt) never raises: it is a
+    protective stop whose reason names the fault."""
+    # Robot state and dt must be sane before anything else is trusted.
+    try:
+        q = np.asarray(getattr(robot, "q", None), dtype=float)
+        qd_meas = np.asarray(getattr(robot, "qd", None), dtype=float)
+        bad_robot = (q.shape != (6,) or qd_meas.shape != (6,)
+                     or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd_meas))))
+    except (TypeError, ValueError):
+        bad_robot = True
+    try:
+        dt = float(dt)
+        bad_dt = not (math.isfinite(dt) and dt > 0.0)
+    except (TypeError, ValueError):
+        bad_dt = True
+    if bad_robot or bad_dt:
+        why = "invalid robot state (q, qd must be 6 finite values)" if bad_robot else "invalid dt %r" % (dt,)
+        return _protective(cstate, why, None, None, None)
+    g = _goal(goal)
+    if isinstance(g, str):
+        return _protective(cstate, "invalid goal: " + g, None, None, None)
+    xg, xg_dot, R_goal = g
+
+    T, J = kin.fk_jacobian(q)
+    x_r = T[:3, 3]
+    R = T[:3, :3]
+    v_r = J[:3] @ qd_meas
+    hold_R = R_goal if R_goal is not None else (cstate.hold_R if cstate.hold_R is not None else R.copy())
+
+    P, why = _hand_points(hand, cfg.allow_empty)
+    if P is None:
+        return _protective(replace(cstate, hold_R=hold_R), why, x_r, None, None)
+
+    if P.shape[0]:
+        diff = x_r - P
+        dists = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        i = int(np.argmin(dists))
+        d = float(dists[i])
+        n = diff[i] / d if d > 1e-9 else _UP
+    else:  # allow_empty: nobody in the cell
+        dists, i, d, n = np.zeros(0), -1, math.inf, _UP
+
+    # Recovery from a protective stop.
+    protective = cstate.protective
+    valid_time = cstate.valid_time
+    if protective:
+        valid_time += dt
+        if valid_time + 1e-12 < cfg.protective_release_s:
+            st = replace(cstate, hold_R=hold_R, valid_time=valid_time)
+            return _protective(st, "tracking valid again for %.3f s of %.3f s: still stopped"
+                               % (valid_time, cfg.protective_release_s), x_r, dists, i)
+        protective = False
+
+    # FDCM latch with hysteresis.
+    fdcm = cstate.fdcm
+    if fdcm:
+        fdcm = d <= cfg.d_dct
+    elif d <= cfg.d_act:
+        fdcm = True
+    if fdcm:
+        reason = ("d_RO=%.3f m <= d_ACT=%.2f m: free drive" % (d, cfg.d_act) if d <= cfg.d_act
+                  else "d_RO=%.3f m <= d_DCT=%.2f m: staying in free drive" % (d, cfg.d_dct))
+        out = ControlOutput(
+            _ZERO6.copy(), _ZERO3.copy(), _ZERO3.copy(), Branch.FDCM, True, d, i, math.nan, 0, 0.0,
+            reason, dists, _ZERO3.copy(), x_r.copy(),
+        )
+        st = ControllerState(True, False, valid_time, hold_R, np.zeros(3), None, Branch.FDCM, cstate.steps + 1)
+        return out, st
+
+    # Position controller, eq. (1).
+    e = xg - x_r
+    if cfg.pc_saturation == "componentwise":
+        v_pc = xg_dot + cfg.k_pc1 * np.tanh(cfg.k_pc2 * e)
+    else:
+        ne = math.sqrt(float(e @ e))
+        v_pc = xg_dot + (cfg.k_pc1 * math.tanh(cfg.k_pc2 * ne) / ne) * e if ne > 1e-12 else xg_dot.copy()
+    v_pc = _cap(v_pc, cfg.v_max)
+
+    tangent = None
+    theta_c = math.nan
+    otype = 0
+    w = 0.0
+    if d > cfg.d_at:
+        branch = Branch.POSITION
+        v = v_pc
+        if cfg.a_max > 0.0:
+            dv = v - cstate.v_prev
+            ndv = math.sqrt(float(dv @ dv))
+            lim = cfg.a_max * dt
+            if ndv > lim:
+                v = cstate.v_prev + dv * (lim / ndv)
+        reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
+    else:
+        # Obstacle type from theta_C.
+        heading = v_r
+        nh = math.sqrt(float(heading @ heading))
+        if nh < cfg.heading_min_speed:
+            heading = v_pc
+            nh = math.sqrt(float(heading @ heading))
+        if nh < cfg.heading_min_speed:
+            theta_c = math.pi
+        else:
+            c = -float(heading @ n) / nh  # cos of angle to (x_O - x_R)
+            theta_c = math.acos(min(1.0, max(-1.0, c)))
+        otype = 1 if theta_c < cfg.theta_obs_rad else 2
+        if otype == 2 and cfg.classify_with_goal:
+            npc = math.sqrt(float(v_pc @ v_pc))
+            if npc >= cfg.heading_min_speed and -float(v_pc @ n) / npc > math.cos(cfg.theta_obs_rad):
+                otype = 1  # the goal lies behind the hand: still heading at it
+        w = math.exp(-cfg.tau * d)
+        g = min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
+        v_rep = (cfg.k_normal * g) * n
+        if otype == 1:
+            branch = Branch.COLLISION_I
+            ne = math.sqrt(float(e @ e))
+            t_raw = e / ne - float(e @ n) / ne * n if ne > 1e-9 else _ZERO3
+            nt = math.sqrt(float(t_raw @ t_raw))
+            if nt >= cfg.tangent_min:
+                tangent = t_raw / nt
+            else:
+                tangent = None
+                if cstate.tangent is not None:
+                    tp = cstate.tangent - float(cstate.tangent @ n) * n
+                    ntp = math.sqrt(float(tp @ tp))
+                    if ntp > 1e-6:
+                        tangent = tp / ntp
+                if tangent is None and nt > 1e-9:
+                    tangent = t_raw / nt
+                if tangent is None:
+                    h = np.cross(_UP, n)
+                    nh2 = math.sqrt(float(h @ h))
+                    if nh2 < 1e-6:
+                        h = np.cross(_X, n)
+                        nh2 = math.sqrt(float(h @ h))
+                    tangent = h / nh2
+            v_rep = v_rep + cfg.k_tangential * tangent - cfg.k_brake * v_r
+            reason = ("d_RO=%.3f m, theta_C=%.1f deg < %.0f: type 1" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
+                      if theta_c < cfg.theta_obs_rad else
+                      "d_RO=%.3f m, theta_C=%.1f deg but v_PC heads at the hand: type 1" % (d, math.degrees(theta_c)))
+        else:
+            branch = Branch.COLLISION_II
+            tangent = cstate.tangent  # keep the turning sense through type changes
+            reason = "d_RO=%.3f m, theta_C=%.1f deg >= %.0f: type 2" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
+        v = (1.0 - w) * v_pc + w * v_rep
+        # Every other point inside d_AT adds its own normal repulsion.
+        if dists.shape[0] > 1:
+            for j in np.flatnonzero(dists <= cfg.d_at):
+                if j == i:
+                    continue
+                dj = float(dists[j])
+                if dj <= 1e-9:
+                    continue
+                gj = min(1.0, max(0.0, (cfg.d_at - dj) / (cfg.d_at - cfg.d_act)))
+                v = v + (math.exp(-cfg.tau * dj) * cfg.k_normal * gj / dj) * diff[j]
+        # Speed cap that never lets the approach speed exceed the PC's.
+        v = _cap(v, cfg.v_max)
+        a_pc = float(v_pc @ n)
+        a = float(v @ n)
+        if a < a_pc:
+            vt = v - a * n
+            budget = math.sqrt(max(cfg.v_max * cfg.v_max - a_pc * a_pc, 0.0))
+            nvt = math.sqrt(float(vt @ vt))
+            if nvt > budget:
+                vt = vt * (budget / nvt)
+            v = a_pc * n + vt
+
+    # Orientation hold and inverse kinematics.
+    rot_err = orientation_error(hold_R, R)
+    omega = _cap(cfg.k_orient * rot_err, cfg.omega_max)
+    res = dls_solve(J, np.concatenate([v, omega]), cfg.dls_lambda_max, cfg.dls_eps)
+    qd, scale = scale_joint_speeds(res.qd, kin.model.qd_max)
+    sing = singularity(kin.model, q, sigma_min=res.sigma_min).near
+    out = ControlOutput(
+        qd, np.array(v), omega, branch, False, d if i >= 0 else math.inf, i, theta_c, otype, w, reason, dists,
+        v_pc, x_r.copy(), scale, res.sigma_min, res.damping, sing,
+    )
+    st = ControllerState(False, protective, valid_time, hold_R, np.array(v), tangent, branch, cstate.steps + 1)
+    return out, st
+
+
+def _protective(cstate: ControllerState, reason: str, x_r, dists, i) -> tuple[ControlOutput, ControllerState]:
+    out = ControlOutput(
+        _ZERO6.copy(), _ZERO3.copy(), _ZERO3.copy(), Branch.PROTECTIVE_STOP, False,
+        math.nan if dists is None or i is None or i < 0 else float(dists[i]),
+        -1 if i is None else i, math.nan, 0, 0.0, "protective stop: " + reason,
+        np.zeros(0) if dists is None else dists, _ZERO3.copy(),
+        np.full(3, math.nan) if x_r is None else x_r.copy(), 0.0,
+    )
+    valid_time = cstate.valid_time if cstate.protective and dists is not None else 0.0
+    st = replace(cstate, protective=True, valid_time=valid_time, v_prev=np.zeros(3), tangent=None,
+                 branch=Branch.PROTECTIVE_STOP, steps=cstate.steps + 1)
+    return out, st
+
+
+class APFController:
+    """Holds the controller state between steps; see :func:`apf_step`.
+
+    ``step(robot_state, hand, goal, dt)`` may run at 100 Hz against a real
+    robot or as fast as possible in simulation: nothing depends on a clock
+    or on globals, only on its arguments and :attr:`state`.
+    """
+
+    def __init__(self, config: APFConfig | None = None, kinematics: Kinematics | None = None) -> None:
+        self.config = config if config is not None else APFConfig()
+        self.kinematics = kinematics if kinematics is not None else Kinematics(UR10)
+        self.state = ControllerState()
+
+    def step(self, robot: Any, hand: Any, goal: Any, dt: float) -> ControlOutput:
+        out, self.state = apf_step(self.config, self.kinematics, self.state, robot, hand, goal, dt)
+        return out
+
+    def reset(self) -> None:
+        """Forget the FDCM latch, held orientation and ramp (new task)."""
+        self.state = ControllerState()
+
+    @property
+    def branch(self) -> Branch:
+        return self.state.branch

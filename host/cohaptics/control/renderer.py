@@ -1,0 +1,205 @@
+"""Haptic renderer: robot-hand distance and controller mode -> RecyGlide setpoint.
+
+Distance: the rendering window ``[window_near, window_far]`` maps linearly
+onto the contact stroke, ``d >= window_far`` -> 0 mm (no cue) and
+``d <= window_near`` -> the full 75 mm (experiments 2 and 3: 0.40 -> 0.20 m).
+Beyond the window there is no cue at all: contact at rest (position 0, rest
+depth) and slot SLIDE, i.e. motors off, whatever the mode.
+
+Mode (design section 2, paper section "Haptic Display"):
+
+=================  =======================  ==========================
+controller branch  distance (mode = None)   vibration slot
+=================  =======================  ==========================
+position           d > d_AT                 SLOT_SLIDE (slide only)
+collision I / II   d_ACT < d <= d_AT        SLOT_NEAR (one motor 40 %)
+fdcm               d <= d_ACT               SLOT_CRITICAL (both 70 %)
+protective_stop    d unknown                ``protective_slot`` alert
+=================  =======================  ==========================
+
+Passing the controller's branch (rather than letting the renderer compare d
+with the thresholds) keeps the display consistent with the FDCM hysteresis.
+A protective stop (tracking invalid) is *not* rendered as "far away": the
+contact stays where it was and the protective alert plays.
+
+Experiment 1: ``RenderConfig.experiment1(d_sr)`` renders ``[0, d_SR]`` onto
+the full stroke, slide only, no feedback when ``d > d_SR``; the four ranges
+of the paper are :data:`EXPERIMENT1_RANGES`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import cohaptics_protocol as proto
+
+from cohaptics.errors import ConfigError
+
+from .apf import Branch
+
+__all__ = ["RenderConfig", "Setpoint", "HapticRenderer", "EXPERIMENT1_RANGES"]
+
+EXPERIMENT1_RANGES = (0.05, 0.10, 0.15, 0.20)  # d_SR of cases 1..4, m
+
+STROKE_MM = proto.POS_MAX / 100.0  # 75 mm
+DEPTH_MAX_MM = proto.DEPTH_MAX / 10.0  # 4 mm
+
+_BRANCH_SLOT = {
+    Branch.POSITION: proto.SLOT_SLIDE,
+    Branch.COLLISION_I: proto.SLOT_NEAR,
+    Branch.COLLISION_II: proto.SLOT_NEAR,
+    Branch.FDCM: proto.SLOT_CRITICAL,
+}
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Rendering window (m), stroke and depth (mm), mode thresholds (m).
+
+    window_far: no cue at or beyond this distance; window_near: full stroke
+    at or below it. depth_mm: contact depth while a cue is rendered;
+    rest_depth_mm: depth with no cue. d_at / d_act: thresholds used only when
+    no controller mode is given (keep them equal to the APFConfig's).
+    vibration False: slide only (experiment 1). protective_slot: alert slot
+    played during a protective stop.
+    """
+
+    window_far: float = 0.40
+    window_near: float = 0.20
+    stroke_mm: float = STROKE_MM
+    depth_mm: float = 2.0
+    rest_depth_mm: float = 0.0
+    d_at: float = 0.30
+    d_act: float = 0.10
+    vibration: bool = True
+    protective_slot: int = proto.SLOT_DOUBLE_PULSE
+
+    def __post_init__(self) -> None:
+        for nm in ("window_far", "window_near", "stroke_mm", "depth_mm", "rest_depth_mm", "d_at", "d_act"):
+            v = getattr(self, nm)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ConfigError("RenderConfig.%s must be a finite number, got %r" % (nm, v))
+        if not 0.0 <= self.window_near < self.window_far:
+            raise ConfigError("RenderConfig needs 0 <= window_near < window_far, got %g, %g"
+                              % (self.window_near, self.window_far))
+        if not 0.0 < self.stroke_mm <= STROKE_MM:
+            raise ConfigError("RenderConfig.stroke_mm must be in (0, %g], got %g" % (STROKE_MM, self.stroke_mm))
+        for nm in ("depth_mm", "rest_depth_mm"):
+            if not 0.0 <= getattr(self, nm) <= DEPTH_MAX_MM:
+                raise ConfigError("RenderConfig.%s must be in [0, %g] mm, got %g" % (nm, DEPTH_MAX_MM, getattr(self, nm)))
+        if not 0.0 < self.d_act < self.d_at:
+            raise ConfigError("RenderConfig needs 0 < d_act < d_at, got %g, %g" % (self.d_act, self.d_at))
+        if not 1 <= self.protective_slot < proto.N_SLOTS:
+            raise ConfigError("RenderConfig.protective_slot must be a slot 1..%d, got %r"
+                              % (proto.N_SLOTS - 1, self.protective_slot))
+
+    @classmethod
+    def experiment1(cls, d_sr: float, **kw: Any) -> "RenderConfig":
+        """Experiment 1: ``[0, d_sr]`` on the full stroke, slide only."""
+        if not (isinstance(d_sr, (int, float)) and d_sr > 0):
+            raise ConfigError("experiment-1 rendering range d_SR must be > 0 m, got %r" % (d_sr,))
+        kw.setdefault("vibration", False)
+        return cls(window_far=float(d_sr), window_near=0.0, **kw)
+
+    @classmethod
+    def experiment1_case(cls, case: int, **kw: Any) -> "RenderConfig":
+        """Experiment 1 case 1..4 (5, 10, 15, 20 cm)."""
+        if case not in (1, 2, 3, 4):
+            raise ConfigError("experiment-1 case must be 1, 2, 3 or 4, got %r" % (case,))
+        return cls.experiment1(EXPERIMENT1_RANGES[case - 1], **kw)
+
+    @classmethod
+    def from_apf(cls, apf_config: Any, **kw: Any) -> "RenderConfig":
+        """Same d_AT / d_ACT as an APFConfig."""
+        return cls(d_at=apf_config.d_at, d_act=apf_config.d_act, **kw)
+
+    def replace(self, **changes: Any) -> "RenderConfig":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One RecyGlide setpoint: contact position along the stroke (mm, 0 = no
+    cue), contact depth (mm), vibration slot (``cohaptics_protocol.SLOT_*``,
+    or VIB_OFF). cue: whether a distance cue is rendered (inside the window)."""
+
+    position_mm: float
+    depth_mm: float
+    slot: int
+    cue: bool = False
+
+    @property
+    def position_units(self) -> int:
+        """Position in protocol units (0.01 mm), clamped to 0..POS_MAX."""
+        return min(proto.POS_MAX, max(0, int(round(self.position_mm * 100.0))))
+
+    @property
+    def depth_units(self) -> int:
+        """Depth in protocol units (0.1 mm), clamped to 0..DEPTH_MAX."""
+        return min(proto.DEPTH_MAX, max(0, int(round(self.depth_mm * 10.0))))
+
+    def frame(self, seq: int) -> bytes:
+        """The protocol's SETPOINT frame for this setpoint (seq taken mod 256)."""
+        vib = self.slot if self.slot else proto.VIB_OFF
+        return proto.encode_setpoint(int(seq) & 0xFF, self.position_units, self.depth_units, vib)
+
+
+class HapticRenderer:
+    """Turns (d_RO, controller mode) into :class:`Setpoint` s.
+
+    Holds one piece of state: the last rendered position, kept during a
+    protective stop so the display does not pretend the robot went away.
+    """
+
+    def __init__(self, config: RenderConfig | None = None) -> None:
+        self.config = config if config is not None else RenderConfig()
+        self._last = Setpoint(0.0, self.config.rest_depth_mm, proto.SLOT_SLIDE, False)
+
+    @property
+    def last(self) -> Setpoint:
+        return self._last
+
+    def position_mm(self, d_ro: float) -> float:
+        """Contact position for a distance: the window mapped onto the stroke."""
+        c = self.config
+        frac = (c.window_far - d_ro) / (c.window_far - c.window_near)
+        return c.stroke_mm * min(1.0, max(0.0, frac))
+
+    def render(self, d_ro: float | None, mode: Branch | str | None = None) -> Setpoint:
+        """Setpoint for distance ``d_ro`` (m) and the controller's branch
+        (``None``: the mode follows from d with the configured thresholds)."""
+        c = self.config
+        branch = None
+        if mode is not None:
+            try:
+                branch = Branch(mode)
+            except ValueError:
+                raise ValueError("unknown controller mode %r: use one of %s"
+                                 % (mode, ", ".join(b.value for b in Branch))) from None
+        try:
+            d = float(d_ro)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            d = math.nan
+        if branch is Branch.PROTECTIVE_STOP or math.isnan(d):
+            sp = Setpoint(self._last.position_mm, self._last.depth_mm, c.protective_slot, self._last.cue)
+            self._last = sp
+            return sp
+        if d >= c.window_far:
+            sp = Setpoint(0.0, c.rest_depth_mm, proto.SLOT_SLIDE, False)
+        else:
+            if branch is None:
+                branch = Branch.FDCM if d <= c.d_act else (Branch.COLLISION_I if d <= c.d_at else Branch.POSITION)
+            slot = _BRANCH_SLOT[branch] if c.vibration else proto.SLOT_SLIDE
+            sp = Setpoint(self.position_mm(d), c.depth_mm, slot, True)
+        self._last = sp
+        return sp
+
+    def render_output(self, out: Any) -> Setpoint:
+        """Setpoint for a :class:`cohaptics.control.apf.ControlOutput`."""
+        return self.render(out.d_ro, out.branch)
+
+    def frame(self, seq: int) -> bytes:
+        """SETPOINT frame of the last rendered setpoint."""
+        return self._last.frame(seq)

@@ -1,0 +1,210 @@
+"""Real UR robot over ``ur_rtde`` (optional extra: ``pip install cohaptics[ur]``).
+
+* motion: ``speedJ(qd, acceleration, dt)`` once per control cycle;
+* watchdog: ``setWatchdog(min_hz)`` at connect, ``kickWatchdog()`` every cycle
+  (in :meth:`RobotBackend.apply`, whatever the branch, and on every speedj),
+  so the robot stops by itself if the host loop dies;
+* FDCM: ``speedStop`` then ``teachMode()``; leaving: ``endTeachMode()``;
+* protective / emergency stop: detected from RTDE receive, reported in
+  :class:`RobotState` and raised as :class:`ProtectiveStopError` by speedj;
+* exit: ``speedStop``, ``endTeachMode`` if needed, ``stopScript`` and both
+  interfaces disconnected, every step attempted even if one fails.
+
+The TCP pose and velocity in :meth:`read_state` come from our kinematics
+(DH model + ``tcp`` offset) applied to the measured joints, so that they
+agree with the controller's Jacobian; set ``tcp`` to the robot's TCP setting.
+``ur_rtde`` is imported only when a connection is made.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
+from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
+
+__all__ = ["URRTDEBackend", "load_ur_rtde"]
+
+_INSTALL_HINT = "pip install cohaptics[ur]"
+
+
+def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """(RTDEControlInterface, RTDEReceiveInterface) classes of ur_rtde, or a
+    one-line :class:`RobotError` naming the extra to install."""
+    try:
+        from rtde_control import RTDEControlInterface
+        from rtde_receive import RTDEReceiveInterface
+    except ImportError as e:
+        raise RobotError("the real-robot back-end needs ur_rtde, which is not installed (%s): %s"
+                         % (e.name or e, _INSTALL_HINT)) from None
+    return RTDEControlInterface, RTDEReceiveInterface
+
+
+class URRTDEBackend(RobotBackend):
+    """A UR10/UR10e driven through ur_rtde.
+
+    host: robot IP. speedj_accel: joint acceleration of the leading axis for
+    speedJ (rad/s^2). stop_decel: deceleration for speedStop (rad/s^2).
+    watchdog_hz: minimum kick rate before the robot stops on its own (0
+    disables). rtde_frequency: ur_rtde's frequency (-1: robot default).
+    control_factory / receive_factory: callables ``f(host)`` building the two
+    interfaces (tests pass fakes); default: ur_rtde's classes.
+    """
+
+    def __init__(
+        self,
+        host: str,
+        model: URModel = UR10,
+        tcp: np.ndarray | None = None,
+        *,
+        speedj_accel: float = 1.5,
+        stop_decel: float = 4.0,
+        watchdog_hz: float = 10.0,
+        rtde_frequency: float = -1.0,
+        control_factory: Callable[[str], Any] | None = None,
+        receive_factory: Callable[[str], Any] | None = None,
+    ) -> None:
+        for nm, v in (("speedj_accel", speedj_accel), ("stop_decel", stop_decel)):
+            if not (math.isfinite(v) and v > 0):
+                raise RobotError("URRTDEBackend %s must be > 0 rad/s^2, got %r" % (nm, v))
+        if not (math.isfinite(watchdog_hz) and watchdog_hz >= 0):
+            raise RobotError("URRTDEBackend watchdog_hz must be >= 0, got %r" % (watchdog_hz,))
+        self.kinematics = Kinematics(model, tcp)
+        self.model = model
+        self.host = host
+        self.speedj_accel = float(speedj_accel)
+        self.stop_decel = float(stop_decel)
+        self.watchdog_hz = float(watchdog_hz)
+        self._free_drive = False
+        self._closed = False
+        self.close_errors: list[str] = []
+        if control_factory is None or receive_factory is None:
+            ctrl_cls, recv_cls = load_ur_rtde()
+            if control_factory is None:
+                control_factory = (lambda h: ctrl_cls(h, rtde_frequency)) if rtde_frequency > 0 else ctrl_cls
+            if receive_factory is None:
+                receive_factory = (lambda h: recv_cls(h, rtde_frequency)) if rtde_frequency > 0 else recv_cls
+        try:
+            self.receive = receive_factory(host)
+        except Exception as e:  # ur_rtde raises RuntimeError with a long text
+            raise RobotError("cannot open RTDE receive on %s (%s): check the IP and that the robot is on"
+                             % (host, _one_line(e))) from None
+        try:
+            self.control = control_factory(host)
+        except Exception as e:
+            self._safe(self.receive.disconnect)
+            raise RobotError("cannot open RTDE control on %s (%s): put the robot in remote control and "
+                             "release any protective stop" % (host, _one_line(e))) from None
+        if self.watchdog_hz > 0 and not self.control.setWatchdog(self.watchdog_hz):
+            self.close()
+            raise RobotError("the robot refused setWatchdog(%g Hz)" % self.watchdog_hz)
+
+    # --- state -------------------------------------------------------------------
+
+    def read_state(self) -> RobotState:
+        self._check_open()
+        q = np.array(self.receive.getActualQ(), dtype=float)
+        qd = np.array(self.receive.getActualQd(), dtype=float)
+        if q.shape != (6,) or qd.shape != (6,):
+            raise RobotError("RTDE returned %d joint values, expected 6" % q.size)
+        T, J = self.kinematics.fk_jacobian(q)
+        return RobotState(
+            q, qd, T, J @ qd, float(self.receive.getTimestamp()),
+            free_drive=self._free_drive,
+            protective_stop=bool(self.receive.isProtectiveStopped()),
+            emergency_stop=bool(self.receive.isEmergencyStopped()),
+            info={"safety_mode": self.receive.getSafetyMode(), "robot_mode": self.receive.getRobotMode()},
+        )
+
+    # --- commands ------------------------------------------------------------------
+
+    def speedj(self, qd, dt: float) -> None:
+        self._check_open()
+        self._check_safety()
+        if self._free_drive:
+            raise RobotError("speedj refused: robot is in free drive (teach mode); call free_drive(False) first")
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+            raise RobotError("speedj needs 6 finite joint speeds (rad/s), got %r" % (qd,))
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise RobotError("dt must be a finite time step > 0 s, got %r" % (dt,))
+        qd, _ = scale_joint_speeds(qd, self.model.qd_max)  # never ask for more than the limits
+        self.kick_watchdog()
+        if not self.control.speedJ([float(x) for x in qd], self.speedj_accel, float(dt)):
+            self._check_safety()
+            raise RobotError("the robot rejected speedJ (control script not running?): check the pendant, "
+                             "then reconnect")
+
+    def kick_watchdog(self) -> None:
+        if self._closed or self.watchdog_hz <= 0:
+            return
+        if not self.control.kickWatchdog():
+            raise RobotError("watchdog kick failed: the RTDE control connection is down")
+
+    def free_drive(self, on: bool) -> None:
+        self._check_open()
+        on = bool(on)
+        if on == self._free_drive:
+            return
+        if on:
+            self._check_safety()
+            self.control.speedStop(self.stop_decel)
+            if not self.control.teachMode():
+                raise RobotError("the robot refused teachMode (free drive): check the pendant")
+        else:
+            if not self.control.endTeachMode():
+                raise RobotError("the robot refused endTeachMode")
+        self._free_drive = on
+
+    def stop(self) -> None:
+        if self._closed:
+            return
+        self.control.speedStop(self.stop_decel)
+
+    def close(self) -> None:
+        """Stop, leave teach mode, stop the control script, disconnect. Every
+        step is tried; failures are kept in :attr:`close_errors`."""
+        if self._closed:
+            return
+        self._closed = True
+        ctrl = getattr(self, "control", None)
+        if ctrl is not None:
+            self._safe(ctrl.speedStop, self.stop_decel)
+            if self._free_drive:
+                self._safe(ctrl.endTeachMode)
+                self._free_drive = False
+            self._safe(ctrl.stopScript)
+            self._safe(ctrl.disconnect)
+        recv = getattr(self, "receive", None)
+        if recv is not None:
+            self._safe(recv.disconnect)
+
+    @property
+    def in_free_drive(self) -> bool:
+        return self._free_drive
+
+    # --- internals ------------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RobotError("robot back-end is closed")
+
+    def _check_safety(self) -> None:
+        if self.receive.isEmergencyStopped():
+            raise ProtectiveStopError("UR emergency stop is active: release it on the robot, then restart")
+        if self.receive.isProtectiveStopped():
+            raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
+
+    def _safe(self, fn: Callable[..., Any], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as e:  # cleanup must go on
+            self.close_errors.append("%s: %s" % (getattr(fn, "__name__", fn), _one_line(e)))
+
+
+def _one_line(e: BaseException) -> str:
+    s = str(e).strip().splitlines()
+    return s[0] if s else type(e).__name__

@@ -1,0 +1,190 @@
+"""Kinematic UR10 simulator: integrates commanded joint speeds, nothing else.
+
+Deterministic (no clock, no randomness): time advances only by the ``dt``
+passed to :meth:`SimRobot.speedj` (or :meth:`SimRobot.advance`), so runs
+reproduce exactly and can go faster than real time. Joint speeds are held to
+the model's limits by shrinking the whole vector (direction kept), an
+optional joint acceleration limit models speedj's ramp, and joint position
+limits stop the joint that reaches them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
+from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
+
+__all__ = ["SimRobot", "HOME_Q"]
+
+# A comfortable start pose: elbow up, tool pointing down, well away from all
+# three singularities (sigma_min ~ 0.3 with a zero TCP offset).
+HOME_Q = np.array([0.0, -2.0, 2.0, -math.pi / 2, -math.pi / 2, 0.0])
+
+
+class SimRobot(RobotBackend):
+    """Kinematic simulator of a UR arm (UR10 by default).
+
+    joint_accel: rad/s^2 limit of the change of joint speed (leading joint,
+    whole vector scaled like speedJ's acceleration); None = instantaneous.
+    """
+
+    def __init__(
+        self,
+        model: URModel = UR10,
+        q0=None,
+        tcp: np.ndarray | None = None,
+        *,
+        t0: float = 0.0,
+        joint_accel: float | None = None,
+        kinematics: Kinematics | None = None,
+    ) -> None:
+        self.kinematics = kinematics if kinematics is not None else Kinematics(model, tcp)
+        self.model = self.kinematics.model
+        q = HOME_Q.copy() if q0 is None else np.array(q0, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise RobotError("SimRobot q0 must be 6 finite joint angles (rad), got %r" % (q0,))
+        if joint_accel is not None and not joint_accel > 0:
+            raise RobotError("SimRobot joint_accel must be > 0 rad/s^2 or None, got %r" % (joint_accel,))
+        self._q = q
+        self._qd = np.zeros(6)
+        self._t = float(t0)
+        self._accel = joint_accel
+        self._free_drive = False
+        self._pstop: str | None = None
+        self._closed = False
+        self._qmin = np.array(self.model.q_min)
+        self._qmax = np.array(self.model.q_max)
+        self._qdmax = self.model.qd_max_array
+        self.limit_hits = 0  # times a joint position limit stopped a joint
+        self.commands = 0  # speedj calls accepted
+
+    # --- RobotBackend -----------------------------------------------------------
+
+    def read_state(self) -> RobotState:
+        T, J = self.kinematics.fk_jacobian(self._q)
+        return RobotState(
+            self._q.copy(), self._qd.copy(), T, J @ self._qd, self._t,
+            free_drive=self._free_drive, protective_stop=self._pstop is not None,
+            info={"protective_stop_reason": self._pstop} if self._pstop else {},
+        )
+
+    def speedj(self, qd, dt: float) -> None:
+        self._check_open()
+        if self._pstop is not None:
+            raise ProtectiveStopError("robot in protective stop (%s): clear it before moving" % self._pstop)
+        if self._free_drive:
+            raise RobotError("speedj refused: robot is in free drive; call free_drive(False) first")
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+            raise RobotError("speedj needs 6 finite joint speeds (rad/s), got %r" % (qd,))
+        self._check_dt(dt)
+        self.commands += 1
+        self._integrate(qd, dt)
+
+    def free_drive(self, on: bool) -> None:
+        self._check_open()
+        on = bool(on)
+        if on and self._pstop is not None:
+            raise ProtectiveStopError("free drive refused: robot in protective stop (%s)" % self._pstop)
+        if on != self._free_drive:
+            self._qd = np.zeros(6)
+            self._free_drive = on
+
+    def stop(self) -> None:
+        """Zero joint speed, at once: the simulator has no dynamics."""
+        if not self._closed:
+            self._qd = np.zeros(6)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self.stop()
+        self._free_drive = False
+        self._closed = True
+
+    @property
+    def in_free_drive(self) -> bool:
+        return self._free_drive
+
+    # --- simulator-only ------------------------------------------------------------
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    def advance(self, dt: float) -> None:
+        """Let time pass without a new command (stopped/free drive: holds)."""
+        self._check_dt(dt)
+        if self._free_drive or self._pstop is not None:
+            self._qd = np.zeros(6)
+            self._t += dt
+        else:
+            self._integrate(self._qd, dt)
+
+    def guide(self, qd, dt: float) -> None:
+        """Move the arm by hand in free drive (a simulated worker pushing it)."""
+        self._check_open()
+        if not self._free_drive:
+            raise RobotError("guide() needs free drive: the arm resists being pushed otherwise")
+        self._check_dt(dt)
+        qd = np.asarray(qd, dtype=float)
+        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+            raise RobotError("guide needs 6 finite joint speeds (rad/s), got %r" % (qd,))
+        qd, _ = scale_joint_speeds(qd, self._qdmax)
+        self._step_positions(qd, dt)
+        self._qd = np.zeros(6)  # report zero commanded speed in free drive
+
+    def set_joints(self, q) -> None:
+        """Teleport to joint values (test set-up), speeds zeroed."""
+        q = np.array(q, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise RobotError("set_joints needs 6 finite joint angles (rad), got %r" % (q,))
+        self._q = np.clip(q, self._qmin, self._qmax)
+        self._qd = np.zeros(6)
+
+    def trigger_protective_stop(self, reason: str = "simulated protective stop") -> None:
+        self._pstop = reason
+        self._qd = np.zeros(6)
+        self._free_drive = False
+
+    def clear_protective_stop(self) -> None:
+        self._pstop = None
+
+    # --- internals -----------------------------------------------------------------
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RobotError("robot back-end is closed")
+
+    @staticmethod
+    def _check_dt(dt: float) -> None:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise RobotError("dt must be a finite time step > 0 s, got %r" % (dt,))
+
+    def _integrate(self, qd_cmd: np.ndarray, dt: float) -> None:
+        qd, _ = scale_joint_speeds(qd_cmd, self._qdmax)
+        if self._accel is not None:
+            dq = qd - self._qd
+            lead = float(np.max(np.abs(dq)))
+            lim = self._accel * dt
+            if lead > lim:
+                qd = self._qd + dq * (lim / lead)
+        self._step_positions(qd, dt)
+
+    def _step_positions(self, qd: np.ndarray, dt: float) -> None:
+        q = self._q + qd * dt
+        hit = (q < self._qmin) | (q > self._qmax)
+        if np.any(hit):
+            self.limit_hits += 1
+            q = np.clip(q, self._qmin, self._qmax)
+            qd = np.where(hit, 0.0, qd)
+        self._q = q
+        self._qd = qd
+        self._t += dt
