@@ -2,7 +2,7 @@
 
 import time
 
-from recyglide.device import Device
+from recyglide.device import TICKS_MASK, Device
 
 PERIOD_MS = 10
 
@@ -25,7 +25,8 @@ def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
         if late >= 0:
             device.tick(now)
             # Resynchronise after a stall instead of bursting catch-up ticks.
-            nxt = now + period_ms if late > period_ms else nxt + period_ms
+            nxt = (now if late > period_ms else nxt) + period_ms
+            nxt &= TICKS_MASK  # keep it a small int (ticks wrap at 2**30)
             if device.status_due(now):
                 frame = device.status_frame(now)
                 for link in links:

@@ -16,6 +16,7 @@ MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
 # Token bucket for commands that rebuild the servo table or write flash, so a
 # flood of them cannot starve the 100 Hz path.
 HEAVY_BURST = 8
+TICKS_MASK = (1 << 30) - 1  # MicroPython ticks_ms wraps here on every port
 HEAVY_REFILL_MS = 100
 
 _GEOMETRY_KEYS = (
@@ -212,7 +213,7 @@ class Device:
             self.direct[1] = args[1]
             self.direct_on = True
             self.direct_timed = args[2] > 0
-            self.direct_until = now + args[2]
+            self.direct_until = (now + args[2]) & TICKS_MASK  # stay a small int across the wrap
         elif op == P.OP_PLAY:
             loops = -1 if args[2] == P.LOOPS_DEFAULT else args[2]
             err = self.player.play(args[0], args[1], loops, now)
