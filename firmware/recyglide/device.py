@@ -9,7 +9,7 @@ from array import array
 import cohaptics_protocol as P
 from recyglide import config
 from recyglide.fivebar import ServoMap
-from recyglide.patterns import PatternBank, Player, threshold_map
+from recyglide.patterns import USER_DEFAULT_LOOPS, PatternBank, Player, threshold_map
 
 FW_VERSION = (0, 2, 0)
 MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
@@ -88,6 +88,8 @@ class Device:
 
     # configuration (float work allowed: not the 100 Hz path) -------------------
     def _configure(self, cfg):
+        """Rebuild the servo lookup table (float work, ~10-150 ms): geometry,
+        calibration and slew keys only."""
         try:
             servos = ServoMap(cfg)
             step = servos.max_step_ns(cfg[P.CFG_SLEW_DEG_S], 1)
@@ -95,11 +97,15 @@ class Device:
             return P.ERR_OUT_OF_RANGE
         self.servos = servos
         self.step_per_ms = step
+        self._settings(cfg)
+        return 0
+
+    def _settings(self, cfg):
+        # Cheap keys, applied without touching the servo table.
         self.timeout = cfg[P.CFG_LINK_TIMEOUT_MS]
         self.status_period = cfg[P.CFG_STATUS_PERIOD_MS]
         self.thr1 = cfg[P.CFG_M1_THRESHOLD]
         self.thr2 = cfg[P.CFG_M2_THRESHOLD]
-        return 0
 
     # frames -----------------------------------------------------------------------
     def handle(self, buf, n):
@@ -221,7 +227,7 @@ class Device:
                 self.direct_on = False
                 self.slot = args[0]
         elif op == P.OP_DEFINE:
-            err = self._define(args)
+            err = self._define(buf, args)
         elif op == P.OP_STOP:
             self._stop_all()
             self.state = P.STATE_IDLE
@@ -247,32 +253,41 @@ class Device:
                 self.state = P.STATE_IDLE
         return reply if reply is not None else P.encode_ack(seq, op)
 
-    def _define(self, args):
+    def _define(self, buf, args):
+        # The codec has checked slot, sizes and segment values; here only the
+        # upload's order and total can be wrong, and are checked before any
+        # segment is staged, so a refused chunk changes nothing.
         slot, total, first, loops, segs = args
+        bank = self.bank
         if first == 0:
-            err = self.bank.begin(slot, total, -1 if loops == P.LOOPS_DEFAULT else loops)
+            err = bank.begin(slot, total, USER_DEFAULT_LOOPS if loops == P.LOOPS_DEFAULT else loops)
             if err:
                 return err
-        for i in range(len(segs)):
-            s = segs[i]
-            err = self.bank.put(slot, first + i, s[0], s[1], s[2], s[3], s[4])
-            if err:
-                return err
-        return 0
+        else:
+            pslot, remaining = bank.pending()
+            if pslot != slot or first + remaining != total:
+                return P.ERR_PATTERN_ORDER
+        return bank.put_chunk(slot, first, buf, P.DEFINE_HEADER, len(segs))
 
     def _set_config(self, key, value):
+        if key not in _GEOMETRY_KEYS:
+            self.cfg[key] = value
+            self._settings(self.cfg)
+            return 0
         old = self.cfg[key]
         self.cfg[key] = value
-        if key in _GEOMETRY_KEYS or key in (P.CFG_LINK_TIMEOUT_MS, P.CFG_STATUS_PERIOD_MS,
-                                            P.CFG_M1_THRESHOLD, P.CFG_M2_THRESHOLD):
-            err = self._configure(self.cfg)
-            if err:
-                self.cfg[key] = old
-                return err
-            if self.state == P.STATE_ACTIVE:
-                self.servos.pulses(self.position, self.depth, self.target)
-            else:
-                self.servos.home(self.target)
+        err = self._configure(self.cfg)
+        if err:
+            self.cfg[key] = old
+            return err
+        # A narrower pulse range must hold from the next tick, not after slew.
+        for i in range(2):
+            lo, hi = self.servos.pulse_limits_ns(i)
+            self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
+        if self.state == P.STATE_ACTIVE:
+            self.servos.pulses(self.position, self.depth, self.target)
+        else:
+            self.servos.home(self.target)
         return 0
 
     def _stop_all(self):
