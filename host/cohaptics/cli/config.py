@@ -1,0 +1,111 @@
+"""``cohaptics config``: read, change and save a RecyGlide's configuration.
+
+Values are integers in the units the key's name says (ms, um, us, tenths of a
+degree). ``set`` changes RAM only; add ``--save`` (or run ``save``) to keep the
+change across power cycles. ``list`` needs no device.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+
+import cohaptics_protocol as P
+
+from cohaptics.errors import ConfigError
+from ._device import add_device_options, open_device
+
+EPILOG = """examples:
+  cohaptics config list                                   # keys, ranges, defaults
+  cohaptics config get -d serial:/dev/ttyUSB0             # every value
+  cohaptics config get -d serial:/dev/ttyUSB0 link_timeout_ms slew_deg_s
+  cohaptics config set -d ble:RecyGlide status_period_ms=20 m1_threshold_pct=25
+  cohaptics config set -d ble:RecyGlide slew_deg_s=400 --save
+  cohaptics config save -d serial:/dev/ttyUSB0
+"""
+
+
+def register(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser("config", help="get, set or save device configuration",
+                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    acts = p.add_subparsers(dest="action", metavar="ACTION")
+    g = acts.add_parser("get", help="print values (all, or the keys named)", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_device_options(g)
+    g.add_argument("keys", nargs="*", metavar="KEY", help="config key names (default: all)")
+    s = acts.add_parser("set", help="change values: KEY=VALUE ...", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_device_options(s)
+    s.add_argument("pairs", nargs="+", metavar="KEY=VALUE")
+    s.add_argument("--save", action="store_true", help="also save to the device's flash")
+    v = acts.add_parser("save", help="save the current config (and user patterns) to flash", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_device_options(v)
+    acts.add_parser("list", help="list the keys with ranges and defaults (no device needed)", epilog=EPILOG,
+                    formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.set_defaults(func=run, _parser=p)
+
+
+def parse_pairs(pairs: list[str]) -> list[tuple[str, int]]:
+    """'name=value' strings -> [(name, int)], checked against the protocol (ConfigError)."""
+    out = []
+    for text in pairs:
+        name, sep, val = text.partition("=")
+        name = name.strip()
+        if not sep:
+            raise ConfigError("expected KEY=VALUE, got %r (e.g. status_period_ms=20)" % text)
+        row = P.CONFIG_BY_NAME.get(name)
+        if row is None:
+            raise ConfigError("unknown config key %r: 'cohaptics config list' shows them" % name)
+        try:
+            value = int(val.strip(), 0)
+        except ValueError:
+            raise ConfigError("%s needs a whole number, got %r" % (name, val)) from None
+        if P.check_config(row[0], value):
+            raise ConfigError("%s=%d is out of range %d..%d%s" % (name, value, row[2], row[3],
+                                                                 " (and not 0)" if "direction" in name else ""))
+        out.append((name, value))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.action is None:
+        args._parser.print_help()
+        return 2
+    if args.action == "list":
+        print("%-18s %8s %8s %8s" % ("key", "min", "max", "default"))
+        for key, name, lo, hi, default in P.CONFIG_KEYS:
+            print("%-18s %8d %8d %8d" % (name, lo, hi, default))
+        return 0
+    if args.action == "set":
+        args.parsed = parse_pairs(args.pairs)  # before touching the device
+    elif args.action == "get":
+        for k in args.keys:
+            if k not in P.CONFIG_BY_NAME:
+                raise ConfigError("unknown config key %r: 'cohaptics config list' shows them" % k)
+    return asyncio.run(_run(args))
+
+
+async def _run(args: argparse.Namespace) -> int:
+    dev = await open_device(args)
+    try:
+        if args.action == "get":
+            if args.keys:
+                for k in args.keys:
+                    print("%s=%d" % (k, await dev.get_config(k)))
+            else:
+                for k, v in (await dev.get_all_config()).items():
+                    print("%s=%d" % (k, v))
+        elif args.action == "set":
+            for name, value in args.parsed:
+                await dev.set_config(name, value)
+                print("%s=%d" % (name, await dev.get_config(name)))
+            if args.save:
+                await dev.save_config()
+                print("saved")
+        elif args.action == "save":
+            await dev.save_config()
+            print("saved")
+    finally:
+        await dev.close()
+    return 0

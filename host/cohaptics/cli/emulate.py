@@ -1,0 +1,109 @@
+"""``cohaptics emulate``: an emulated RecyGlide on a pseudo-terminal.
+
+The firmware's own code runs behind its emulated hardware layer and speaks
+the serial protocol on a pty, so any client drives it exactly like a board
+on USB serial. Runs until Ctrl-C. If the firmware stops (it crashed, or a
+client asked for the REPL) it is booted again, like a board resetting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from typing import Any
+
+EPILOG = """examples:
+  cohaptics emulate                      # firmware in-process (CPython), prints the pty path
+  cohaptics emulate --micropython        # firmware under the MicroPython unix port
+  cohaptics emulate --link /tmp/recyglide --config-dir ./emu-flash
+
+then, in another terminal (with the path printed):
+  cohaptics info -d serial:/dev/pts/3
+  cohaptics pattern play double-pulse -d serial:/dev/pts/3
+  cohaptics render -d serial:/dev/pts/3 --sweep 0.45:0.15:0.05
+
+--link gives a stable path that always points at the current pty.
+--config-dir keeps the emulated flash (saved config) in a directory.
+
+over BLE instead of a pty (bumble; no Bluetooth hardware needed):
+  cohaptics emulate --ble                # virtual link, bridged on tcp-server:_:9100
+  cohaptics info -d bumble:tcp-client:127.0.0.1:9100
+  cohaptics emulate --ble --micropython  # the firmware's own BLE module (link_ble)
+  cohaptics emulate --ble usb:0          # advertise a virtual RecyGlide over a USB dongle
+"""
+
+
+def register(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser("emulate", help="run an emulated RecyGlide on a pseudo-terminal until Ctrl-C",
+                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--micropython", action="store_true",
+                   help="run the firmware under the MicroPython unix port (default: in-process CPython)")
+    p.add_argument("--link", metavar="PATH", help="also create a symlink PATH -> the pty")
+    p.add_argument("--config-dir", metavar="DIR", help="directory for the emulated flash (default: temporary)")
+    p.add_argument("--no-restart", action="store_true", help="exit instead of rebooting a firmware that stopped")
+    p.add_argument("--ble", nargs="?", const="virtual", metavar="HCI",
+                   help="be a BLE peripheral (bumble) instead of a pty: 'virtual' (the default when no HCI "
+                        "is given; other programs reach it through --hci-bridge) or a controller such as usb:0")
+    p.add_argument("--hci-bridge", default="tcp-server:_:9100", metavar="SPEC",
+                   help="with --ble virtual: bumble HCI transport that exposes the virtual link to other "
+                        "programs (default: %(default)s; connect with -d bumble:tcp-client:127.0.0.1:9100)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "ble", None):
+        return run_ble(args)
+    from cohaptics.device.pty_emulator import PtyEmulator
+
+    backend = "micropython" if args.micropython else "cpython"
+    emu = PtyEmulator(backend, config_dir=args.config_dir, link=args.link)
+
+    def on_term(*_: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        emu.start()
+        where = emu.path
+        print("emulated RecyGlide (firmware %s) listening on:" % (
+            "under the MicroPython unix port" if args.micropython else "in-process under CPython"))
+        print(where)
+        print("try:  cohaptics info -d serial:%s" % where)
+        print("      cohaptics pattern play double-pulse -d serial:%s" % where)
+        print("      cohaptics render -d serial:%s --sweep 0.45:0.15:0.05" % where)
+        print("Ctrl-C to stop.", flush=True)
+        while True:
+            time.sleep(0.2)
+            if not emu.alive:
+                tail = emu.stderr_tail()
+                if args.no_restart:
+                    print("firmware stopped%s" % (": " + tail if tail else ""), file=sys.stderr)
+                    return 1
+                print("firmware stopped%s; booting it again" % (": " + tail if tail else ""), file=sys.stderr,
+                      flush=True)
+                emu.restart()
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+        return 0
+    finally:
+        emu.close()
+
+
+def run_ble(args: argparse.Namespace) -> int:
+    """--ble: a virtual RecyGlide GATT peripheral on bumble until Ctrl-C."""
+    import asyncio
+
+    from cohaptics.ble.virtual_peripheral import serve
+
+    def on_term(*_: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        asyncio.run(serve(args.ble, micropython=args.micropython, hci_bridge=args.hci_bridge,
+                          out=lambda line: print(line + "\nCtrl-C to stop.", flush=True)))
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+    return 0

@@ -1,0 +1,188 @@
+"""``cohaptics flash``: deploy the RecyGlide firmware with mpremote, then
+verify it by reading the capabilities back.
+
+Steps: (1) send CR Ctrl-C on the port, which makes a running RecyGlide
+reboot into maintenance mode (REPL, no watchdog); (2) optionally precompile
+the firmware with mpy-cross; (3) one mpremote session: remove the old
+firmware files, copy ``recyglide/*``, ``cohaptics_protocol`` and ``main.py``,
+set or clear the ``serial_link`` flag, hard reset; (4) reconnect and read the
+capabilities. MicroPython must already be on the board (esptool).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from typing import List
+
+from cohaptics.errors import CohapticsError
+
+EPILOG = """examples:
+  cohaptics flash --port /dev/ttyUSB0 --dry-run            # print what would run
+  cohaptics flash --port /dev/ttyUSB0                      # copy .py, reset, verify over BLE
+  cohaptics flash --port /dev/ttyUSB0 --compile --serial-link   # .mpy, USB-serial link, verify over serial
+  cohaptics flash --port COM5 --verify ble:AA:BB:CC:DD:EE:FF
+  cohaptics flash --port /dev/ttyUSB0 --no-verify
+
+--serial-link writes the flag file 'serial_link' so the firmware also speaks
+the protocol on USB serial; without it the flag is removed (BLE only).
+--compile precompiles with mpy-cross (its bytecode version must match the
+board's MicroPython: mpy v6 for MicroPython 1.22 and later). main.py is always
+copied as source.
+"""
+
+EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
+REBOOT_WAIT_S = 2.0
+
+
+def register(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser("flash", help="deploy the firmware with mpremote and verify it",
+                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--port", required=True, help="the board's serial port (/dev/ttyUSB0, COM5)")
+    p.add_argument("--compile", action="store_true", help="precompile to .mpy with mpy-cross")
+    p.add_argument("--serial-link", action="store_true", help="enable the protocol on USB serial too")
+    p.add_argument("--verify", metavar="DEVICE",
+                   help="connection string to verify with (default: serial:PORT with --serial-link, "
+                        "else ble:RecyGlide)")
+    p.add_argument("--no-verify", action="store_true", help="skip reading the capabilities back")
+    p.add_argument("--boot-wait", type=float, default=3.0, metavar="S",
+                   help="seconds to let the board boot before verifying (default %(default)s)")
+    p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    p.set_defaults(func=run)
+
+
+def firmware_sources() -> tuple[str, List[str], str, str]:
+    """(recyglide package dir, its board files, protocol module path, main.py path)."""
+    from cohaptics.device.pty_emulator import firmware_paths
+
+    fw_root, proto_dir = firmware_paths()
+    pkg = os.path.join(fw_root, "recyglide")
+    files = sorted(f for f in os.listdir(pkg) if f.endswith(".py") and f not in EMULATOR_ONLY)
+    main_py = os.path.join(fw_root, "main.py")
+    if not os.path.exists(main_py):
+        raise CohapticsError("firmware main.py not found next to %s: reinstall cohaptics from the source tree" % pkg)
+    return pkg, files, os.path.join(proto_dir, "cohaptics_protocol.py"), main_py
+
+
+def cleanup_code(serial_link: bool) -> str:
+    """One line of MicroPython run on the board before copying: remove the
+    old firmware files (a stale .py would shadow a new .mpy), make sure the
+    package directory exists and, unless the serial link is wanted, remove
+    its flag file."""
+    singles = ["cohaptics_protocol.py", "cohaptics_protocol.mpy"] + ([] if serial_link else ["serial_link"])
+    return ("import os; L = os.listdir(); "
+            "[os.remove(\"recyglide/\" + f) for f in (os.listdir(\"recyglide\") if \"recyglide\" in L else ())]; "
+            "\"recyglide\" in L or os.mkdir(\"recyglide\"); "
+            "[os.remove(f) for f in (%s) if f in L]" % ", ".join('"%s"' % f for f in singles))
+
+
+def plan(port: str, stage: str, compile_: bool, serial_link: bool) -> tuple[List[List[str]], List[List[str]]]:
+    """(mpy-cross commands, [the mpremote command]) for a deployment staged in ``stage``."""
+    pkg, files, proto, main_py = firmware_sources()
+    ext = ".mpy" if compile_ else ".py"
+    compile_cmds: List[List[str]] = []
+    if compile_:
+        for f in files:
+            compile_cmds.append([sys.executable, "-m", "mpy_cross", "-o",
+                                 os.path.join(stage, "recyglide", f[:-3] + ".mpy"), os.path.join(pkg, f)])
+        compile_cmds.append([sys.executable, "-m", "mpy_cross", "-o",
+                             os.path.join(stage, "cohaptics_protocol.mpy"), proto])
+    # resume: no soft reset first (the board sits at the maintenance REPL).
+    mp = [sys.executable, "-m", "mpremote", "connect", port, "resume",
+          "exec", cleanup_code(serial_link),
+          "+", "fs", "cp"] + [os.path.join(stage, "recyglide", f[:-3] + ext) for f in files] + [":recyglide/",
+          "+", "fs", "cp", os.path.join(stage, "cohaptics_protocol" + ext), ":cohaptics_protocol" + ext,
+          "+", "fs", "cp", main_py, ":main.py"]
+    if serial_link:
+        mp += ["+", "fs", "touch", ":serial_link"]
+    mp += ["+", "reset"]
+    return compile_cmds, [mp]
+
+
+def _stage_sources(stage: str, compile_: bool) -> None:
+    pkg, files, proto, _ = firmware_sources()
+    os.makedirs(os.path.join(stage, "recyglide"), exist_ok=True)
+    if not compile_:
+        for f in files:
+            shutil.copy(os.path.join(pkg, f), os.path.join(stage, "recyglide", f))
+        shutil.copy(proto, os.path.join(stage, "cohaptics_protocol.py"))
+
+
+def _run_cmd(cmd: List[str], what: str) -> None:
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except FileNotFoundError as e:
+        raise CohapticsError("%s: cannot run %s (%s)" % (what, cmd[0], e.strerror)) from None
+    except subprocess.TimeoutExpired:
+        raise CohapticsError("%s did not finish within 300 s" % what) from None
+    if proc.returncode != 0:
+        lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
+        raise CohapticsError("%s failed (exit %d): %s" % (what, proc.returncode, lines[-1] if lines else "no output"))
+
+
+def interrupt_firmware(port: str) -> None:
+    """CR Ctrl-C: a running RecyGlide reboots into maintenance mode (REPL)."""
+    from cohaptics.device.serial_transport import open_port
+
+    ser = open_port(port)
+    try:
+        ser.write(b"\r\x03")
+        ser.flush()
+    finally:
+        ser.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    stage = tempfile.mkdtemp(prefix="recyglide-flash-") if not args.dry_run else os.path.join(
+        tempfile.gettempdir(), "recyglide-flash-STAGE")
+    try:
+        compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link)
+        verify = None if args.no_verify else (args.verify or ("serial:" + args.port if args.serial_link
+                                                              else "ble:RecyGlide"))
+        if args.dry_run:
+            print("# 1. stop the running firmware (it reboots into maintenance mode):")
+            print("#    send CR Ctrl-C to %s, wait %.0f s" % (args.port, REBOOT_WAIT_S))
+            if compile_cmds:
+                print("# 2. precompile:")
+                for c in compile_cmds:
+                    print(shlex.join(c))
+            print("# 3. copy and reset:")
+            for c in mp_cmds:
+                print(shlex.join(c))
+            print("# 4. verify: %s" % ("read capabilities from %s" % verify if verify else "skipped"))
+            return 0
+        interrupt_firmware(args.port)  # one-line error here if the port is missing or busy
+        time.sleep(REBOOT_WAIT_S)
+        _stage_sources(stage, args.compile)
+        for c in compile_cmds:
+            _run_cmd(c, "mpy-cross on %s" % os.path.basename(c[-1]))
+        print("copying firmware to %s%s ..." % (args.port, " (precompiled)" if args.compile else ""), flush=True)
+        for c in mp_cmds:
+            _run_cmd(c, "mpremote")
+        print("copied; board reset")
+        if verify is None:
+            return 0
+        time.sleep(args.boot_wait)
+        return asyncio.run(_verify(verify))
+    finally:
+        if not args.dry_run:
+            shutil.rmtree(stage, ignore_errors=True)
+
+
+async def _verify(target: str) -> int:
+    from cohaptics.device import connect
+
+    dev = await connect(target, reconnect=False, connect_timeout=15.0)
+    try:
+        caps = dev.caps
+        print("verified on %s: firmware %s, protocol %s" % (target, caps.firmware_version, caps.protocol))
+    finally:
+        await dev.close()
+    return 0

@@ -1,0 +1,251 @@
+"""Blocking wrapper for scripts and notebooks.
+
+:class:`BlockingDevice` runs the asyncio :class:`~cohaptics.device.Device`
+in a private event-loop thread, so it works from plain scripts and inside
+Jupyter (whose own loop is left alone)::
+
+    from cohaptics.device import BlockingDevice
+
+    with BlockingDevice("emu:") as dev:
+        print(dev.caps.firmware_version)
+        dev.play("double-pulse")
+        dev.set_setpoint(40.0, 2.0, "near")    # returns at once
+        for st in dev.statuses(timeout=2.0):   # blocking iterator
+            print(st)
+            break
+
+Every method has the same name and arguments as on Device and blocks until
+the device answers or the call's timeout expires. Callbacks registered with
+:meth:`on_status` run in the SDK's thread: keep them short.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import queue
+import threading
+from typing import Any, Callable, Dict, Iterator, Optional, Union
+
+from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
+from .client import Device, VibSpec, _setpoint_units
+from .status import Capabilities, Status
+
+__all__ = ["BlockingDevice", "connect_blocking"]
+
+_MARGIN = 2.0  # seconds the thread hop may add on top of a call's own timeout
+
+
+class BlockingDevice:
+    """A connected RecyGlide with a blocking API.
+
+    Args:
+        target: connection string (``"emu:"``, ``"serial:/dev/ttyUSB0"``,
+            ``"ble:RecyGlide"``); see :func:`cohaptics.device.connect`.
+        **kwargs: passed to :func:`cohaptics.device.connect`.
+    """
+
+    def __init__(self, target: str = "ble:RecyGlide", **kwargs: Any) -> None:
+        from .connect import connect
+
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="cohaptics-device", daemon=True)
+        self._thread.start()
+        self._closed = False
+        limit = kwargs.get("connect_timeout", 20.0 if target.startswith("ble:") else 5.0) + 15.0
+        try:
+            self._dev: Device = self._run(connect(target, **kwargs), limit)
+        except BaseException:
+            self._stop_loop()
+            raise
+
+    # --- plumbing ---------------------------------------------------------------------------
+    def _run(self, coro: Any, limit: Optional[float] = None) -> Any:
+        if self._closed:
+            coro.close()
+            raise DeviceDisconnectedError("device is closed")
+        fut = asyncio.run_coroutine_threadsafe(coro, self._loop)
+        try:
+            return fut.result(limit)
+        except TimeoutError:
+            fut.cancel()
+            raise DeviceTimeoutError("call did not finish within %.1f s" % (limit or 0)) from None
+
+    def _limit(self, timeout: Optional[float]) -> float:
+        return (self._dev.timeout if timeout is None else timeout) * 3 + _MARGIN
+
+    def _stop_loop(self) -> None:
+        if self._loop.is_running():
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(5.0)
+        if not self._loop.is_running():
+            self._loop.close()
+
+    @property
+    def device(self) -> Device:
+        """The underlying asyncio Device (use only from its loop: :attr:`loop`)."""
+        return self._dev
+
+    @property
+    def loop(self) -> asyncio.AbstractEventLoop:
+        return self._loop
+
+    # --- state ---------------------------------------------------------------------------------
+    @property
+    def caps(self) -> Capabilities:
+        assert self._dev.caps is not None
+        return self._dev.caps
+
+    @property
+    def status(self) -> Optional[Status]:
+        """The latest status event received (None before the first)."""
+        return self._dev.status
+
+    @property
+    def connected(self) -> bool:
+        return self._dev.connected
+
+    @property
+    def name(self) -> str:
+        return self._dev.name
+
+    @property
+    def emulator(self) -> Any:
+        return self._dev.emulator
+
+    @property
+    def stats(self) -> Dict[str, int]:
+        return dict(self._dev.stats)
+
+    # --- streaming -------------------------------------------------------------------------------
+    def set_setpoint(self, position_mm: Any, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:
+        """Post a setpoint (validated here, sent by the SDK thread, latest wins)."""
+        units = _setpoint_units(position_mm, depth_mm, vib)
+        self._loop.call_soon_threadsafe(self._dev._post_setpoint, units)
+
+    def send_setpoint(self, position_mm: Any, depth_mm: float = 0.0, vib: VibSpec = "keep") -> int:
+        return self._run(self._dev.send_setpoint(position_mm, depth_mm, vib), self._limit(None))
+
+    def advance(self, ms: int) -> list:
+        """Virtual-time emulator only (``emu:virtual``): run ``ms`` of emulated
+        time in the SDK thread; returns the status frames pushed."""
+        emu = self._dev.emulator
+        if emu is None or not hasattr(emu, "advance"):
+            raise DeviceDisconnectedError("advance() needs the in-process emulator (emu:virtual)")
+
+        async def go() -> list:
+            return emu.advance(ms)
+
+        return self._run(go(), 60.0 + ms / 1000.0)
+
+    # --- events ----------------------------------------------------------------------------------
+    def on_status(self, callback: Callable[[Status], Any]) -> Callable[[], None]:
+        """Register ``callback(status)``; it runs in the SDK thread."""
+        off = self._dev.on_status(callback)
+        return lambda: self._loop.call_soon_threadsafe(off)
+
+    def on_connection(self, callback: Callable[[str, str], Any]) -> Callable[[], None]:
+        off = self._dev.on_connection(callback)
+        return lambda: self._loop.call_soon_threadsafe(off)
+
+    def statuses(self, timeout: Optional[float] = None, maxsize: int = 256) -> Iterator[Status]:
+        """Blocking iterator over status events. ``timeout``: seconds to wait
+        for each one (DeviceTimeoutError if none comes; None waits forever).
+        Stops when the device is closed."""
+        q: "queue.Queue[Any]" = queue.Queue(maxsize)
+        end = object()
+
+        def put(item: Any) -> None:
+            try:
+                q.put_nowait(item)
+            except queue.Full:
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    pass
+                q.put_nowait(item)
+
+        def on_conn(what: str, detail: str) -> None:
+            if what == "closed":
+                put(end)
+            elif what == "failed":
+                put(DeviceDisconnectedError(detail))
+
+        off1 = self.on_status(put)
+        off2 = self.on_connection(on_conn)
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=timeout)
+                except queue.Empty:
+                    raise DeviceTimeoutError("no status from %s within %.1f s" % (self.name, timeout)) from None
+                if item is end:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            if not self._closed:
+                off1()
+                off2()
+
+    def wait_for_status(self, predicate: Optional[Callable[[Status], bool]] = None,
+                        timeout: Optional[float] = None) -> Status:
+        return self._run(self._dev.wait_for_status(predicate, timeout), self._limit(timeout))
+
+    # --- commands ----------------------------------------------------------------------------------
+    def heartbeat(self, timeout: Optional[float] = None) -> None:
+        self._run(self._dev.heartbeat(timeout), self._limit(timeout))
+
+    def get_status(self, timeout: Optional[float] = None) -> Status:
+        return self._run(self._dev.get_status(timeout), self._limit(timeout))
+
+    def get_caps(self, timeout: Optional[float] = None) -> Capabilities:
+        return self._run(self._dev.get_caps(timeout), self._limit(timeout))
+
+    def vibrate(self, m1: int, m2: int, duration_ms: int = 0, timeout: Optional[float] = None) -> None:
+        self._run(self._dev.vibrate(m1, m2, duration_ms, timeout), self._limit(timeout))
+
+    def play(self, pattern: Union[int, str], scale: int = 100, loops: Optional[int] = None,
+             timeout: Optional[float] = None) -> None:
+        self._run(self._dev.play(pattern, scale, loops, timeout), self._limit(timeout))
+
+    def stop(self, timeout: Optional[float] = None) -> None:
+        self._run(self._dev.stop(timeout), self._limit(timeout))
+
+    def define_pattern(self, slot: Union[int, str], segments: Any, loops: Optional[int] = None,
+                       timeout: Optional[float] = None) -> None:
+        self._run(self._dev.define_pattern(slot, segments, loops, timeout), self._limit(timeout) * 8)
+
+    def get_config(self, key: Union[str, int], timeout: Optional[float] = None) -> int:
+        return self._run(self._dev.get_config(key, timeout), self._limit(timeout))
+
+    def get_all_config(self, timeout: Optional[float] = None) -> Dict[str, int]:
+        return self._run(self._dev.get_all_config(timeout), self._limit(timeout) * 8)
+
+    def set_config(self, key: Union[str, int], value: int, timeout: Optional[float] = None) -> None:
+        self._run(self._dev.set_config(key, value, timeout), self._limit(timeout))
+
+    def save_config(self, timeout: Optional[float] = None) -> None:
+        self._run(self._dev.save_config(timeout), self._limit(timeout) * 3)
+
+    # --- lifetime ------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Close the device and stop the SDK thread (idempotent)."""
+        if self._closed:
+            return
+        try:
+            self._run(self._dev.close(), 10.0)
+        finally:
+            self._closed = True
+            self._stop_loop()
+
+    def __enter__(self) -> "BlockingDevice":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+def connect_blocking(target: str = "ble:RecyGlide", **kwargs: Any) -> BlockingDevice:
+    """Blocking counterpart of :func:`cohaptics.device.connect`."""
+    return BlockingDevice(target, **kwargs)

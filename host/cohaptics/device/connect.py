@@ -1,0 +1,169 @@
+"""Connection strings -> transports, and :func:`connect`.
+
+=============================  ==================================================
+``emu:``                       in-process emulator, real-time clock
+``emu:virtual``                in-process emulator, virtual clock (you advance it)
+``emu:micropython``            the firmware under the MicroPython unix port on a
+                               pseudo-terminal, reached through the serial transport
+``serial:PATH[@BAUD]``         USB serial (``serial:/dev/ttyUSB0``, ``serial:COM3@115200``)
+``ble:NAME``                   BLE, first device advertising our service with this name
+``ble:AA:BB:CC:DD:EE:FF``      BLE by address (or a macOS UUID)
+``ble:``                       BLE, any device advertising our service
+``bumble:usb:0``               BLE through bumble (no OS Bluetooth stack) on the
+                               first USB dongle; any bumble HCI transport works
+                               (``bumble:serial:/dev/ttyACM0,1000000``,
+                               ``bumble:tcp-client:127.0.0.1:9100``); prefix
+                               ``NAME@`` or ``AA:BB:CC:DD:EE:FF@`` to pick one
+                               (``bumble:RecyGlide@usb:0``)
+``bumble:virtual``             the event loop's in-process virtual BLE link (tests)
+=============================  ==================================================
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Any, Optional
+
+import cohaptics_protocol as P
+
+from cohaptics.errors import CohapticsError
+from .client import Device
+from .transport import Transport
+
+__all__ = ["Target", "parse_target", "make_transport", "connect", "BadTargetError"]
+
+_MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")
+_UUID = re.compile(r"^[0-9A-Fa-f]{8}-([0-9A-Fa-f]{4}-){3}[0-9A-Fa-f]{12}$")
+EXAMPLES = "emu:, emu:micropython, serial:/dev/ttyUSB0, ble:RecyGlide, ble:AA:BB:CC:DD:EE:FF, bumble:usb:0"
+
+
+class BadTargetError(CohapticsError):
+    """A connection string that names no transport."""
+
+
+@dataclass(frozen=True)
+class Target:
+    """A parsed connection string."""
+
+    kind: str  # "emu", "serial", "ble", "bumble"
+    value: str = ""  # emu: "", "virtual", "micropython"; serial: path; ble: name or address
+    baudrate: Optional[int] = None
+    is_address: bool = False
+
+    def __str__(self) -> str:
+        if self.kind == "serial" and self.baudrate:
+            return "serial:%s@%d" % (self.value, self.baudrate)
+        return "%s:%s" % (self.kind, self.value)
+
+
+def parse_target(text: str) -> Target:
+    """Parse a connection string; BadTargetError (one line) if it is not one."""
+    if not isinstance(text, str) or ":" not in text:
+        raise BadTargetError("bad device %r: expected one of %s" % (text, EXAMPLES))
+    kind, _, rest = text.partition(":")
+    kind = kind.strip().lower()
+    rest = rest.strip()
+    if kind == "emu":
+        if rest not in ("", "virtual", "micropython", "cpython"):
+            raise BadTargetError("bad device %r: emulator is emu:, emu:virtual or emu:micropython" % text)
+        return Target("emu", "" if rest == "cpython" else rest)
+    if kind == "serial":
+        if not rest:
+            raise BadTargetError("bad device %r: give the port, e.g. serial:/dev/ttyUSB0 or serial:COM3" % text)
+        baud = None
+        if "@" in rest:
+            rest, _, b = rest.rpartition("@")
+            if not b.isdigit() or not 300 <= int(b) <= 12_000_000 or not rest:
+                raise BadTargetError("bad device %r: baud rate after @ must be a number, e.g. "
+                                     "serial:/dev/ttyUSB0@115200" % text)
+            baud = int(b)
+        return Target("serial", rest, baud)
+    if kind == "ble":
+        if _MAC.match(rest) or _UUID.match(rest):
+            return Target("ble", rest.upper() if _MAC.match(rest) else rest, is_address=True)
+        if len(rest) > 29 or any(ord(c) < 32 for c in rest):
+            raise BadTargetError("bad device %r: a BLE name has at most 29 printable characters" % text)
+        return Target("ble", rest)
+    if kind == "bumble":
+        from .bumble_transport import parse_bumble_target
+
+        try:
+            parse_bumble_target(rest)
+        except CohapticsError as e:
+            raise BadTargetError(str(e)) from None
+        return Target("bumble", rest or "virtual")
+    raise BadTargetError("bad device %r: unknown transport %r; expected one of %s" % (text, kind, EXAMPLES))
+
+
+def make_transport(target: Target, **options: Any) -> Transport:
+    """Build (not open) the transport for a parsed target.
+
+    Options: ``emulator=`` (an EmulatedRecyGlide for ``emu:``), ``ble_backend=``
+    / ``scanner_backend=`` (bleak backend classes), ``scan_timeout=``.
+    """
+    if target.kind == "emu":
+        if target.value == "micropython":
+            from .pty_emulator import PtyEmulatorTransport
+
+            return PtyEmulatorTransport()
+        from .emulator import EmuTransport
+
+        return EmuTransport(options.get("emulator"), realtime=target.value != "virtual")
+    if target.kind == "serial":
+        from .serial_transport import DEFAULT_BAUD, SerialTransport
+
+        return SerialTransport(target.value, target.baudrate or DEFAULT_BAUD)
+    if target.kind == "bumble":
+        from .bumble_transport import BumbleTransport
+
+        return BumbleTransport.from_target(target.value, link=options.get("bumble_link"),
+                                           scan_timeout=options.get("scan_timeout", 10.0))
+    from .ble_transport import BleTransport
+
+    return BleTransport(
+        address=target.value if target.is_address else None,
+        name=None if target.is_address else (target.value or None),
+        client_backend=options.get("ble_backend"),
+        scanner_backend=options.get("scanner_backend"),
+        scan_timeout=options.get("scan_timeout", 10.0),
+    )
+
+
+_TRANSPORT_OPTIONS = ("emulator", "ble_backend", "scanner_backend", "scan_timeout", "bumble_link")
+
+
+async def connect(target: str = "ble:" + P.DEVICE_NAME, **kwargs: Any) -> Device:
+    """Connect to a RecyGlide and return an open :class:`Device`.
+
+    Args:
+        target: connection string, see the table in this module
+            (``"emu:"``, ``"serial:/dev/ttyUSB0"``, ``"ble:RecyGlide"``...).
+        **kwargs: transport options (``emulator``, ``ble_backend``,
+            ``scanner_backend``, ``scan_timeout``) and :class:`Device` options
+            (``timeout``, ``connect_timeout``, ``rate_hz``, ``reconnect``,
+            ``backoff``, ``heartbeat``...).
+
+    Raises:
+        BadTargetError, DeviceNotFoundError, DeviceTimeoutError,
+        ProtocolMismatchError, all with one-line messages.
+
+    Example::
+
+        dev = await connect("emu:")
+        await dev.play("double-pulse")
+        await dev.close()
+    """
+    t = parse_target(target)
+    topts = {k: kwargs.pop(k) for k in _TRANSPORT_OPTIONS if k in kwargs}
+    transport = make_transport(t, **topts)
+    if t.kind in ("ble", "bumble"):
+        kwargs.setdefault("connect_timeout", 20.0)
+    dev = Device(transport, **kwargs)
+    try:
+        await dev.open()
+    except BaseException:
+        await transport.close()
+        await transport.release()
+        raise
+    return dev
