@@ -162,8 +162,12 @@ def _pose(x, y, geom):
     e2 = _elbow(b, x, y, geom.l1, geom.l2, -1.0)
     if e1 is None or e2 is None:
         return None
+    ex = e2[0] - e1[0]
+    ey = e2[1] - e1[1]
+    if not (ex * ex + ey * ey > 1e-12):
+        return None  # coincident elbows: a singularity fk() cannot resolve
     # P must lie strictly below the elbow line (the mode fk() returns).
-    cross = (e2[0] - e1[0]) * (y - e1[1]) - (e2[1] - e1[1]) * (x - e1[0])
+    cross = ex * (y - e1[1]) - ey * (x - e1[0])
     if not (cross > 0.0):
         return None
     th1 = math.atan2(e1[1], e1[0] + b)

@@ -134,14 +134,12 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix to an axis-angle vector (angle in [0, pi])."""
     R = np.asarray(R, dtype=float)
     c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
-    c = min(1.0, max(-1.0, c))
-    th = math.acos(c)
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    s = math.sin(th)
-    if th < 1e-9:
-        return 0.5 * w  # first order
-    if s > 1e-6:
-        return w * (th / (2.0 * s))
+    s = 0.5 * float(np.linalg.norm(w))  # sin(theta), accurate for small angles
+    th = math.atan2(s, c)
+    if s > 1e-6 or c > 0.0:
+        # th / sin(th) -> 1 as th -> 0, so this stays exact for tiny rotations.
+        return w * (0.5 if s < 1e-300 else th / (2.0 * s))
     # theta ~ pi: axis from the symmetric part.
     B = (R + np.eye(3)) * 0.5
     i = int(np.argmax(np.diag(B)))
