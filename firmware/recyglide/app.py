@@ -40,11 +40,13 @@ def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
 
 
 def main():
-    from recyglide import config
+    from recyglide import auth, config
     from recyglide.hal_esp32 import Esp32Hal
 
     hal = Esp32Hal()
-    device = Device(hal, config.FileSystem(), caps_flags=0)
+    fs = config.FileSystem()
+    # A provisioned secret.key (cohaptics flash) makes authentication mandatory.
+    device = Device(hal, fs, secret=auth.load_secret(fs))
     links = []
     try:
         from recyglide.link_ble import BleLink

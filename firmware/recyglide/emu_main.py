@@ -7,7 +7,7 @@
 import sys
 import time
 
-from recyglide import app, config
+from recyglide import app, auth, config
 from recyglide.device import Device
 from recyglide.hal_emu import EmuHal
 from recyglide.link_serial import SerialLink
@@ -27,7 +27,8 @@ class RealClockHal(EmuHal):
 def main(argv):
     root = argv[1] if len(argv) > 1 else ""
     hal = RealClockHal()
-    device = Device(hal, config.FileSystem(root) if root else None)
+    fs = config.FileSystem(root) if root else None
+    device = Device(hal, fs, secret=auth.load_secret(fs) if fs else None)
     link = SerialLink(device)
     link.start()
     try:

@@ -161,6 +161,9 @@ def test_flash_dry_run_prints_the_mpremote_commands():
     out = ok(cli("flash", "--port", "/dev/ttyUSB7", "--dry-run"))
     assert "mpy_cross" not in out and "device.py" in out and '"serial_link"' in out  # flag removed
     assert "verify: read capabilities from ble:RecyGlide" in out
+    assert ":secret.key" in out and "new device id and secret" in out
+    out = ok(cli("flash", "--port", "/dev/ttyUSB7", "--dry-run", "--no-auth"))
+    assert ":secret.key" not in out and '"secret.key"' in out  # removed from the board
 
 
 def test_flash_missing_port_is_one_line():
@@ -172,9 +175,16 @@ def test_flash_end_to_end_on_a_virtual_board(tmp_path):
 
     board = VirtualBoard(tmp_path / "flash", find_micropython())
     try:
+        keys = tmp_path / "keys.json"
         out = ok(cli("flash", "--port", board.path, "--compile", "--serial-link", "--boot-wait", "0.5",
-                     timeout=180))
+                     env={"COHAPTICS_KEYS": str(keys)}, timeout=180))
         assert "verified on serial:%s: firmware" % board.path in out
+        # provisioned: the board holds the secret, the host's key store the same one, mode 0600
+        board_secret = json.loads((tmp_path / "flash" / "secret.key").read_text())
+        store = json.loads(keys.read_text())["devices"]
+        assert store[board_secret["id"]]["key"] == board_secret["key"]
+        assert oct(keys.stat().st_mode & 0o777) == "0o600"
+        assert "provisioned device id %s" % board_secret["id"] in out
         files = set(os.listdir(tmp_path / "flash" / "recyglide"))
         assert {"device.mpy", "fivebar.mpy", "link_serial.mpy"} <= files and "device.py" not in files
         assert (tmp_path / "flash" / "cohaptics_protocol.mpy").exists()

@@ -5,8 +5,10 @@ Steps: (1) send CR Ctrl-C on the port, which makes a running RecyGlide
 reboot into maintenance mode (REPL, no watchdog); (2) optionally precompile
 the firmware with mpy-cross; (3) one mpremote session: remove the old
 firmware files, copy ``recyglide/*``, ``cohaptics_protocol`` and ``main.py``,
-set or clear the ``serial_link`` flag, hard reset; (4) reconnect and read the
-capabilities. MicroPython must already be on the board (esptool).
+set or clear the ``serial_link`` flag, provision a fresh per-device secret
+(``secret.key``; the host keeps it in its key store, mode 0600), hard reset;
+(4) reconnect, authenticate and read the capabilities. MicroPython must
+already be on the board (esptool).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import tempfile
 import time
 from typing import List
 
+from cohaptics.device.keystore import KeyStore, new_identity, secret_file
 from cohaptics.errors import CohapticsError
 
 EPILOG = """examples:
@@ -33,12 +36,17 @@ EPILOG = """examples:
 
 --serial-link writes the flag file 'serial_link' so the firmware also speaks
 the protocol on USB serial; without it the flag is removed (BLE only).
+Every flash provisions a new device id and secret: from then on the board
+obeys only hosts whose key store holds it (copy ~/.config/cohaptics/keys.json,
+or set COHAPTICS_KEYS). --no-auth removes the secret: the board then obeys
+anyone in radio range (bench use only).
 --compile precompiles with mpy-cross (its bytecode version must match the
 board's MicroPython: mpy v6 for MicroPython 1.22 and later). main.py is always
 copied as source.
 """
 
 EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
+SECRET_FILE = "secret.key"
 REBOOT_WAIT_S = 2.0
 
 
@@ -55,6 +63,9 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--boot-wait", type=float, default=3.0, metavar="S",
                    help="seconds to let the board boot before verifying (default %(default)s)")
     p.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    p.add_argument("--no-auth", action="store_true",
+                   help="do not provision a secret (and remove an old one): anyone may control the board")
+    p.add_argument("--label", default="", help="a note stored with the key (e.g. 'bench A')")
     p.set_defaults(func=run)
 
 
@@ -71,19 +82,21 @@ def firmware_sources() -> tuple[str, List[str], str, str]:
     return pkg, files, os.path.join(proto_dir, "cohaptics_protocol.py"), main_py
 
 
-def cleanup_code(serial_link: bool) -> str:
+def cleanup_code(serial_link: bool, auth: bool = True) -> str:
     """One line of MicroPython run on the board before copying: remove the
     old firmware files (a stale .py would shadow a new .mpy), make sure the
     package directory exists and, unless the serial link is wanted, remove
     its flag file."""
-    singles = ["cohaptics_protocol.py", "cohaptics_protocol.mpy"] + ([] if serial_link else ["serial_link"])
+    singles = (["cohaptics_protocol.py", "cohaptics_protocol.mpy"] + ([] if serial_link else ["serial_link"])
+               + ([] if auth else ["secret.key"]))
     return ("import os; L = os.listdir(); "
             "[os.remove(\"recyglide/\" + f) for f in (os.listdir(\"recyglide\") if \"recyglide\" in L else ())]; "
             "\"recyglide\" in L or os.mkdir(\"recyglide\"); "
             "[os.remove(f) for f in (%s) if f in L]" % ", ".join('"%s"' % f for f in singles))
 
 
-def plan(port: str, stage: str, compile_: bool, serial_link: bool) -> tuple[List[List[str]], List[List[str]]]:
+def plan(port: str, stage: str, compile_: bool, serial_link: bool,
+         auth: bool = True) -> tuple[List[List[str]], List[List[str]]]:
     """(mpy-cross commands, [the mpremote command]) for a deployment staged in ``stage``."""
     pkg, files, proto, main_py = firmware_sources()
     ext = ".mpy" if compile_ else ".py"
@@ -96,12 +109,14 @@ def plan(port: str, stage: str, compile_: bool, serial_link: bool) -> tuple[List
                              os.path.join(stage, "cohaptics_protocol.mpy"), proto])
     # resume: no soft reset first (the board sits at the maintenance REPL).
     mp = [sys.executable, "-m", "mpremote", "connect", port, "resume",
-          "exec", cleanup_code(serial_link),
+          "exec", cleanup_code(serial_link, auth),
           "+", "fs", "cp"] + [os.path.join(stage, "recyglide", f[:-3] + ext) for f in files] + [":recyglide/",
           "+", "fs", "cp", os.path.join(stage, "cohaptics_protocol" + ext), ":cohaptics_protocol" + ext,
           "+", "fs", "cp", main_py, ":main.py"]
     if serial_link:
         mp += ["+", "fs", "touch", ":serial_link"]
+    if auth:
+        mp += ["+", "fs", "cp", os.path.join(stage, SECRET_FILE), ":" + SECRET_FILE]
     mp += ["+", "reset"]
     return compile_cmds, [mp]
 
@@ -143,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     stage = tempfile.mkdtemp(prefix="recyglide-flash-") if not args.dry_run else os.path.join(
         tempfile.gettempdir(), "recyglide-flash-STAGE")
     try:
-        compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link)
+        auth = not args.no_auth
+        compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link, auth)
         verify = None if args.no_verify else (args.verify or ("serial:" + args.port if args.serial_link
                                                               else "ble:RecyGlide"))
         if args.dry_run:
@@ -156,11 +172,21 @@ def run(args: argparse.Namespace) -> int:
             print("# 3. copy and reset:")
             for c in mp_cmds:
                 print(shlex.join(c))
+            if auth:
+                print("#    %s: a new device id and secret, also recorded in %s" % (SECRET_FILE, KeyStore().path))
             print("# 4. verify: %s" % ("read capabilities from %s" % verify if verify else "skipped"))
             return 0
         interrupt_firmware(args.port)  # one-line error here if the port is missing or busy
         time.sleep(REBOOT_WAIT_S)
         _stage_sources(stage, args.compile)
+        if auth:
+            # Record the key before the board gets it: a failed copy then
+            # leaves an unused key, never a board nobody can authenticate to.
+            dev_id, secret = new_identity()
+            KeyStore().put(dev_id, secret, args.label)
+            with open(os.path.join(stage, SECRET_FILE), "wb") as f:
+                f.write(secret_file(dev_id, secret))
+            print("provisioned device id %s (key in %s)" % (dev_id.hex(), KeyStore().path))
         for c in compile_cmds:
             _run_cmd(c, "mpy-cross on %s" % os.path.basename(c[-1]))
         print("copying firmware to %s%s ..." % (args.port, " (precompiled)" if args.compile else ""), flush=True)

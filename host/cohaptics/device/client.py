@@ -49,6 +49,8 @@ from cohaptics.errors import (
     DeviceTimeoutError,
     ProtocolMismatchError,
 )
+from .auth import AuthError, HostSession
+from .keystore import KeyStore
 from .status import OP_NAMES, Capabilities, Status
 from .transport import Transport
 
@@ -141,12 +143,16 @@ class Device:
             (without it a device that falls silent is never noticed).
         dead_after: seconds without any frame from the device before the
             link counts as dead (default: max(1 s, 4 heartbeat periods)).
+        key: the device's 32-byte secret for an authenticated device; by
+            default it is looked up in ``keystore`` by the device's id.
+        keystore: where provisioned secrets live (default: the user's).
     """
 
     def __init__(self, transport: Transport, *, timeout: float = 1.0, connect_timeout: float = 5.0,
                  rate_hz: float = 100.0, reconnect: bool = True, backoff: Tuple[float, float] = (0.1, 5.0),
                  max_attempts: Optional[int] = None, heartbeat: bool = True,
-                 dead_after: Optional[float] = None) -> None:
+                 dead_after: Optional[float] = None, key: Optional[bytes] = None,
+                 keystore: Optional[KeyStore] = None) -> None:
         if rate_hz <= 0:
             raise DeviceArgumentError("rate_hz must be > 0, got %r" % (rate_hz,))
         self.transport = transport
@@ -158,6 +164,9 @@ class Device:
         self.max_attempts = max_attempts
         self.heartbeat_enabled = heartbeat
         self._dead_after = dead_after
+        self.key = key
+        self.keystore = keystore
+        self._session: Optional[HostSession] = None
         self.caps: Optional[Capabilities] = None
         self.status: Optional[Status] = None
         self.link_timeout_ms = 500
@@ -288,6 +297,9 @@ class Device:
                         "update the SDK (pip install -U cohaptics)" if newer
                         else "update the firmware (cohaptics flash)"))
             self.caps = caps
+            self._session = None
+            if caps.flags & P.CAP_AUTH_REQUIRED:
+                await self._authenticate()
             if restore:
                 await self._restore()
             self.link_timeout_ms = await self._request(P.OP_GET_CONFIG, P.CFG_LINK_TIMEOUT_MS, link=False)
@@ -326,6 +338,35 @@ class Device:
                 return Capabilities.from_record(rec)
             except DeviceTimeoutError:
                 continue
+
+    async def _authenticate(self) -> None:
+        """Challenge-response with the device's secret (PROTOCOL.md, Security)."""
+        session = HostSession()
+        challenge = await self._exchange(P.OP_AUTH_HELLO, session.hello, link=False)
+        dev_id = challenge["device_id"]
+        secret = self.key
+        if secret is None:
+            store = self.keystore or KeyStore()
+            secret = store.get(dev_id)
+            if secret is None:
+                raise AuthError("%s (device id %s) requires authentication but %s has no key for it: "
+                                "provision it with 'cohaptics flash' or copy its key into that file"
+                                % (self.name, dev_id.hex(), store.path))
+        try:
+            ok = await self._exchange(P.OP_AUTH_PROVE, lambda seq: session.prove(seq, challenge, secret), link=False)
+        except DeviceRejectedError as e:
+            if e.code in (P.ERR_AUTH_FAILED, P.ERR_RATE_LIMITED):
+                raise AuthError("%s (device id %s) refused our key: the key on this host does not match the "
+                                "device's; re-provision it with 'cohaptics flash'" % (self.name, dev_id.hex())) from None
+            raise
+        session.accept(ok)
+        self._session = session
+
+    def _seal(self, frame: bytes) -> bytes:
+        s = self._session
+        if s is None or (len(frame) == 2 and frame[0] in P.UNAUTHENTICATED_OPS):
+            return frame
+        return s.seal(frame)
 
     def _on_disconnect(self, reason: str) -> None:
         if not self._closed:
@@ -519,6 +560,12 @@ class Device:
         elif kind == "caps":
             if p is not None and p.op == P.OP_GET_CAPS:
                 _resolve(p.fut, ev)
+        elif kind == "challenge":
+            if p is not None and p.op == P.OP_AUTH_HELLO:
+                _resolve(p.fut, ev)
+        elif kind == "auth_ok":
+            if p is not None and p.op == P.OP_AUTH_PROVE:
+                _resolve(p.fut, ev)
 
     def _on_status(self, st: Status) -> None:
         self.status = st
@@ -567,6 +614,21 @@ class Device:
 
     async def _request(self, op: int, *args: Any, timeout: Optional[float] = None, response: bool = True,
                        link: bool = True) -> Any:
+        what = OP_NAMES.get(op, "opcode %d" % op)
+
+        def build(seq: int) -> bytes:
+            try:
+                return P.encode_command(op, seq, *args)
+            except P.ProtocolError as e:
+                raise DeviceArgumentError("%s %r not sent: %s" % (what, args, e)) from None
+
+        return await self._exchange(op, build, args[0] if args else None, timeout=timeout,
+                                    response=response, link=link)
+
+    async def _exchange(self, op: int, build: Callable[[int], bytes], arg: Any = None, *,
+                        timeout: Optional[float] = None, response: bool = True, link: bool = True) -> Any:
+        """Send the frame build(seq) makes (sealed in an authenticated
+        session) and wait for the reply with that seq."""
         if self._loop is None:
             raise DeviceDisconnectedError("%s is not open: await dev.open() first" % self.name)
         timeout = self.timeout if timeout is None else timeout
@@ -575,15 +637,14 @@ class Device:
         if link:
             await self._wait_link(deadline, what)
         seq = self._next_seq()
-        try:
-            frame = P.encode_command(op, seq, *args)
-        except P.ProtocolError as e:
-            raise DeviceArgumentError("%s %r not sent: %s" % (what, args, e)) from None
+        frame = build(seq)
+        if not P.OP_AUTH_FIRST <= op <= P.OP_AUTH_LAST:
+            frame = self._seal(frame)
         if len(frame) > self.transport.mtu:
             raise DeviceArgumentError("%s frame (%d bytes) exceeds the link MTU (%d)"
                                       % (what, len(frame), self.transport.mtu))
         fut: "asyncio.Future[Any]" = self._loop.create_future()
-        self._pending[seq] = _Pending(op, fut, args[0] if args else None)
+        self._pending[seq] = _Pending(op, fut, arg)
         try:
             await asyncio.wait_for(self.transport.send(frame, response), max(0.001, deadline - self._now()))
             self._last_tx = self._now()
@@ -630,7 +691,7 @@ class Device:
         sp = self._sp_latest
         assert sp is not None
         seq = self._next_seq()
-        self.transport.send_nowait(P.encode_setpoint(seq, sp[0], sp[1], sp[2]))
+        self.transport.send_nowait(self._seal(P.encode_setpoint(seq, sp[0], sp[1], sp[2])))
         now = self._now()
         self._last_tx = self._last_sp_tx = now
         self.last_setpoint = (seq, now)
@@ -677,7 +738,7 @@ class Device:
             if now - self._last_tx >= period * 0.9 or now - self._last_rx >= 2 * period:
                 try:
                     seq = self._next_seq()
-                    self.transport.send_nowait(P.encode_command(P.OP_HEARTBEAT, seq))
+                    self.transport.send_nowait(self._seal(P.encode_command(P.OP_HEARTBEAT, seq)))
                     self._last_tx = now
                     self.stats["heartbeats"] += 1
                 except CohapticsError:
@@ -759,7 +820,9 @@ class Device:
 
     async def _upload(self, slot: int, segs: tuple, loops_b: int, link: bool = True,
                       timeout: Optional[float] = None) -> None:
-        for first, chunk in P.split_pattern(list(segs)):
+        # Sealed frames carry 7 more bytes: one segment per DEFINE then.
+        per_chunk = 1 if self._session is not None else P.SEGS_PER_CHUNK
+        for first, chunk in P.split_pattern(list(segs), per_chunk):
             await self._request(P.OP_DEFINE, slot, len(segs), first, loops_b, chunk, timeout=timeout, link=link)
 
     async def get_config(self, key: Union[str, int], timeout: Optional[float] = None) -> int:

@@ -29,11 +29,12 @@ Two ways to drive it:
 from __future__ import annotations
 
 import asyncio
-from typing import Callable, List, NamedTuple, Optional
+from typing import Callable, List, NamedTuple, Optional, Tuple
 
 import numpy as np
 
 import cohaptics_protocol as P
+from recyglide import auth as fw_auth
 from recyglide.app import PERIOD_MS
 from recyglide.device import Device as FirmwareDevice
 from recyglide.hal_emu import KIND_MOTOR, KIND_SERVO, TICKS_PERIOD, EmuHal, MemFS
@@ -69,10 +70,14 @@ class EmulatedRecyGlide:
         start_ms: emulated clock at boot.
         trace: keep the actuator trace (see :meth:`trace`).
         trace_limit: most records kept (4 per tick); older ones are dropped.
+        secret: ``(device_id, key)`` to provision, as ``cohaptics flash``
+            does on a board: the emulated flash gets a ``secret.key`` and the
+            firmware then requires authentication.
     """
 
     def __init__(self, config: Optional[dict] = None, *, fs: Optional[MemFS] = None, start_ms: int = 0,
-                 trace: bool = True, trace_limit: int = 2_000_000, caps_flags: int = 0) -> None:
+                 trace: bool = True, trace_limit: int = 2_000_000, caps_flags: int = 0,
+                 secret: Optional[Tuple[bytes, bytes]] = None) -> None:
         self.fs = fs if fs is not None else MemFS()
         self.caps_flags = caps_flags
         self.keep_trace = trace
@@ -90,10 +95,17 @@ class EmulatedRecyGlide:
                     raise KeyError("unknown config key %r" % name)
                 self._command(P.OP_SET_CONFIG, row[0], int(value))
             self._command(P.OP_SAVE_CONFIG)
+        if secret is not None:
+            from cohaptics.device.keystore import secret_file
+
+            self.fs.files[fw_auth.SECRET_FILE] = secret_file(secret[0], secret[1])
+            self._boot()
+            self.boots = 1
 
     def _boot(self) -> None:
         self.hal = EmuHal(start_ms=self._t & _MASK, trace_capacity=_HAL_TRACE)
-        self.device = FirmwareDevice(self.hal, self.fs, self.caps_flags)
+        # Like the board: a secret.key on the flash means authentication.
+        self.device = FirmwareDevice(self.hal, self.fs, self.caps_flags, secret=fw_auth.load_secret(self.fs))
         self._next_tick = self._t + TICK_MS  # Device() ran its first tick at boot
         self.boots += 1
 

@@ -76,6 +76,7 @@ class _CpythonFirmware:
 
     def __init__(self, master: int, config_dir: Optional[str]) -> None:
         from recyglide import app, config
+        from recyglide import auth as fw_auth
         from recyglide.device import Device
         from recyglide.hal_emu import TICKS_PERIOD, EmuHal
         from recyglide.link_serial import SerialLink
@@ -91,7 +92,8 @@ class _CpythonFirmware:
         self._rx = os.fdopen(os.dup(master), "rb", buffering=0)
         self._tx = os.fdopen(os.dup(master), "wb", buffering=0)
         hal = WallClockHal(trace_capacity=1)
-        self.device = Device(hal, config.FileSystem(config_dir) if config_dir else None)
+        fs = config.FileSystem(config_dir) if config_dir else None
+        self.device = Device(hal, fs, secret=fw_auth.load_secret(fs) if fs else None)
         link = SerialLink(self.device, self._rx, self._tx)
         self.returncode: Optional[int] = None
 

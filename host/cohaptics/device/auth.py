@@ -1,0 +1,66 @@
+"""Host half of the authentication handshake (protocol/PROTOCOL.md, Security).
+
+Built entirely on the protocol module's definitions, which the firmware uses
+too: the proofs, the session key and the sealing of frames are computed by
+the same code on both sides.
+"""
+
+from __future__ import annotations
+
+import secrets
+from typing import Optional
+
+import cohaptics_protocol as P
+
+from cohaptics.errors import CohapticsError
+
+__all__ = ["AuthError", "HostSession"]
+
+
+class AuthError(CohapticsError):
+    """Authentication with the device failed (wrong or missing key)."""
+
+
+class HostSession:
+    """One authenticated session: create, send :meth:`hello`, feed the
+    challenge to :meth:`prove`, the AUTH_OK to :meth:`accept`, then
+    :meth:`seal` every command."""
+
+    def __init__(self) -> None:
+        self.host_nonce = secrets.token_bytes(P.HOST_NONCE_LEN)
+        self.device_id: Optional[bytes] = None
+        self._transcript: Optional[bytes] = None
+        self._secret: Optional[bytes] = None
+        self._cmac: Optional[P.Cmac] = None
+        self.counter = 0
+
+    @property
+    def active(self) -> bool:
+        return self._cmac is not None
+
+    def hello(self, seq: int) -> bytes:
+        return P.encode_auth_hello(seq, self.host_nonce)
+
+    def prove(self, seq: int, challenge: dict, secret: bytes) -> bytes:
+        self.device_id = challenge["device_id"]
+        self._secret = secret
+        self._transcript = P.auth_transcript(challenge["device_id"], challenge["nonce"], self.host_nonce)
+        return P.encode_auth_prove(seq, P.host_proof(secret, self._transcript))
+
+    def accept(self, auth_ok: dict) -> None:
+        """Check the device's proof; raise AuthError if it does not know the key."""
+        assert self._transcript is not None and self._secret is not None
+        if auth_ok["proof"] != P.device_proof(self._secret, self._transcript):
+            raise AuthError("device %s did not prove the shared key: it is not the device this key was made for"
+                            % self.device_id.hex())
+        self._cmac = P.Cmac(P.session_key(self._secret, self._transcript), P.default_aes())
+        self.counter = 0
+
+    def seal(self, frame: bytes) -> bytes:
+        """frame -> frame + counter + tag. Raises AuthError when the session
+        counter is exhausted (authenticate again)."""
+        assert self._cmac is not None
+        self.counter += 1
+        if self.counter > P.CTR_MAX:
+            raise AuthError("authenticated session used up its %d frames: reconnect" % P.CTR_MAX)
+        return P.seal(self._cmac, frame, self.counter)
