@@ -1,0 +1,41 @@
+"""``cohaptics demo``: the main job. Runs the paper's collaborative-task
+experiment (experiment 3) in simulation, without and with haptic feedback,
+prints the metrics side by side with the paper's numbers and writes the
+report, figures, metrics.json and 10 Hz logs to one folder.
+
+Everything runs on this machine with no hardware: a kinematic UR10 doing
+pick-and-place of four objects at <= 0.2 m/s, the APF controller at 100 Hz,
+the haptic renderer, the emulated RecyGlide (the firmware's own code) fed
+with the protocol's SETPOINT frames, and a MODEL of the worker's hand that
+reacts to what the device actually rendered. Takes about 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .experiment import add_sim_options, execute
+
+__all__ = ["register", "run"]
+
+EPILOG = """examples:
+  cohaptics demo                     # seed 0, folder ./cohaptics-out/exp3-<timestamp>
+  cohaptics demo --seed 3 --out demo-out
+  cohaptics demo --runs 10 --jobs 2  # mean +- sd over 10 seeds, paired tests
+  cohaptics demo --emulator micropython   # firmware under the MicroPython unix port (real time, ~6 min)
+
+Same as 'cohaptics experiment 3'. The worker is a simulated model, not a human subject.
+"""
+
+
+def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
+    p = sub.add_parser("demo", help="run the collaborative-task experiment in simulation (the main job)",
+                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_sim_options(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    execute(3, args, "cohaptics demo")
+    return 0

@@ -1,0 +1,622 @@
+"""Runs the simulated experiments end to end, with the firmware in the loop.
+
+One control step (100 Hz, dt = 10 ms) of experiments 2 and 3:
+
+1. the tracker reports the worker's hand (plus tracker noise);
+2. the APF controller steps on the kinematic UR10's state and the goal of
+   the via-point tracker, and gives joint speeds and its branch;
+3. the haptic renderer turns (d_RO, branch) into a setpoint, whose SETPOINT
+   frame **bytes** (the protocol codec's encoding) go to the emulated
+   RecyGlide: the firmware's own ``Device.handle``;
+4. the robot integrates the joint speeds; the device's clock advances 10 ms
+   and the firmware ticks (slew, patterns, PWM);
+5. the worker model feels what the device actually rendered (contact
+   position/depth from the servo pulses, motor duties) and moves its hand.
+
+Device links: ``in-process`` (default) runs the firmware in this process on a
+virtual clock (:class:`cohaptics.device.emulator.EmulatedRecyGlide`), so a run
+is deterministic and much faster than real time. ``micropython`` runs the
+firmware under the MicroPython unix port in a subprocess on a
+pseudo-terminal, reached through the SDK's serial transport; that firmware
+keeps a real-time clock, so the simulation is paced at real time (a run of
+experiment 3 takes about two minutes per condition) and the worker feels
+the contact the device reports in its status events (10 ms status period).
+
+Everything random comes from ``numpy.random.SeedSequence(seed)``: same seed,
+same metrics (with the in-process device).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+import cohaptics_protocol as P
+from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
+from cohaptics.device.emulator import EmulatedRecyGlide
+from cohaptics.errors import CohapticsError
+from cohaptics.robot import SimRobot
+
+from .metrics import BRANCH_CODES, experiment_metrics
+from .scenarios import (
+    TOOL_DOWN,
+    Exp1Scenario,
+    Exp2Scenario,
+    Exp3Scenario,
+    ViaPointTracker,
+    Waypoint,
+    collab_waypoints,
+    collab_worker_task,
+    ik_pose,
+)
+from .worker import CirclingWorker, Percept, TaskWorker
+
+__all__ = [
+    "DT",
+    "EMULATORS",
+    "RunTrace",
+    "Progress",
+    "DeviceLink",
+    "InProcessDevice",
+    "MicroPythonDevice",
+    "open_device",
+    "seed_streams",
+    "run_exp3",
+    "run_exp2",
+    "run_exp1",
+    "ExperimentResult",
+    "run_experiment",
+    "default_scenario",
+]
+
+DT = 0.01  # s, controller and device period (100 Hz)
+TICK_MS = 10
+EMULATORS = ("in-process", "micropython")
+_BRANCH_CODE = {b: BRANCH_CODES[b.value] for b in Branch}
+
+
+# --- device links -------------------------------------------------------------------------
+
+
+class DeviceLink:
+    """What the simulation needs from an emulated RecyGlide."""
+
+    name = "device"
+    realtime = False
+
+    def send(self, frame: bytes) -> None:
+        raise NotImplementedError
+
+    def advance(self, ms: int) -> None:
+        raise NotImplementedError
+
+    def rendered(self) -> Percept:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+
+class InProcessDevice(DeviceLink):
+    """The firmware's Device in this process on a virtual clock (the SDK's
+    EmulatedRecyGlide). ``frames`` counts frames handed over, ``errors``
+    the error replies (a healthy run has none)."""
+
+    name = "in-process"
+
+    def __init__(self, trace: bool = True) -> None:
+        self.emu = EmulatedRecyGlide(trace=trace)
+        self.frames = 0
+        self.errors: list[dict] = []
+
+    def send(self, frame: bytes) -> None:
+        self.frames += 1
+        reply = self.emu.handle(frame)
+        if reply is not None:
+            ev = P.decode_event(reply)
+            if ev.get("event") == "error":
+                self.errors.append(ev)
+
+    def advance(self, ms: int) -> None:
+        self.emu.advance(ms)
+
+    def rendered(self) -> Percept:
+        r = self.emu.rendered()
+        return Percept(r.position_mm, r.depth_mm, float(r.m1), float(r.m2))
+
+
+class MicroPythonDevice(DeviceLink):
+    """The firmware under the MicroPython unix port on a pseudo-terminal,
+    through the SDK's serial transport (``emu:micropython``). Real time: the
+    firmware runs on its own clock, so :meth:`advance` waits for the wall
+    clock. The renderer's SETPOINT frame is decoded by the protocol codec and
+    posted to the SDK, which encodes it again with its own sequence number
+    and streams it at 100 Hz; what the worker feels is the device's status
+    report (contact setpoint the firmware commands, pattern intensities),
+    pushed every 10 ms."""
+
+    name = "micropython"
+    realtime = True
+
+    def __init__(self, status_period_ms: int = 10) -> None:
+        from cohaptics.device import BlockingDevice
+
+        self.dev = BlockingDevice("emu:micropython")
+        self.dev.set_config("status_period_ms", int(status_period_ms))
+        self.frames = 0
+        self.errors: list[dict] = []
+        self._t0 = time.perf_counter()
+        self._ms = 0
+
+    def send(self, frame: bytes) -> None:
+        op, _, args = P.decode_command(bytes(frame))
+        if op != P.OP_SETPOINT:
+            raise CohapticsError("the simulation only streams SETPOINT frames, got opcode 0x%02x" % op)
+        self.frames += 1
+        vib = "off" if args[2] == P.VIB_OFF else ("keep" if args[2] == P.VIB_KEEP else args[2])
+        self.dev.set_setpoint(args[0] / 100.0, args[1] / 10.0, vib)
+
+    def advance(self, ms: int) -> None:
+        self._ms += int(ms)
+        wait = self._t0 + self._ms / 1000.0 - time.perf_counter()
+        if wait > 0:
+            time.sleep(wait)
+
+    def rendered(self) -> Percept:
+        st = self.dev.status
+        if st is None:
+            return Percept()
+        return Percept(float(st.position_mm), float(st.depth_mm), float(st.m1), float(st.m2))
+
+    def close(self) -> None:
+        self.dev.close()
+
+
+def open_device(kind: str = "in-process") -> DeviceLink:
+    """A device link by name (see :data:`EMULATORS`)."""
+    if kind == "in-process":
+        return InProcessDevice()
+    if kind == "micropython":
+        return MicroPythonDevice()
+    raise CohapticsError("unknown emulator %r: use one of %s" % (kind, ", ".join(EMULATORS)))
+
+
+# --- traces ---------------------------------------------------------------------------------
+
+
+@dataclass
+class RunTrace:
+    """Full-rate (100 Hz) record of one simulated run; ``log(hz)`` decimates
+    it to the logging rate the metrics use.
+
+    d is the robot-hand distance the controller saw (inf without a worker);
+    branch the controller's branch code; label the robot's trajectory number
+    (object 1..4, 0 when idle); sp_* the renderer's setpoint (what was sent);
+    r_* what the device rendered after the step (contact position and depth
+    from the servo pulses, motor duties)."""
+
+    experiment: str
+    condition: str
+    seed: int
+    t: np.ndarray
+    tcp: np.ndarray
+    hand: np.ndarray
+    d: np.ndarray
+    branch: np.ndarray
+    label: np.ndarray
+    sp_pos_mm: np.ndarray
+    sp_depth_mm: np.ndarray
+    sp_slot: np.ndarray
+    r_pos_mm: np.ndarray
+    r_depth_mm: np.ndarray
+    r_m1: np.ndarray
+    r_m2: np.ndarray
+    task_time: float = math.nan
+    completed: bool = True
+    wall_s: float = 0.0
+    device: str = "in-process"
+    frames_sent: int = 0
+    device_errors: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(len(self.t))
+
+    @property
+    def sim_s(self) -> float:
+        return float(self.n * DT)
+
+    def log(self, hz: float = 10.0) -> dict:
+        """Samples at ``hz`` (every k-th control step)."""
+        k = max(1, int(round(1.0 / (hz * DT))))
+        names = ("t", "tcp", "hand", "d", "branch", "label", "sp_pos_mm", "sp_depth_mm", "sp_slot",
+                 "r_pos_mm", "r_depth_mm", "r_m1", "r_m2")
+        return {nm: getattr(self, nm)[::k] for nm in names}
+
+
+class _Recorder:
+    def __init__(self, n: int) -> None:
+        self.t = np.zeros(n)
+        self.tcp = np.zeros((n, 3))
+        self.hand = np.full((n, 3), np.nan)
+        self.d = np.full(n, np.inf)
+        self.branch = np.zeros(n, dtype=np.int8)
+        self.label = np.zeros(n, dtype=np.int8)
+        self.sp = np.zeros((n, 3))
+        self.r = np.zeros((n, 4))
+        self.k = 0
+
+    def trace(self, experiment: str, condition: str, seed: int, **kw: Any) -> RunTrace:
+        k = self.k
+        return RunTrace(experiment, condition, seed, self.t[:k].copy(), self.tcp[:k].copy(), self.hand[:k].copy(),
+                        self.d[:k].copy(), self.branch[:k].copy(), self.label[:k].copy(),
+                        self.sp[:k, 0].copy(), self.sp[:k, 1].copy(), self.sp[:k, 2].astype(np.int16),
+                        self.r[:k, 0].copy(), self.r[:k, 1].copy(), self.r[:k, 2].copy(), self.r[:k, 3].copy(),
+                        **kw)
+
+
+# --- progress -----------------------------------------------------------------------------------
+
+
+class Progress:
+    """A progress bar on stderr over simulated seconds (``total`` s of all
+    runs). Redraws at most every 0.1 s on a terminal, every 10 % otherwise."""
+
+    def __init__(self, total: float, label: str = "", stream: Any = None, enabled: bool = True,
+                 width: int = 30) -> None:
+        self.total = max(float(total), 1e-9)
+        self.label = label
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+        self.width = width
+        self.base = 0.0
+        self.now = 0.0
+        self.t0 = time.perf_counter()
+        self._last_draw = -1.0
+        self._last_pct = -100
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.status = ""
+
+    def update(self, sim_s: float, status: str = "") -> None:
+        self.now = sim_s
+        if status:
+            self.status = status
+        if not self.enabled:
+            return
+        frac = min(0.999, (self.base + sim_s) / self.total)
+        pct = int(frac * 100)
+        wall = time.perf_counter()
+        if self.tty:
+            if wall - self._last_draw < 0.1:
+                return
+        elif pct < self._last_pct + 10:
+            return
+        self._last_draw = wall
+        self._last_pct = pct
+        self._draw(frac)
+
+    def _draw(self, frac: float) -> None:
+        n = int(frac * self.width)
+        bar = "#" * n + "." * (self.width - n)
+        el = time.perf_counter() - self.t0
+        msg = "%s [%s] %3d%%  %s  %.0f s" % (self.label, bar, int(frac * 100), self.status, el)
+        if self.tty:
+            self.stream.write("\r" + msg[:110].ljust(110))
+        else:
+            self.stream.write(msg + "\n")
+        self.stream.flush()
+
+    def finish_run(self, sim_s: float) -> None:
+        """One run done: count its actual simulated time."""
+        self.base += sim_s
+        self.total = max(self.total, self.base)
+
+    def close(self) -> None:
+        if not self.enabled:
+            return
+        self._draw(1.0)
+        if self.tty:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+# --- seeds ------------------------------------------------------------------------------------------
+
+
+def seed_streams(seed: int, n: int = 4) -> list[np.random.Generator]:
+    """Independent generators for one run: [task, reactions, tracker, spare]."""
+    ss = np.random.SeedSequence(int(seed))
+    return [np.random.default_rng(s) for s in ss.spawn(n)]
+
+
+# --- the robot loop (experiments 2 and 3) -------------------------------------------------------------
+
+
+def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: RenderConfig, start: np.ndarray,
+                waypoints: Sequence[Waypoint], v_ref: float, worker: TaskWorker | None, device: DeviceLink,
+                tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
+                progress: Progress | None, tail: float = 0.5) -> RunTrace:
+    kin_robot = SimRobot()
+    q0 = ik_pose(kin_robot.kinematics, start, TOOL_DOWN)
+    robot = SimRobot(q0=q0)
+    if worker is None:
+        apf = apf.replace(allow_empty=True)
+    ctrl = APFController(apf, robot.kinematics)
+    renderer = HapticRenderer(render)
+    x0 = robot.read_state().tcp_position.copy()
+    via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN)
+    hold = Goal(x0, None, TOOL_DOWN)
+    nmax = int(round(max_time / DT))
+    rec = _Recorder(nmax)
+    empty = np.zeros((0, 3))
+    hand = worker.position.copy() if worker is not None else None
+    seq = 0
+    end_k = None
+    wall0 = time.perf_counter()
+    frames0 = getattr(device, "frames", 0)
+    status_every = 50
+    for k in range(nmax):
+        t = k * DT
+        state = robot.read_state()
+        x = state.tcp_position
+        if t >= settle:
+            via.update(x, t)
+        if via.done and end_k is None:
+            end_k = k + int(round(tail / DT))
+        if end_k is not None and k >= end_k:
+            break
+        goal = via.goal(x, t) if (t >= settle and not via.done) else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
+        if hand is not None:
+            sample = hand + tracker_noise * rng_tracker.standard_normal(3) if tracker_noise > 0 else hand
+        else:
+            sample = empty
+        out = ctrl.step(state, sample, goal, DT)
+        sp = renderer.render_output(out)
+        device.send(sp.frame(seq))
+        seq = (seq + 1) & 0xFF
+        robot.apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
+        device.advance(TICK_MS)
+        pc = device.rendered()
+        i = rec.k
+        rec.t[i] = t
+        rec.tcp[i] = x
+        if hand is not None:
+            rec.hand[i] = hand
+        rec.d[i] = out.d_ro
+        rec.branch[i] = _BRANCH_CODE[out.branch]
+        rec.label[i] = via.label if (t >= settle and not via.done) else 0
+        rec.sp[i, 0] = sp.position_mm
+        rec.sp[i, 1] = sp.depth_mm
+        rec.sp[i, 2] = sp.slot
+        rec.r[i, 0] = pc.position_mm
+        rec.r[i, 1] = pc.depth_mm
+        rec.r[i, 2] = pc.m1
+        rec.r[i, 3] = pc.m2
+        rec.k += 1
+        if worker is not None:
+            hand = worker.step(t + DT, DT, pc, x)
+        if progress is not None and k % status_every == 0:
+            progress.update(t, "%s/%s seed %d t=%5.1f s" % (experiment, condition, seed, t))
+    completed = via.done
+    info = {}
+    if worker is not None:
+        info = {"reactions": worker.reactions, "visual_reactions": worker.visual_reactions,
+                "felt_time_s": worker.felt_time, "suspended_time_s": worker.suspended_time,
+                "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan}
+    trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
+                      completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
+                      frames_sent=getattr(device, "frames", 0) - frames0,
+                      device_errors=len(getattr(device, "errors", ())), info=info)
+    if progress is not None:
+        progress.finish_run(trace.sim_s)
+    return trace
+
+
+def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None, *,
+             device: DeviceLink | None = None, progress: Progress | None = None) -> RunTrace:
+    """One run of experiment 3 (collaborative task). condition: ``none`` (no
+    worker), ``without`` (worker without haptic feedback) or ``with``."""
+    if condition not in ("none", "without", "with"):
+        raise CohapticsError("experiment 3 condition must be none, without or with, got %r" % (condition,))
+    scn = scenario or Exp3Scenario()
+    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    worker = None
+    if condition != "none":
+        worker = TaskWorker(scn.worker, collab_worker_task(), feedback=(condition == "with"),
+                            rng_task=rng_task, rng_react=rng_react)
+    own = device is None
+    dev = device if device is not None else open_device("in-process")
+    try:
+        return _robot_loop(experiment="exp3", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
+                           start=np.asarray(scn.cell.home, float), waypoints=collab_waypoints(scn.cell, scn.objects),
+                           v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
+                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress)
+    finally:
+        if own:
+            dev.close()
+
+
+def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None, *,
+             device: DeviceLink | None = None, progress: Progress | None = None) -> RunTrace:
+    """One run of experiment 2. condition: ``none`` (no hand), ``static``
+    (hand held static, no feedback) or ``with`` (feedback, free to react)."""
+    if condition not in ("none", "static", "with"):
+        raise CohapticsError("experiment 2 condition must be none, static or with, got %r" % (condition,))
+    scn = scenario or Exp2Scenario()
+    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    worker = None
+    if condition != "none":
+        worker = TaskWorker(scn.worker.replace(jitter_sd=0.0 if condition == "static" else scn.worker.jitter_sd),
+                            scn.worker_task(), feedback=(condition == "with"), visual=(condition == "with"),
+                            rng_task=rng_task, rng_react=rng_react, start_index=0)
+    own = device is None
+    dev = device if device is not None else open_device("in-process")
+    try:
+        return _robot_loop(experiment="exp2", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
+                           start=np.asarray(scn.A, float), waypoints=[Waypoint(tuple(scn.B), 0.0, True, 1, "B")],
+                           v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
+                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=scn.settle, progress=progress)
+    finally:
+        if own:
+            dev.close()
+
+
+def run_exp1(d_sr: float, seed: int = 0, scenario: Exp1Scenario | None = None, *,
+             device: DeviceLink | None = None, progress: Progress | None = None) -> RunTrace:
+    """One case of experiment 1: the blindfolded worker circles the static
+    point for ``scenario.duration`` s with rendering range d_sr (m)."""
+    scn = scenario or Exp1Scenario()
+    _, rng_react, rng_tracker, _ = seed_streams(seed)
+    point = np.asarray(scn.point, float)
+    worker = CirclingWorker(scn.worker, point, scn.start_fraction * d_sr, rng=rng_react)
+    renderer = HapticRenderer(RenderConfig.experiment1(d_sr))
+    own = device is None
+    dev = device if device is not None else open_device("in-process")
+    n = int(round(scn.duration / DT))
+    rec = _Recorder(n)
+    seq = 0
+    wall0 = time.perf_counter()
+    frames0 = getattr(dev, "frames", 0)
+    try:
+        hand = worker.position.copy()
+        for k in range(n):
+            t = k * DT
+            meas = hand + scn.tracker_noise * rng_tracker.standard_normal(3)
+            d = float(np.linalg.norm(meas - point))
+            sp = renderer.render(d)
+            dev.send(sp.frame(seq))
+            seq = (seq + 1) & 0xFF
+            dev.advance(TICK_MS)
+            pc = dev.rendered()
+            rec.t[k] = t
+            rec.tcp[k] = point
+            rec.hand[k] = hand
+            rec.d[k] = float(np.linalg.norm(hand - point))
+            rec.sp[k] = (sp.position_mm, sp.depth_mm, sp.slot)
+            rec.r[k] = (pc.position_mm, pc.depth_mm, pc.m1, pc.m2)
+            rec.k += 1
+            hand = worker.step(t + DT, DT, pc)
+            if progress is not None and k % 50 == 0:
+                progress.update(t, "exp1 d_SR=%2.0f cm seed %d t=%4.1f s" % (d_sr * 100, seed, t))
+        trace = rec.trace("exp1", "d_sr=%.2f" % d_sr, seed, task_time=scn.duration, wall_s=time.perf_counter() - wall0,
+                          device=dev.name, frames_sent=getattr(dev, "frames", 0) - frames0,
+                          device_errors=len(getattr(dev, "errors", ())),
+                          info={"d_sr": d_sr, "reactions": worker.reactions})
+    finally:
+        if own:
+            dev.close()
+    if progress is not None:
+        progress.finish_run(trace.sim_s)
+    return trace
+
+
+# --- whole experiments -------------------------------------------------------------------------------
+
+NOMINAL_SIM_S = {1: 120.0, 2: 8.0, 3: 100.0}  # per run, for the progress bar only
+
+
+@dataclass
+class ExperimentResult:
+    """Everything one ``cohaptics experiment N`` produced: per-seed metrics,
+    aggregates, the traces of the first seed (for the figures) and timing."""
+
+    experiment: int
+    seeds: list
+    emulator: str
+    scenario: Any
+    metrics: dict
+    traces: dict
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _job(args: tuple) -> RunTrace:
+    number, cond, seed, scenario = args
+    if number == 3:
+        return run_exp3(cond, seed, scenario)
+    if number == 2:
+        return run_exp2(cond, seed, scenario)
+    return run_exp1(cond, seed, scenario)
+
+
+def _plan(number: int, seeds: Sequence[int], scenario: Any) -> list[tuple]:
+    if number == 3:
+        jobs = [(3, "none", seeds[0], scenario)]
+        for s in seeds:
+            jobs += [(3, "without", s, scenario), (3, "with", s, scenario)]
+        return jobs
+    if number == 2:
+        jobs = [(2, "none", seeds[0], scenario)]
+        for s in seeds:
+            jobs += [(2, "static", s, scenario), (2, "with", s, scenario)]
+        return jobs
+    return [(1, d, s, scenario) for s in seeds for d in scenario.ranges]
+
+
+def default_scenario(number: int) -> Any:
+    return {1: Exp1Scenario, 2: Exp2Scenario, 3: Exp3Scenario}[number]()
+
+
+def run_experiment(number: int, seeds: Sequence[int] = (0,), *, scenario: Any = None, emulator: str = "in-process",
+                   jobs: int = 1, progress: bool | Progress = True) -> ExperimentResult:
+    """Run experiment 1, 2 or 3 for every seed and compute its metrics.
+
+    jobs > 1 runs independent runs in that many processes (in-process
+    emulator only; results are identical to jobs=1). progress: True draws a
+    bar on stderr, or pass a :class:`Progress`."""
+    if number not in (1, 2, 3):
+        raise CohapticsError("experiment must be 1, 2 or 3, got %r" % (number,))
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise CohapticsError("need at least one seed")
+    if emulator not in EMULATORS:
+        raise CohapticsError("unknown emulator %r: use one of %s" % (emulator, ", ".join(EMULATORS)))
+    scn = scenario if scenario is not None else default_scenario(number)
+    plan = _plan(number, seeds, scn)
+    if isinstance(progress, Progress):
+        bar = progress
+    else:
+        bar = Progress(NOMINAL_SIM_S[number] * len(plan), "exp%d" % number, enabled=bool(progress))
+    wall0 = time.perf_counter()
+    traces: list[RunTrace] = []
+    if jobs > 1 and emulator == "in-process" and len(plan) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ctx.Pool(min(jobs, len(plan))) as pool:
+            for tr in pool.imap(_job, plan):
+                traces.append(tr)
+                bar.finish_run(tr.sim_s)
+                bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+    else:
+        dev = open_device(emulator) if emulator != "in-process" else None
+        try:
+            for num, cond, seed, s in plan:
+                d = dev if dev is not None else InProcessDevice()
+                runner = {3: run_exp3, 2: run_exp2, 1: run_exp1}[num]
+                traces.append(runner(cond, seed, s, device=d, progress=bar))
+        finally:
+            if dev is not None:
+                dev.close()
+    bar.close()
+    wall = time.perf_counter() - wall0
+    by_key = {}
+    for (num, cond, seed, _), tr in zip(plan, traces):
+        by_key[(cond, seed)] = tr
+    metrics = experiment_metrics(number, by_key, seeds, scn)
+    first = {}
+    for (cond, seed), tr in by_key.items():
+        if seed == seeds[0]:
+            first[cond] = tr
+    sim = float(sum(tr.sim_s for tr in traces))
+    metrics["timing"] = {"wall_s": wall, "simulated_s": sim, "sim_s_per_wall_s": sim / wall if wall > 0 else math.nan,
+                         "runs": len(traces), "emulator": emulator, "jobs": jobs}
+    metrics["emulator"] = emulator
+    return ExperimentResult(number, seeds, emulator, scn, metrics, first, wall, sim)
