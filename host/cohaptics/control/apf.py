@@ -289,7 +289,8 @@ def apf_step(
 ) -> tuple[ControlOutput, ControllerState]:
     """One control step. ``robot`` has ``q`` and ``qd`` (joint values and
     speeds, e.g. :class:`cohaptics.robot.base.RobotState`); the TCP pose and
-    velocity are recomputed with ``kin`` so that x_R, v_R and J agree.
+    Jacobian come from ``kin`` so that x_R, v_R and J agree (a state computed
+    by that same model is reused rather than computed twice).
     Returns the output and the new controller state; ``cstate`` is not
     modified. Bad input (robot state, hand, goal, dt) never raises: it is a
     protective stop whose reason names the fault."""
@@ -314,7 +315,10 @@ def apf_step(
         return _protective(cstate, "invalid goal: " + g, None, None, None)
     xg, xg_dot, R_goal = g
 
-    T, J = kin.fk_jacobian(q)
+    if getattr(robot, "kinematics", None) is kin and getattr(robot, "jacobian", None) is not None:
+        T, J = robot.tcp_pose, robot.jacobian
+    else:
+        T, J = kin.fk_jacobian(q)
     x_r = T[:3, 3]
     R = T[:3, :3]
     v_r = J[:3] @ qd_meas

@@ -40,6 +40,9 @@ class RobotState:
     """One reading of the robot, all in the base frame (see kinematics).
 
     tcp_pose: 4x4 transform of the TCP; tcp_velocity: (6,) ``[v; omega]``.
+    jacobian: the 6x6 geometric Jacobian at q, and kinematics: the model
+    that computed it and tcp_pose, so a controller using the same model need
+    not compute them again.
     """
 
     q: np.ndarray
@@ -51,6 +54,8 @@ class RobotState:
     protective_stop: bool = False
     emergency_stop: bool = False
     info: dict = field(default_factory=dict)
+    jacobian: np.ndarray | None = None
+    kinematics: Kinematics | None = None
 
     @property
     def tcp_position(self) -> np.ndarray:
@@ -67,7 +72,7 @@ class RobotState:
         q = np.array(q, dtype=float)
         qd = np.zeros(6) if qd is None else np.array(qd, dtype=float)
         T, J = kin.fk_jacobian(q)
-        return cls(q, qd, T, J @ qd, t, **flags)
+        return cls(q, qd, T, J @ qd, t, jacobian=J, kinematics=kin, **flags)
 
 
 class RobotBackend(abc.ABC):

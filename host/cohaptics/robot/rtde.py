@@ -117,6 +117,7 @@ class URRTDEBackend(RobotBackend):
             protective_stop=bool(self.receive.isProtectiveStopped()),
             emergency_stop=bool(self.receive.isEmergencyStopped()),
             info={"safety_mode": self.receive.getSafetyMode(), "robot_mode": self.receive.getRobotMode()},
+            jacobian=J, kinematics=self.kinematics,
         )
 
     # --- commands ------------------------------------------------------------------

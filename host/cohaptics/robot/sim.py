@@ -69,6 +69,7 @@ class SimRobot(RobotBackend):
             self._q.copy(), self._qd.copy(), T, J @ self._qd, self._t,
             free_drive=self._free_drive, protective_stop=self._pstop is not None,
             info={"protective_stop_reason": self._pstop} if self._pstop else {},
+            jacobian=J, kinematics=self.kinematics,
         )
 
     def speedj(self, qd, dt: float) -> None:
