@@ -76,7 +76,10 @@ class Device:
         self.direct = bytearray(2)
         self.status_buf = bytearray(P.STATUS_LEN)
         now = hal.ticks_ms()
-        self.boot_ms = now
+        # Uptime as seconds + ms, advanced by the tick: ticks_diff from boot
+        # would wrap after 6.2 days, and one ms counter would outgrow a small int.
+        self.up_s = 0
+        self.up_ms = 0
         self.last_rx = now
         self.last_tick = now
         self.last_status = now
@@ -303,9 +306,14 @@ class Device:
         dt = hal.ticks_diff(now, self.last_tick)
         if dt < 0:
             dt = 0
-        elif dt > MAX_TICK_MS:
-            dt = MAX_TICK_MS
         self.last_tick = now
+        u = self.up_ms + dt
+        if u >= 1000:
+            self.up_s += u // 1000
+            u %= 1000
+        self.up_ms = u
+        if dt > MAX_TICK_MS:
+            dt = MAX_TICK_MS
         if self.state != P.STATE_SAFE and hal.ticks_diff(now, self.last_rx) > self.timeout:
             self._enter_safe(now)
         mix = self.mix
@@ -361,6 +369,6 @@ class Device:
         P.pack_status_into(
             self.status_buf, self.seq, self.state, self.flags, self.position, self.depth,
             self.mix[0], self.mix[1], self.slot, self.frame_errors, self.envelope_errors,
-            self.hal.battery_pct(), self.hal.ticks_diff(now, self.boot_ms),
+            self.hal.battery_pct(), self.up_s * 1000 + self.up_ms,
         )
         return self.status_buf

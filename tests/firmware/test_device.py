@@ -227,3 +227,13 @@ def test_every_firmware_and_protocol_file_compiles_with_mpy_cross(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "mpy_cross", "-o", str(tmp_path / "x.mpy"), str(f)],
                               capture_output=True, text=True)
         assert proc.returncode == 0, "%s: %s" % (f, proc.stderr)
+
+
+def test_status_uptime_counts_through_the_tick_wrap_and_stalls():
+    hal, dev = make(start=(1 << 30) - 500)  # the 2**30 tick wrap comes after 0.5 s
+    up = []
+    for step in (10,) * 100 + (5000,) + (10,) * 10:  # a 5 s stall in the middle
+        hal.advance(step)
+        dev.tick(hal.ticks_ms())
+        up.append(P.decode_event(bytes(dev.status_frame(hal.ticks_ms())))["uptime_ms"])
+    assert up == sorted(up) and up[-1] == 100 * 10 + 5000 + 10 * 10
