@@ -22,8 +22,9 @@
 #   cohaptics_protocol.unwrap says. Every probe_every frames a known-good
 #   SETPOINT, PLAY and GET_STATUS must be obeyed.
 #
-# Known firmware bugs (ids in KNOWN_BUGS) can be tolerated by passing their
-# ids in `known`: matching hits are counted in known_hits, not violations.
+# Bugs this fuzzer found are named in KNOWN_BUGS (all fixed; their repros
+# are regression vectors). Passing ids in `known` tolerates a bug's exact
+# signature while a fix is in progress: hits count as known_hits instead.
 
 import struct
 from array import array
@@ -62,7 +63,7 @@ START_MS = (1 << 30) - 3000  # the run crosses the ticks wrap early
 # Commands the device routes through its heavy-command token bucket.
 _HEAVY_KEYS = getattr(D, "_GEOMETRY_KEYS", ())
 
-# id -> what the firmware does wrong (see tests/data/fuzz_regressions.json)
+# id -> what the firmware did wrong (fixed; see tests/data/fuzz_regressions.json)
 KNOWN_BUGS = {
     "slew-past-limits": "after SET_CONFIG narrows a servo's pulse range the slew keeps writing "
                         "pulses outside it until it reaches the new target",
