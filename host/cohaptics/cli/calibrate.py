@@ -9,7 +9,6 @@ ignored; blank lines and lines starting with ``#`` are skipped.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
 import warnings
@@ -19,6 +18,7 @@ from typing import Sequence, TextIO
 
 import numpy as np
 
+from cohaptics.mocap.csvtable import number, read_table
 from cohaptics.mocap.calibration import SCALE_TOLERANCE, CalibrationError, CalibrationWarning, RigidFit, fit_rigid
 
 __all__ = ["register", "run", "main", "read_pairs", "format_fit"]
@@ -49,37 +49,14 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def read_pairs(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """Read tracker points, base points and point names from pairs.csv."""
     name = str(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as e:
-        raise CalibrationError("%s: cannot open (%s)" % (name, e.strerror or e)) from None
-    except (csv.Error, UnicodeDecodeError) as e:
-        raise CalibrationError("%s: not a readable CSV file (%s)" % (name, e)) from None
-    lines = [(i + 1, r) for i, r in enumerate(rows)
-             if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
-    if not lines:
-        raise CalibrationError("%s: empty file; expected a header tx,ty,tz,bx,by,bz and one row per point pair"
-                               % name)
-    hline, header = lines[0]
-    cols = [c.strip().lower() for c in header]
-    missing = [c for c in PAIR_COLS if c not in cols]
-    if missing:
-        raise CalibrationError("%s line %d: header lacks column(s) %s; expected tx,ty,tz,bx,by,bz"
-                               % (name, hline, ",".join(missing)))
+    _, cols, rows = read_table(path, PAIR_COLS, "tx,ty,tz,bx,by,bz", CalibrationError, "one row per point pair")
     idx = [cols.index(c) for c in PAIR_COLS]
     name_idx = cols.index("name") if "name" in cols else None
     data, names = [], []
-    for lineno, row in lines[1:]:
-        if len(row) != len(cols):
-            raise CalibrationError("%s line %d: %d fields, header has %d" % (name, lineno, len(row), len(cols)))
+    for lineno, row in rows:
         vals = []
         for c, j in zip(PAIR_COLS, idx):
-            try:
-                v = float(row[j])
-            except ValueError:
-                raise CalibrationError("%s line %d: column %s is not a number: %r"
-                                       % (name, lineno, c, row[j].strip())) from None
+            v = number(row, j, c, name, lineno, CalibrationError)
             if not math.isfinite(v):
                 raise CalibrationError("%s line %d: column %s is %s; remeasure or remove the point"
                                        % (name, lineno, c, row[j].strip()))

@@ -31,7 +31,6 @@ it never repeats the last good pose as if it were new.
 from __future__ import annotations
 
 import abc
-import csv
 import math
 import socket
 import struct
@@ -43,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from cohaptics.errors import CohapticsError
+from cohaptics.mocap.csvtable import number, read_table
 
 __all__ = [
     "PACKET_MAGIC",
@@ -321,25 +321,7 @@ class ReplaySource(PoseSource):
     @staticmethod
     def _load(path: Path):
         name = str(path)
-        try:
-            fh = open(path, newline="", encoding="utf-8")
-        except OSError as e:
-            raise PoseSourceError("%s: cannot open (%s)" % (name, e.strerror or e)) from None
-        with fh:
-            try:
-                rows = list(csv.reader(fh))
-            except (csv.Error, UnicodeDecodeError) as e:
-                raise PoseSourceError("%s: not a readable CSV file (%s)" % (name, e)) from None
-        lines = [(i + 1, r) for i, r in enumerate(rows)
-                 if r and any(c.strip() for c in r) and not r[0].lstrip().startswith("#")]
-        if not lines:
-            raise PoseSourceError("%s: empty file; expected a header t,x,y,z[,qw,qx,qy,qz] and rows" % name)
-        hline, header = lines[0]
-        cols = [c.strip().lower() for c in header]
-        missing = [c for c in _POS_COLS if c not in cols]
-        if missing:
-            raise PoseSourceError("%s line %d: header lacks column(s) %s; expected t,x,y,z[,qw,qx,qy,qz]"
-                                  % (name, hline, ",".join(missing)))
+        hline, cols, rows = read_table(path, _POS_COLS, "t,x,y,z[,qw,qx,qy,qz]", PoseSourceError, "rows")
         have_q = [c for c in _QUAT_COLS if c in cols]
         if have_q and len(have_q) != 4:
             raise PoseSourceError("%s line %d: quaternion needs all of qw,qx,qy,qz, found only %s"
@@ -350,16 +332,8 @@ class ReplaySource(PoseSource):
         data = []
         ids = []
         prev_t = -math.inf
-        for lineno, row in lines[1:]:
-            if len(row) != len(cols):
-                raise PoseSourceError("%s line %d: %d fields, header has %d" % (name, lineno, len(row), len(cols)))
-            vals = []
-            for c, j in zip(want, idx):
-                try:
-                    vals.append(float(row[j]))
-                except ValueError:
-                    raise PoseSourceError("%s line %d: column %s is not a number: %r"
-                                          % (name, lineno, c, row[j].strip())) from None
+        for lineno, row in rows:
+            vals = [number(row, j, c, name, lineno, PoseSourceError) for c, j in zip(want, idx)]
             t = vals[0]
             if not math.isfinite(t):
                 raise PoseSourceError("%s line %d: timestamp t must be finite, got %r" % (name, lineno, row[idx[0]]))
