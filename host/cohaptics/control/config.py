@@ -13,16 +13,16 @@ without the TCP coming closer than d_ACT (see tests/host/test_apf.py).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass, fields
 
 from cohaptics.errors import ConfigError
+from cohaptics.params import DictParams
 
 __all__ = ["APFConfig"]
 
 
 @dataclass(frozen=True)
-class APFConfig:
+class APFConfig(DictParams):
     """Configuration of :class:`cohaptics.control.apf.APFController`.
 
     Distances in m, speeds in m/s, angles in degrees (``*_rad`` properties
@@ -112,19 +112,3 @@ class APFConfig:
     def dt(self) -> float:
         """Nominal control period 1/rate_hz."""
         return 1.0 / self.rate_hz
-
-    def replace(self, **changes: Any) -> "APFConfig":
-        """A copy with some fields changed (validated)."""
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "APFConfig":
-        """Build from a dict (e.g. JSON); unknown keys are an error naming them."""
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ConfigError("unknown APFConfig key(s): %s (known: %s)" % (", ".join(bad), ", ".join(sorted(known))))
-        return cls(**d)

@@ -37,12 +37,13 @@ pure function of its seed.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Any, Sequence
+from dataclasses import dataclass, fields
+from typing import Sequence
 
 import numpy as np
 
 from cohaptics.errors import ConfigError
+from cohaptics.params import DictParams
 
 __all__ = [
     "MODEL_NOTICE",
@@ -64,7 +65,7 @@ STROKE_MM = 75.0
 
 
 @dataclass(frozen=True)
-class WorkerParams:
+class WorkerParams(DictParams):
     """All parameters of the worker model, SI units (m, s, m/s).
 
     Values marked *lit.* follow the motor-control / human-factors literature;
@@ -158,20 +159,6 @@ class WorkerParams:
                 raise ConfigError("WorkerParams.%s must be > 0, got %r" % (nm, getattr(self, nm)))
         if not 0.0 <= self.visual_notice_prob <= 1.0:
             raise ConfigError("WorkerParams.visual_notice_prob must be in [0, 1], got %r" % self.visual_notice_prob)
-
-    def replace(self, **changes: Any) -> "WorkerParams":
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "WorkerParams":
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ConfigError("unknown WorkerParams key(s): %s" % ", ".join(bad))
-        return cls(**d)
 
 
 @dataclass(frozen=True)
