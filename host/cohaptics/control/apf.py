@@ -214,6 +214,12 @@ class ControllerState:
 # --- input normalisation -------------------------------------------------------
 
 
+def _finite(a: np.ndarray) -> bool:
+    """All entries finite. Checked on a list: np.all(np.isfinite()) costs
+    ~3 us on a 6-vector, a tenth of the whole step."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 def _hand_points(hand: Any, allow_empty: bool) -> tuple[np.ndarray | None, str]:
     """(points (N, 3), "") if usable, else (None, reason)."""
     if hand is None:
@@ -247,7 +253,7 @@ def _hand_points(hand: Any, allow_empty: bool) -> tuple[np.ndarray | None, str]:
         if allow_empty:
             return P, ""
         return None, "no tracked points in a valid sample (set allow_empty to treat that as an empty cell)"
-    if not np.all(np.isfinite(P)):
+    if not _finite(P):
         return None, "non-finite hand point (NaN/inf): tracking invalid"
     return P, ""
 
@@ -265,7 +271,7 @@ def _goal(goal: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
         return "goal is not numeric"
     if p.shape != (3,) or v.shape != (3,) or (R is not None and R.shape != (3, 3)):
         return "goal needs position (3,), velocity (3,) and orientation (3, 3) or None"
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and (R is None or np.all(np.isfinite(R)))):
+    if not (_finite(p) and _finite(v) and (R is None or _finite(R))):
         return "goal contains NaN or inf"
     return p, v, R
 
@@ -299,7 +305,7 @@ def apf_step(
         q = np.asarray(getattr(robot, "q", None), dtype=float)
         qd_meas = np.asarray(getattr(robot, "qd", None), dtype=float)
         bad_robot = (q.shape != (6,) or qd_meas.shape != (6,)
-                     or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd_meas))))
+                     or not (_finite(q) and _finite(qd_meas)))
     except (TypeError, ValueError):
         bad_robot = True
     try:
@@ -439,16 +445,15 @@ def apf_step(
             tangent = cstate.tangent  # keep the turning sense through type changes
             reason = "d_RO=%.3f m, theta_C=%.1f deg >= %.0f: type 2" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
         v = (1.0 - w) * v_pc + w * v_rep
-        # Every other point inside d_AT adds its own normal repulsion.
+        # Every other point inside d_AT adds its own normal repulsion
+        # (vectorised: a cell may track many skeleton points).
         if dists.shape[0] > 1:
-            for j in np.flatnonzero(dists <= cfg.d_at):
-                if j == i:
-                    continue
-                dj = float(dists[j])
-                if dj <= 1e-9:
-                    continue
-                gj = min(1.0, max(0.0, (cfg.d_at - dj) / (cfg.d_at - cfg.d_act)))
-                v = v + (math.exp(-cfg.tau * dj) * cfg.k_normal * gj / dj) * diff[j]
+            others = (dists <= cfg.d_at) & (dists > 1e-9)
+            others[i] = False
+            if others.any():
+                dj = dists[others]
+                gj = np.clip((cfg.d_at - dj) / (cfg.d_at - cfg.d_act), 0.0, 1.0)
+                v = v + (np.exp(-cfg.tau * dj) * (cfg.k_normal * gj / dj)) @ diff[others]
         # Speed cap that never lets the approach speed exceed the PC's.
         v = _cap(v, cfg.v_max)
         a_pc = float(v_pc @ n)

@@ -1,0 +1,1 @@
+"""CoHaptics benchmarks: ``python -m benchmarks`` (see __main__.py)."""
