@@ -96,8 +96,7 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 _ZERO6 = np.zeros(6)
 _ZERO6.setflags(write=False)
-_UP = np.array([0.0, 0.0, 1.0])
-_X = np.array([1.0, 0.0, 0.0])
+_FEW_POINTS = 8  # up to this many tracked points, distances in plain floats
 
 
 class Branch(str, Enum):
@@ -276,6 +275,14 @@ def _goal(goal: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
     return p, v, R
 
 
+def _cap3(x: float, y: float, z: float, vmax: float) -> tuple[float, float, float]:
+    s = math.sqrt(x * x + y * y + z * z)
+    if s > vmax:
+        r = vmax / s
+        return x * r, y * r, z * r
+    return x, y, z
+
+
 def _cap(v: np.ndarray, vmax: float) -> np.ndarray:
     s = math.sqrt(float(v @ v))
     return v * (vmax / s) if s > vmax else v
@@ -334,14 +341,25 @@ def apf_step(
     if P is None:
         return _protective(replace(cstate, hold_R=hold_R), why, x_r, None, None)
 
-    if P.shape[0]:
+    xr0, xr1, xr2 = x_r.tolist()
+    if 0 < P.shape[0] <= _FEW_POINTS:
+        # A few points: plain floats beat numpy's per-call overhead.
+        dl = [math.sqrt((xr0 - a) ** 2 + (xr1 - b) ** 2 + (xr2 - c) ** 2) for a, b, c in P.tolist()]
+        d = min(dl)
+        i = dl.index(d)
+        dists = np.array(dl)
+    elif P.shape[0]:
         diff = x_r - P
-        dists = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        dists = np.sqrt((diff * diff).sum(axis=1))
         i = int(np.argmin(dists))
         d = float(dists[i])
-        n = diff[i] / d if d > 1e-9 else _UP
     else:  # allow_empty: nobody in the cell
-        dists, i, d, n = np.zeros(0), -1, math.inf, _UP
+        dists, i, d = np.zeros(0), -1, math.inf
+    if d > 1e-9 and i >= 0:
+        a, b, c = P[i].tolist()
+        n0, n1, n2 = (xr0 - a) / d, (xr1 - b) / d, (xr2 - c) / d
+    else:
+        n0, n1, n2 = 0.0, 0.0, 1.0  # on the point (or none): push up
 
     # Recovery from a protective stop.
     protective = cstate.protective
@@ -370,14 +388,22 @@ def apf_step(
         st = ControllerState(True, False, valid_time, hold_R, np.zeros(3), None, Branch.FDCM, cstate.steps + 1)
         return out, st
 
+    # From here on the 3-vectors are Python floats: numpy costs ~1 us per
+    # operation on 3 elements, which made up most of the step.
+    vr0, vr1, vr2 = v_r.tolist()
+
     # Position controller, eq. (1).
-    e = xg - x_r
+    g0, g1, g2 = xg.tolist()
+    f0, f1, f2 = xg_dot.tolist()
+    e0, e1, e2 = g0 - xr0, g1 - xr1, g2 - xr2
+    k1, k2 = cfg.k_pc1, cfg.k_pc2
     if cfg.pc_saturation == "componentwise":
-        v_pc = xg_dot + cfg.k_pc1 * np.tanh(cfg.k_pc2 * e)
+        p0, p1, p2 = f0 + k1 * math.tanh(k2 * e0), f1 + k1 * math.tanh(k2 * e1), f2 + k1 * math.tanh(k2 * e2)
     else:
-        ne = math.sqrt(float(e @ e))
-        v_pc = xg_dot + (cfg.k_pc1 * math.tanh(cfg.k_pc2 * ne) / ne) * e if ne > 1e-12 else xg_dot.copy()
-    v_pc = _cap(v_pc, cfg.v_max)
+        ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        s = k1 * math.tanh(k2 * ne) / ne if ne > 1e-12 else 0.0
+        p0, p1, p2 = f0 + s * e0, f1 + s * e1, f2 + s * e2
+    p0, p1, p2 = _cap3(p0, p1, p2, cfg.v_max)
 
     tangent = None
     theta_c = math.nan
@@ -385,58 +411,72 @@ def apf_step(
     w = 0.0
     if d > cfg.d_at:
         branch = Branch.POSITION
-        v = v_pc
+        v0, v1, v2 = p0, p1, p2
         if cfg.a_max > 0.0:
-            dv = v - cstate.v_prev
-            ndv = math.sqrt(float(dv @ dv))
+            u0, u1, u2 = cstate.v_prev.tolist()
+            dv0, dv1, dv2 = v0 - u0, v1 - u1, v2 - u2
+            ndv = math.sqrt(dv0 * dv0 + dv1 * dv1 + dv2 * dv2)
             lim = cfg.a_max * dt
             if ndv > lim:
-                v = cstate.v_prev + dv * (lim / ndv)
+                r = lim / ndv
+                v0, v1, v2 = u0 + dv0 * r, u1 + dv1 * r, u2 + dv2 * r
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
     else:
         # Obstacle type from theta_C.
-        heading = v_r
-        nh = math.sqrt(float(heading @ heading))
+        h0, h1, h2 = vr0, vr1, vr2
+        nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
         if nh < cfg.heading_min_speed:
-            heading = v_pc
-            nh = math.sqrt(float(heading @ heading))
+            h0, h1, h2 = p0, p1, p2
+            nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
         if nh < cfg.heading_min_speed:
             theta_c = math.pi
         else:
-            c = -float(heading @ n) / nh  # cos of angle to (x_O - x_R)
+            c = -(h0 * n0 + h1 * n1 + h2 * n2) / nh  # cos of angle to (x_O - x_R)
             theta_c = math.acos(min(1.0, max(-1.0, c)))
         otype = 1 if theta_c < cfg.theta_obs_rad else 2
         if otype == 2 and cfg.classify_with_goal:
-            npc = math.sqrt(float(v_pc @ v_pc))
-            if npc >= cfg.heading_min_speed and -float(v_pc @ n) / npc > math.cos(cfg.theta_obs_rad):
+            npc = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+            if npc >= cfg.heading_min_speed and -(p0 * n0 + p1 * n1 + p2 * n2) / npc > math.cos(cfg.theta_obs_rad):
                 otype = 1  # the goal lies behind the hand: still heading at it
         w = math.exp(-cfg.tau * d)
-        g = min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
-        v_rep = (cfg.k_normal * g) * n
+        gd = min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
+        kn = cfg.k_normal * gd
+        r0, r1, r2 = kn * n0, kn * n1, kn * n2
         if otype == 1:
             branch = Branch.COLLISION_I
-            ne = math.sqrt(float(e @ e))
-            t_raw = e / ne - float(e @ n) / ne * n if ne > 1e-9 else _ZERO3
-            nt = math.sqrt(float(t_raw @ t_raw))
-            if nt >= cfg.tangent_min:
-                tangent = t_raw / nt
+            ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+            if ne > 1e-9:
+                en = (e0 * n0 + e1 * n1 + e2 * n2) / ne
+                t0, t1, t2 = e0 / ne - en * n0, e1 / ne - en * n1, e2 / ne - en * n2
             else:
-                tangent = None
+                t0 = t1 = t2 = 0.0
+            nt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+            tang = None
+            if nt >= cfg.tangent_min:
+                tang = (t0 / nt, t1 / nt, t2 / nt)
+            else:
                 if cstate.tangent is not None:
-                    tp = cstate.tangent - float(cstate.tangent @ n) * n
-                    ntp = math.sqrt(float(tp @ tp))
-                    if ntp > 1e-6:
-                        tangent = tp / ntp
-                if tangent is None and nt > 1e-9:
-                    tangent = t_raw / nt
-                if tangent is None:
-                    h = np.cross(_UP, n)
-                    nh2 = math.sqrt(float(h @ h))
-                    if nh2 < 1e-6:
-                        h = np.cross(_X, n)
-                        nh2 = math.sqrt(float(h @ h))
-                    tangent = h / nh2
-            v_rep = v_rep + cfg.k_tangential * tangent - cfg.k_brake * v_r
+                    c0, c1, c2 = cstate.tangent.tolist()
+                    cn = c0 * n0 + c1 * n1 + c2 * n2
+                    c0, c1, c2 = c0 - cn * n0, c1 - cn * n1, c2 - cn * n2
+                    nc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+                    if nc > 1e-6:
+                        tang = (c0 / nc, c1 / nc, c2 / nc)
+                if tang is None and nt > 1e-9:
+                    tang = (t0 / nt, t1 / nt, t2 / nt)
+                if tang is None:
+                    # Horizontal turning direction z x n (x x n if n is vertical).
+                    c0, c1, c2 = -n1, n0, 0.0
+                    nc = math.sqrt(c0 * c0 + c1 * c1)
+                    if nc < 1e-6:
+                        c0, c1, c2 = 0.0, -n2, n1
+                        nc = math.sqrt(c1 * c1 + c2 * c2)
+                    tang = (c0 / nc, c1 / nc, c2 / nc)
+            tangent = np.array(tang)
+            kt, kb = cfg.k_tangential, cfg.k_brake
+            r0 += kt * tang[0] - kb * vr0
+            r1 += kt * tang[1] - kb * vr1
+            r2 += kt * tang[2] - kb * vr2
             reason = ("d_RO=%.3f m, theta_C=%.1f deg < %.0f: type 1" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
                       if theta_c < cfg.theta_obs_rad else
                       "d_RO=%.3f m, theta_C=%.1f deg but v_PC heads at the hand: type 1" % (d, math.degrees(theta_c)))
@@ -444,7 +484,8 @@ def apf_step(
             branch = Branch.COLLISION_II
             tangent = cstate.tangent  # keep the turning sense through type changes
             reason = "d_RO=%.3f m, theta_C=%.1f deg >= %.0f: type 2" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
-        v = (1.0 - w) * v_pc + w * v_rep
+        wc = 1.0 - w
+        v0, v1, v2 = wc * p0 + w * r0, wc * p1 + w * r1, wc * p2 + w * r2
         # Every other point inside d_AT adds its own normal repulsion
         # (vectorised: a cell may track many skeleton points).
         if dists.shape[0] > 1:
@@ -453,30 +494,37 @@ def apf_step(
             if others.any():
                 dj = dists[others]
                 gj = np.clip((cfg.d_at - dj) / (cfg.d_at - cfg.d_act), 0.0, 1.0)
-                v = v + (np.exp(-cfg.tau * dj) * (cfg.k_normal * gj / dj)) @ diff[others]
+                a0, a1, a2 = ((np.exp(-cfg.tau * dj) * (cfg.k_normal * gj / dj)) @ (x_r - P[others])).tolist()
+                v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
         # Speed cap that never lets the approach speed exceed the PC's.
-        v = _cap(v, cfg.v_max)
-        a_pc = float(v_pc @ n)
-        a = float(v @ n)
+        v0, v1, v2 = _cap3(v0, v1, v2, cfg.v_max)
+        a_pc = p0 * n0 + p1 * n1 + p2 * n2
+        a = v0 * n0 + v1 * n1 + v2 * n2
         if a < a_pc:
-            vt = v - a * n
+            q0, q1, q2 = v0 - a * n0, v1 - a * n1, v2 - a * n2
             budget = math.sqrt(max(cfg.v_max * cfg.v_max - a_pc * a_pc, 0.0))
-            nvt = math.sqrt(float(vt @ vt))
-            if nvt > budget:
-                vt = vt * (budget / nvt)
-            v = a_pc * n + vt
+            nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+            if nq > budget:
+                r = budget / nq
+                q0, q1, q2 = q0 * r, q1 * r, q2 * r
+            v0, v1, v2 = a_pc * n0 + q0, a_pc * n1 + q1, a_pc * n2 + q2
+    v = np.array((v0, v1, v2))
+    v_pc = np.array((p0, p1, p2))
 
     # Orientation hold and inverse kinematics.
     rot_err = orientation_error(hold_R, R)
-    omega = _cap(cfg.k_orient * rot_err, cfg.omega_max)
-    res = dls_solve(J, np.concatenate([v, omega]), cfg.dls_lambda_max, cfg.dls_eps)
+    o0, o1, o2 = rot_err.tolist()
+    ko = cfg.k_orient
+    o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)
+    omega = np.array((o0, o1, o2))
+    res = dls_solve(J, np.array((v0, v1, v2, o0, o1, o2)), cfg.dls_lambda_max, cfg.dls_eps)
     qd, scale = scale_joint_speeds(res.qd, kin.model.qd_max)
     sing = singularity(kin.model, q, sigma_min=res.sigma_min).near
     out = ControlOutput(
-        qd, np.array(v), omega, branch, False, d if i >= 0 else math.inf, i, theta_c, otype, w, reason, dists,
+        qd, v, omega, branch, False, d if i >= 0 else math.inf, i, theta_c, otype, w, reason, dists,
         v_pc, x_r.copy(), scale, res.sigma_min, res.damping, sing,
     )
-    st = ControllerState(False, protective, valid_time, hold_R, np.array(v), tangent, branch, cstate.steps + 1)
+    st = ControllerState(False, protective, valid_time, hold_R, v.copy(), tangent, branch, cstate.steps + 1)
     return out, st
 
 

@@ -171,8 +171,9 @@ class HapticRenderer:
         """Setpoint for distance ``d_ro`` (m) and the controller's branch
         (``None``: the mode follows from d with the configured thresholds)."""
         c = self.config
-        branch = None
-        if mode is not None:
+        if mode is None or isinstance(mode, Branch):
+            branch = mode
+        else:
             try:
                 branch = Branch(mode)
             except ValueError:
