@@ -19,12 +19,21 @@ Frame conventions
 
 DH convention: ``A_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)`` with
 ``theta_i = q_i`` (UR's joint zero is the DH zero).
+
+Speed
+-----
+The functions on the 100 Hz control path (:func:`fk_jacobian`,
+:func:`dls_solve`, :func:`scale_joint_speeds`, :func:`orientation_error`,
+:func:`singularity`) work on plain Python floats and build each numpy result
+once: on 3- and 6-element arrays numpy's per-call overhead (~0.5-1 us per
+operation) costs far more than the arithmetic itself.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import truediv
 from typing import Sequence
 
 import numpy as np
@@ -133,12 +142,29 @@ def rotvec_to_matrix(rv: Sequence[float]) -> np.ndarray:
 def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
     """3x3 rotation matrix to an axis-angle vector (angle in [0, pi])."""
     R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        return _matrix_to_rotvec_np(R)
+    # Float arithmetic on R.tolist() (speed, see module doc).
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    c = (r00 + r11 + r22 - 1.0) * 0.5
+    wx = r21 - r12
+    wy = r02 - r20
+    wz = r10 - r01
+    s = 0.5 * math.sqrt(wx * wx + wy * wy + wz * wz)  # sin(theta), accurate for small angles
+    if s > 1e-6 or c > 0.0:
+        # th / sin(th) -> 1 as th -> 0, so this stays exact for tiny rotations.
+        f = 0.5 if s < 1e-300 else math.atan2(s, c) / (2.0 * s)
+        return np.array((wx * f, wy * f, wz * f))
+    return _matrix_to_rotvec_np(R)  # theta ~ pi: rare, the numpy version
+
+
+def _matrix_to_rotvec_np(R: np.ndarray) -> np.ndarray:
+    # Reference version of matrix_to_rotvec, also used near theta = pi.
     c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     s = 0.5 * float(np.linalg.norm(w))  # sin(theta), accurate for small angles
     th = math.atan2(s, c)
     if s > 1e-6 or c > 0.0:
-        # th / sin(th) -> 1 as th -> 0, so this stays exact for tiny rotations.
         return w * (0.5 if s < 1e-300 else th / (2.0 * s))
     # theta ~ pi: axis from the symmetric part.
     B = (R + np.eye(3)) * 0.5
@@ -175,66 +201,107 @@ def tcp_offset(xyz: Sequence[float] = (0.0, 0.0, 0.0), rotvec: Sequence[float] =
 def orientation_error(R_goal: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Axis-angle vector (base frame) of the rotation that takes R to R_goal;
     an angular velocity along it turns R towards R_goal."""
-    return matrix_to_rotvec(np.asarray(R_goal) @ np.asarray(R).T)
+    # ndarray.dot: less call overhead than @ on 3x3.
+    return matrix_to_rotvec(np.asarray(R_goal).dot(np.asarray(R).T))
 
 
 # --- forward kinematics and Jacobian ------------------------------------------
 
 
-def _as_q(q: Sequence[float]) -> np.ndarray:
+def _as_q(q: Sequence[float]) -> list[float]:
+    # q as 6 Python floats; np.asarray is free for a float64 array.
     qa = np.asarray(q, dtype=float)
     if qa.shape != (6,):
         raise ValueError("joint vector must have 6 entries, got shape %s" % (qa.shape,))
-    return qa
+    return qa.tolist()
+
+
+_Frame = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
+
+
+def _chain(model: URModel, q: list[float]) -> list[_Frame]:
+    """DH frames 0..6 as float 12-tuples ``(x, y, z axes, origin)``, all in
+    the base frame: the chain product in scalar arithmetic (speed).
+
+    With ``A_i = Rz(q) Tz(d) Tx(a) Rx(alpha)`` the next frame's axes are
+    ``x' = c x + s y``, ``y' = ca u + sa z``, ``z' = ca z - sa u`` with
+    ``u = c y - s x``, and its origin ``p' = p + a x' + d z``."""
+    cos, sin = math.cos, math.sin
+    xx, xy, xz, yx, yy, yz, zx, zy, zz = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px = py = pz = 0.0
+    frames = [(xx, xy, xz, yx, yy, yz, zx, zy, zz, px, py, pz)]
+    for qi, d, a, ca, sa in zip(q, model.d, model.a, model._ca, model._sa):
+        c = cos(qi)
+        s = sin(qi)
+        ux = c * yx - s * xx
+        uy = c * yy - s * xy
+        uz = c * yz - s * xz
+        xx = c * xx + s * yx
+        xy = c * xy + s * yy
+        xz = c * xz + s * yz
+        # Skipping the exact zeros of the UR table (a or d = 0, alpha = 0)
+        # changes no result, only saves float operations.
+        if d:
+            px += d * zx
+            py += d * zy
+            pz += d * zz
+        if a:
+            px += a * xx
+            py += a * xy
+            pz += a * xz
+        if sa == 0.0 and ca == 1.0:
+            yx = ux
+            yy = uy
+            yz = uz
+        else:
+            yx, zx = ca * ux + sa * zx, ca * zx - sa * ux
+            yy, zy = ca * uy + sa * zy, ca * zy - sa * uy
+            yz, zz = ca * uz + sa * zz, ca * zz - sa * uz
+        frames.append((xx, xy, xz, yx, yy, yz, zx, zy, zz, px, py, pz))
+    return frames
+
+
+def _frame_matrix(f: _Frame) -> np.ndarray:
+    xx, xy, xz, yx, yy, yz, zx, zy, zz, px, py, pz = f
+    # np.fromiter with a known count: the cheapest list -> array here.
+    return np.fromiter((xx, yx, zx, px, xy, yy, zy, py, xz, yz, zz, pz, 0.0, 0.0, 0.0, 1.0), float, 16).reshape(4, 4)
 
 
 def fk_frames(model: URModel, q: Sequence[float]) -> np.ndarray:
     """All DH frames: array (7, 4, 4), frame 0 (base, identity) .. 6 (flange)."""
-    q = _as_q(q)
-    out = np.empty((7, 4, 4))
-    out[0] = np.eye(4)
-    T = out[0]
-    d, a, ca_, sa_ = model.d, model.a, model._ca, model._sa
-    for i in range(6):
-        ct = math.cos(q[i])
-        st = math.sin(q[i])
-        ca = ca_[i]
-        sa = sa_[i]
-        A = np.array(
-            (
-                (ct, -st * ca, st * sa, a[i] * ct),
-                (st, ct * ca, -ct * sa, a[i] * st),
-                (0.0, sa, ca, d[i]),
-                (0.0, 0.0, 0.0, 1.0),
-            )
-        )
-        T = T @ A
-        out[i + 1] = T
-    return out
+    flat: list[float] = []
+    for xx, xy, xz, yx, yy, yz, zx, zy, zz, px, py, pz in _chain(model, _as_q(q)):
+        flat += (xx, yx, zx, px, xy, yy, zy, py, xz, yz, zz, pz, 0.0, 0.0, 0.0, 1.0)
+    return np.fromiter(flat, float, 112).reshape(7, 4, 4)
 
 
 def fk(model: URModel, q: Sequence[float], tcp: np.ndarray | None = None) -> np.ndarray:
     """Pose (4x4, base frame) of the flange, or of the TCP if ``tcp`` (a 4x4
     ``T_flange_tcp``) is given."""
-    T = fk_frames(model, q)[6]
+    T = _frame_matrix(_chain(model, _as_q(q))[6])
     return T if tcp is None else T @ tcp
-
-
-def _jacobian_from_frames(F: np.ndarray, p_e: np.ndarray) -> np.ndarray:
-    Z = F[:6, :3, 2]  # joint axes z_0..z_5
-    P = F[:6, :3, 3]  # their origins
-    J = np.empty((6, 6))
-    J[:3] = np.cross(Z, p_e - P).T
-    J[3:] = Z.T
-    return J
 
 
 def fk_jacobian(model: URModel, q: Sequence[float], tcp: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Pose of the flange/TCP and the geometric Jacobian at that point, from
     one pass of the DH chain: ``(T (4, 4), J (6, 6))``."""
-    F = fk_frames(model, q)
-    T = F[6] if tcp is None else F[6] @ tcp
-    return T, _jacobian_from_frames(F, T[:3, 3])
+    frames = _chain(model, _as_q(q))
+    T = _frame_matrix(frames[6])
+    if tcp is None:
+        ex, ey, ez = frames[6][9:]
+    else:
+        T = T.dot(tcp)  # ndarray.dot: less call overhead than @ on 4x4
+        ex, ey, ez = T[:3, 3].tolist()
+    # Column i: [z_i x (p_e - p_i); z_i], gathered column-major, then one
+    # array and a transposed copy (C order, like every other result here).
+    cols: list[float] = []
+    for i in range(6):
+        _, _, _, _, _, _, zx, zy, zz, px, py, pz = frames[i]
+        rx = ex - px
+        ry = ey - py
+        rz = ez - pz
+        cols += (zy * rz - zz * ry, zz * rx - zx * rz, zx * ry - zy * rx, zx, zy, zz)
+    return T, np.fromiter(cols, float, 36).reshape(6, 6).T.copy()
 
 
 def jacobian(model: URModel, q: Sequence[float], tcp: np.ndarray | None = None) -> np.ndarray:
@@ -293,12 +360,14 @@ def singularity(
     else:
         if J is None:
             J = jacobian(model, q, tcp)
-        smin = float(np.linalg.svd(J, compute_uv=False)[-1])
+        smin = _sigma_min(J)
     elbow = abs(math.sin(q[2]))
     wrist = abs(math.sin(q[4]))
     shoulder = abs(
         model.a[1] * math.cos(q[1]) + model.a[2] * math.cos(q[1] + q[2]) + model.d[4] * math.sin(q[1] + q[2] + q[3])
     )
+    if elbow >= elbow_threshold and wrist >= wrist_threshold and shoulder >= shoulder_threshold:
+        return Singularity(smin, elbow, wrist, shoulder, ())  # the usual case, kept cheap
     ratios = []
     if elbow < elbow_threshold:
         ratios.append((elbow / elbow_threshold, "elbow"))
@@ -320,15 +389,62 @@ class DLSResult:
     damping: float  # lambda actually used (0 away from singularities)
 
 
-def dls_solve(J: np.ndarray, xd: np.ndarray, lambda_max: float = 0.05, eps: float = 0.08) -> DLSResult:
-    """Damped least-squares solution of ``J qd = xd``.
+def _linalg_gufuncs():
+    """The LAPACK gufuncs behind np.linalg.svd(compute_uv=False) and
+    np.linalg.solve, or (None, None).
 
-    Damping switches on only near singularities (Nakamura / Chiaverini):
-    ``lambda^2 = (1 - (sigma_min/eps)^2) lambda_max^2`` when the smallest
-    singular value ``sigma_min < eps``, else 0 (the exact inverse). Computed
-    through the SVD, ``qd = sum sigma_i / (sigma_i^2 + lambda^2) v_i u_i^T xd``,
-    so the gain of every direction is bounded (see :func:`dls_gain_bound`).
-    """
+    On a 6x6 matrix the public wrappers (type checks, an errstate context)
+    cost more than LAPACK itself: svd values 6.7 us vs 3.8 us, solve 3.8 us vs
+    1.0 us. The module is private to numpy (these names are numpy >= 2), so
+    take it only if it is there and agrees with the public functions."""
+    try:
+        from numpy.linalg import _umath_linalg
+
+        svdvals, solve1 = _umath_linalg.svd, _umath_linalg.solve1
+        M = np.arange(36.0).reshape(6, 6) % 7.0 + 3.0 * np.eye(6)
+        b = np.arange(6.0) - 2.5
+        if np.allclose(svdvals(M), np.linalg.svd(M, compute_uv=False), rtol=1e-13, atol=0.0) and np.allclose(
+            solve1(M, b), np.linalg.solve(M, b), rtol=1e-13, atol=0.0
+        ):
+            return svdvals, solve1
+    except Exception:  # any numpy without them: use the public functions
+        pass
+    return None, None
+
+
+_svdvals, _solve1 = _linalg_gufuncs()
+_EYE6 = np.eye(6)
+# Damped case: qd = (J^T J + lam2 I)^-1 J^T xd (the same vector as the SVD
+# sum) is solved from the normal equations while their condition number
+# (s_max^2 + lam2) / (s_min^2 + lam2) stays below this, i.e. a relative error
+# below ~1e-12; beyond it (only for a tiny lambda_max) the SVD formula is used.
+# With the defaults (lambda_max = 0.05) the bound is ~2500 for a UR Jacobian.
+_NORMAL_EQ_COND_MAX = 1e4
+
+
+def _gufunc_ok(J: object) -> bool:
+    # The gufunc paths take a finite float64 6x6 J; anything else (and a
+    # non-finite J, where numpy.linalg.svd raises or warns) goes through the
+    # public functions, so edge cases behave exactly as before. A sum that
+    # overflows to inf only sends a finite J the slow way.
+    return (
+        _svdvals is not None
+        and type(J) is np.ndarray
+        and J.shape == (6, 6)
+        and J.dtype == np.float64
+        and math.isfinite(sum(J.ravel().tolist()))
+    )
+
+
+def _sigma_min(J: np.ndarray) -> float:
+    """Smallest singular value of J."""
+    if _gufunc_ok(J):
+        return float(_svdvals(J)[-1])
+    return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+
+def _dls_svd(J: np.ndarray, xd: np.ndarray, lambda_max: float, eps: float) -> DLSResult:
+    # Reference implementation: the SVD sum, any shape and dtype numpy takes.
     U, s, Vt = np.linalg.svd(J)
     smin = float(s[-1])
     if smin < eps:
@@ -337,6 +453,39 @@ def dls_solve(J: np.ndarray, xd: np.ndarray, lambda_max: float = 0.05, eps: floa
         lam2 = 0.0
     gains = s / (s * s + lam2) if lam2 > 0.0 else 1.0 / s
     qd = Vt.T @ (gains * (U.T @ xd))
+    return DLSResult(qd, smin, math.sqrt(lam2))
+
+
+def dls_solve(J: np.ndarray, xd: np.ndarray, lambda_max: float = 0.05, eps: float = 0.08) -> DLSResult:
+    """Damped least-squares solution of ``J qd = xd``.
+
+    Damping switches on only near singularities (Nakamura / Chiaverini):
+    ``lambda^2 = (1 - (sigma_min/eps)^2) lambda_max^2`` when the smallest
+    singular value ``sigma_min < eps``, else 0 (the exact inverse). The result
+    is the SVD sum ``qd = sum sigma_i / (sigma_i^2 + lambda^2) v_i u_i^T xd``,
+    so the gain of every direction is bounded (see :func:`dls_gain_bound`).
+    """
+    # Speed: sigma_min from the singular values alone (no U, V), then one
+    # LAPACK solve: J qd = xd undamped, the normal equations damped. Kept the
+    # SVD values rather than sqrt(eigvalsh(J^T J)): hardly cheaper (4.1 us vs
+    # 3.8 us with the gufuncs) and that loses sigma_min below ~1e-8.
+    if not (type(xd) is np.ndarray and xd.shape == (6,) and xd.dtype == np.float64 and _gufunc_ok(J)):
+        return _dls_svd(J, xd, lambda_max, eps)
+    s = _svdvals(J).tolist()  # descending
+    smin = s[5]
+    if smin < eps:
+        lam2 = (1.0 - (smin / eps) ** 2) * lambda_max * lambda_max
+    else:
+        lam2 = 0.0
+    if lam2 > 0.0:
+        if not s[0] * s[0] + lam2 <= _NORMAL_EQ_COND_MAX * (smin * smin + lam2) < math.inf:
+            return _dls_svd(J, xd, lambda_max, eps)
+        Jt = J.T  # ndarray.dot: less call overhead than @ on 6x6
+        qd = _solve1(Jt.dot(J) + lam2 * _EYE6, Jt.dot(xd))
+    elif smin > 0.0:
+        qd = _solve1(J, xd)  # J^-1 xd: the undamped SVD sum
+    else:
+        return _dls_svd(J, xd, lambda_max, eps)  # singular and undamped: inf/nan as before
     return DLSResult(qd, smin, math.sqrt(lam2))
 
 
@@ -359,6 +508,29 @@ def scale_joint_speeds(qd: np.ndarray, qd_max: Sequence[float] | np.ndarray) -> 
     exceeds its limit. Returns ``(scaled qd, scale)`` with ``scale <= 1``.
     Non-finite input gives zero speeds and scale 0."""
     qd = np.asarray(qd, dtype=float)
+    # Float arithmetic on lists (speed); anything unusual (other shapes, a
+    # non-positive or NaN limit, a sum overflowing) takes the numpy version.
+    if qd.ndim == 1:
+        v = qd.tolist()
+        lim = qd_max.tolist() if type(qd_max) is np.ndarray else qd_max
+        try:
+            ok = len(lim) == len(v) > 0 and min(lim) > 0.0 and math.isfinite(sum(lim))
+        except TypeError:
+            ok = False
+        if ok:
+            if not math.isfinite(sum(v)):
+                return _scale_joint_speeds_np(qd, qd_max)  # non-finite (or huge) speeds
+            ratio = max(map(truediv, map(abs, v), lim))
+            if ratio <= 1.0:
+                return qd, 1.0
+            s = 1.0 / ratio
+            # Clip the rounding of each product so that |out| <= lim holds exactly.
+            return np.array([m if (y := x * s) > m else -m if y < -m else y for x, m in zip(v, lim)]), s
+    return _scale_joint_speeds_np(qd, qd_max)
+
+
+def _scale_joint_speeds_np(qd: np.ndarray, qd_max: Sequence[float] | np.ndarray) -> tuple[np.ndarray, float]:
+    # Reference version of scale_joint_speeds, for the cases the list code skips.
     lim = np.asarray(qd_max, dtype=float)
     if not np.all(np.isfinite(qd)):
         return np.zeros_like(qd), 0.0
