@@ -4,8 +4,33 @@
 # Portability rules: no typing, no dataclasses, no f-strings, struct and
 # plain byte indexing only. The setpoint decoder used by the device's 100 Hz
 # path writes into a caller-owned list and allocates nothing.
+# Per-frame device functions are @micropython.native: MicroPython takes the
+# frame of a bytecode function whose locals + stack exceed 11 words from the
+# heap at every call; native code keeps it on the C stack (and runs faster).
+# Native loops do not run scheduled callbacks (BLE IRQs), so keep them short.
+# On CPython the decorator is a no-op.
 
 import struct
+import sys
+
+if sys.implementation.name == "micropython":
+    import micropython
+else:  # CPython (host SDK, firmware tests), even with a PyPI "micropython" around
+
+    class micropython:
+        """No-op stand-ins for the MicroPython compiler's markers, defined
+        once here: the firmware modules import this name from this module.
+        MicroPython recognises `@micropython.native` only written literally,
+        so every module using it needs the name `micropython` bound."""
+
+        @staticmethod
+        def native(f):
+            return f
+
+        @staticmethod
+        def const(x):
+            return x
+
 
 PROTO_MAJOR = 1
 PROTO_MINOR = 0
@@ -265,6 +290,7 @@ def _vib_ok(vib):
     return vib == VIB_OFF or vib == VIB_KEEP or 1 <= vib < N_SLOTS
 
 
+@micropython.native
 def decode_setpoint_into(buf, n, out):
     """Hot-path decoder: validate a SETPOINT frame held in buf[0:n] and write
     [seq, position, depth, vib] into the caller's list out. Returns 0 or an
@@ -512,6 +538,7 @@ def decode_event(frame):
 
 
 # --- serial envelope: COBS(frame + CRC-16/CCITT-FALSE little-endian) + 0x00 ---------
+@micropython.native
 def crc16(data, n=-1, crc=0xFFFF):
     """CRC-16/CCITT-FALSE over data[0:n] (all of it by default); no allocation."""
     if n < 0:
@@ -526,6 +553,7 @@ def crc16(data, n=-1, crc=0xFFFF):
     return crc
 
 
+@micropython.native
 def cobs_decode_into(src, n, dst):
     """Decode the COBS block src[0:n] into dst; return the decoded length or
     -1 if malformed or too long for dst. Allocates nothing (device link)."""
@@ -722,6 +750,7 @@ class Cmac:
         self.block = bytearray(16)
         self.out = bytearray(16)
 
+    @micropython.native
     def tag_into(self, msg, n, dst, off):
         """Write the TAG_LEN-byte tag of msg[0:n] (n <= 16) into dst[off:]."""
         b = self.block

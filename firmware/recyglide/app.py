@@ -16,6 +16,8 @@ def _all_closed(links):
 
 def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
     """Run until every link has closed or until(now) is true."""
+    # Bytecode on purpose (what it calls is native): the VM runs scheduled
+    # callbacks and Ctrl-C on its jumps; a native loop would hold them off.
     nxt = hal.ticks_ms()
     while True:
         for link in links:

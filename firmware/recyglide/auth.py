@@ -3,6 +3,7 @@
 # Security). verify() runs on the 100 Hz path and allocates nothing.
 
 import cohaptics_protocol as P
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 
 SECRET_FILE = "secret.key"  # JSON {"id": 8 hex digits, "key": 64 hex digits}
 LOCKOUT_MS = 1000  # after a failed proof, refuse the next handshake this long
@@ -81,6 +82,7 @@ class Auth:
         self.last_ctr = 0
         return 0, P.encode_auth_ok(seq, P.device_proof(self.secret, t))
 
+    @micropython.native
     def verify(self, buf, n):
         """Check the counter + tag suffix of a sealed frame in buf[0:n].
         Returns 0 or an ERR_* code. No allocation."""

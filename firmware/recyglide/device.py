@@ -3,10 +3,13 @@
 # Hardware is reached only through `hal` (ticks_ms, ticks_diff, servo(i, ns),
 # motor(i, pct), feed(), battery_pct()). The hot path, handle() of a valid
 # SETPOINT plus tick(), allocates nothing: tests run it under heap_lock().
+# Its functions are @micropython.native: a bytecode frame above 11 words
+# would come from the heap at every call (see cohaptics_protocol).
 
 from array import array
 
 import cohaptics_protocol as P
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 from recyglide import config
 from recyglide.fivebar import ServoMap
 from recyglide.patterns import USER_DEFAULT_LOOPS, PatternBank, Player, threshold_map
@@ -111,6 +114,7 @@ class Device:
         self.thr2 = cfg[P.CFG_M2_THRESHOLD]
 
     # frames -----------------------------------------------------------------------
+    @micropython.native
     def handle(self, buf, n):
         """Handle the command in buf[0:n]. Returns the reply frame, or None
         for an accepted SETPOINT. Never raises."""
@@ -179,6 +183,7 @@ class Device:
             self.frame_errors += 1
         return P.encode_error(buf[1] if n > 1 else 0, code, buf[0] if n else 0)
 
+    @micropython.native
     def _apply_setpoint(self):
         sp = self.sp
         vib = sp[3]
@@ -300,6 +305,7 @@ class Device:
         self.servos.home(self.target)
 
     # 100 Hz path ---------------------------------------------------------------------
+    @micropython.native
     def tick(self, now):
         """Advance patterns, apply slew, write actuators, feed the watchdog."""
         hal = self.hal
@@ -357,6 +363,7 @@ class Device:
         self.slot = P.SLOT_LINK_LOST
 
     # status ----------------------------------------------------------------------------
+    @micropython.native
     def status_due(self, now):
         if self.status_period == 0:
             return False

@@ -33,14 +33,6 @@
 import math
 from array import array
 
-try:
-    from micropython import const
-except ImportError:
-
-    def const(x):
-        return x
-
-
 from cohaptics_protocol import (
     CONFIG_KEYS,
     POS_MAX,
@@ -64,6 +56,9 @@ from cohaptics_protocol import (
     CFG_HOME_LIFT,
     CFG_US_PER_90,
 )
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+
+const = micropython.const
 
 # LUT grid step: 1.25 mm along the stroke, 1 mm in depth (61 x 5 nodes).
 # Bilinear error with the default geometry is ~0.01 mm at the contact.
@@ -430,10 +425,12 @@ class ServoMap:
         return (c * 31 + self._home2) % 1000000007
 
     # --- hot path: integers only, no allocation -------------------------------
+    @micropython.native
     def home(self, out):
         out[0] = self._home1
         out[1] = self._home2
 
+    @micropython.native
     def pulses(self, pos, depth, out):
         """Write servo pulses (ns) for setpoint pos (0.01 mm) and depth
         (0.1 mm) into out[0], out[1]. Out-of-range inputs are clamped.

@@ -4,6 +4,8 @@
 
 from array import array
 
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+
 TICKS_PERIOD = 1 << 30  # MicroPython's time.ticks_ms() wraps here
 TICKS_HALF = TICKS_PERIOD >> 1
 
@@ -12,6 +14,7 @@ KIND_MOTOR = 2
 KIND_WDT = 3
 
 
+@micropython.native
 def ticks_diff(a, b):
     # Same semantics as MicroPython's time.ticks_diff on wrapped ticks.
     return ((a - b + TICKS_HALF) & (TICKS_PERIOD - 1)) - TICKS_HALF
@@ -37,9 +40,11 @@ class EmuHal:
         self.battery = 255  # unknown
 
     # clock ---------------------------------------------------------------
+    @micropython.native
     def ticks_ms(self):
         return self.now
 
+    @micropython.native
     def ticks_diff(self, a, b):
         return ticks_diff(a, b)
 
@@ -47,6 +52,7 @@ class EmuHal:
         self.now = (self.now + ms) & (TICKS_PERIOD - 1)
 
     # actuators (hot path: no allocation) ------------------------------------
+    @micropython.native
     def _record(self, kind, index, value):
         if self.n >= self.cap:
             self.dropped += 1
@@ -58,14 +64,17 @@ class EmuHal:
         self.trace[i + 3] = value
         self.n += 1
 
+    @micropython.native
     def servo(self, index, pulse_ns):
         self.servo_ns[index] = pulse_ns
         self._record(KIND_SERVO, index, pulse_ns)
 
+    @micropython.native
     def motor(self, index, pct):
         self.motor_pct[index] = pct
         self._record(KIND_MOTOR, index, pct)
 
+    @micropython.native
     def feed(self):
         self.feeds += 1
 

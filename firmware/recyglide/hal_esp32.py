@@ -4,6 +4,8 @@
 
 import time
 
+import micropython
+
 from machine import ADC, PWM, WDT, Pin
 
 SERVO_PINS = (25, 26)
@@ -25,12 +27,15 @@ class Esp32Hal:
         self.wdt = WDT(timeout=wdt_ms)
         self.adc = ADC(Pin(BATTERY_PIN)) if BATTERY_PIN is not None else None
 
+    @micropython.native
     def servo(self, index, pulse_ns):
         self.servos[index].duty_ns(pulse_ns)
 
+    @micropython.native
     def motor(self, index, pct):
         self.motors[index].duty_u16(pct * 65535 // 100)
 
+    @micropython.native
     def feed(self):
         self.wdt.feed()
 

@@ -18,13 +18,9 @@
 import bluetooth
 
 import cohaptics_protocol as P
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-
-    def const(x):
-        return x
+const = micropython.const
 
 
 _IRQ_CENTRAL_CONNECT = const(1)
@@ -145,6 +141,7 @@ class BleLink:
         except OSError:
             self.readvertise = True  # stack busy: try again on the next service()
 
+    @micropython.native
     def _irq(self, event, data):
         # Soft IRQ: copy and count, nothing else.
         if event == _IRQ_GATTS_WRITE:
@@ -172,6 +169,7 @@ class BleLink:
             self.readvertise = True
             self.new_link = True
 
+    @micropython.native
     def service(self):
         """Hand queued frames to the device and notify its replies. No
         allocation on the way for SETPOINT frames (100 Hz path)."""

@@ -7,6 +7,7 @@
 import sys
 
 import cohaptics_protocol as P
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 
 MAX_ENVELOPE = P.MAX_FRAME + 4  # frame + CRC + COBS overhead
 
@@ -27,7 +28,9 @@ class SerialLink:
 
             self.poll = select.poll()
             self.poll.register(self.rx, select.POLLIN)
-            self.ready = self._poll_ready
+            # MicroPython's ipoll() reuses its result; poll() makes a list at
+            # every main-loop pass.
+            self.ready = self._ipoll_ready if hasattr(self.poll, "ipoll") else self._poll_ready
         self.raw = bytearray(MAX_ENVELOPE)
         self.n = 0
         self.overflow = False
@@ -37,20 +40,17 @@ class SerialLink:
 
     def start(self):
         try:
-            import micropython
-
             micropython.kbd_intr(-1)
-        except (ImportError, AttributeError):
+        except AttributeError:  # CPython stand-in
             pass
 
     def stop(self):
         try:
-            import micropython
-
             micropython.kbd_intr(3)
-        except (ImportError, AttributeError):
+        except AttributeError:  # CPython stand-in
             pass
 
+    @micropython.native
     def service(self, budget=64):
         """Read what is waiting (at most budget bytes) and handle whole frames."""
         while budget > 0 and not self.closed and self.ready():
@@ -63,6 +63,12 @@ class SerialLink:
     def _poll_ready(self):
         return self.poll.poll(0)
 
+    def _ipoll_ready(self):
+        for _ in self.poll.ipoll(0):
+            return True
+        return False
+
+    @micropython.native
     def _byte(self, b):
         if b != 0:
             if self.n == 1 and self.raw[0] == 0x0D and b == 0x03:

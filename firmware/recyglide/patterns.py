@@ -60,14 +60,6 @@ stops).
 
 from array import array
 
-try:
-    from micropython import const
-except ImportError:  # CPython
-
-    def const(x):
-        return x
-
-
 from cohaptics_protocol import (
     ERR_BAD_SLOT,
     ERR_OUT_OF_RANGE,
@@ -90,6 +82,9 @@ from cohaptics_protocol import (
     USER_SLOT_FIRST,
     USER_SLOT_LAST,
 )
+from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+
+const = micropython.const
 
 DUR_MAX = const(65535)  # u16 segment duration, ms
 LOOPS_MAX = const(65535)  # storage limit; the wire format may allow fewer
@@ -112,6 +107,7 @@ def ticks_diff(a, b):
 _ticks_diff = ticks_diff  # Player's default (its argument shadows the name)
 
 
+@micropython.native
 def threshold_map(intensity, threshold):
     """Map a logical intensity onto the motor's useful range.
 
@@ -403,6 +399,7 @@ class PatternBank:
 
     # --- reads ---------------------------------------------------------------------
 
+    @micropython.native
     def count(self, slot):
         """Number of segments in ``slot`` (0 if empty or not a slot)."""
         if not isinstance(slot, int) or slot < 0 or slot >= N_SLOTS:
@@ -527,6 +524,7 @@ class Player:
         self._seat(now_ms)
         return 0
 
+    @micropython.native
     def ensure(self, slot, now_ms):
         """Start ``slot`` (scale 100 %, default loops) unless it is already
         the playing slot: the 100 Hz setpoint repeats the mode slot in every
@@ -567,6 +565,7 @@ class Player:
         out[0] = 0
         out[1] = 0
 
+    @micropython.native
     def tick(self, now_ms, out):
         """HOT PATH: write motor 1 and 2 intensities (0..100) at ``now_ms``
         into ``out[0]``, ``out[1]``. No allocation, bounded work (at most

@@ -216,16 +216,18 @@ def test_hot_path_10000_setpoints_under_heap_lock():
     assert run_micropython(HOT_PATH).split() == ["ok", "0", str(P.STATE_ACTIVE), "True"]
 
 
-def test_every_firmware_and_protocol_file_compiles_with_mpy_cross(tmp_path):
+@pytest.mark.parametrize("march", ["xtensawin", "x64"])  # the ESP32 board; the unix port here
+def test_every_firmware_and_protocol_file_compiles_with_mpy_cross(tmp_path, march):
     import subprocess
 
-    import mpy_cross
+    import mpy_cross  # noqa: F401  (installed)
 
+    # @micropython.native functions need a target architecture (flash --march).
     files = sorted((ROOT / "firmware").rglob("*.py")) + sorted((ROOT / "protocol").glob("*.py"))
     assert len(files) >= 10
     for f in files:
-        proc = subprocess.run([sys.executable, "-m", "mpy_cross", "-o", str(tmp_path / "x.mpy"), str(f)],
-                              capture_output=True, text=True)
+        proc = subprocess.run([sys.executable, "-m", "mpy_cross", "-march=" + march, "-o", str(tmp_path / "x.mpy"),
+                               str(f)], capture_output=True, text=True)
         assert proc.returncode == 0, "%s: %s" % (f, proc.stderr)
 
 

@@ -397,9 +397,10 @@ from recyglide import fivebar as fb
 def test_mpy_cross_compiles(tmp_path):
     exe = shutil.which("mpy-cross", path=str(Path(sys.executable).parent))
     assert exe, "mpy-cross missing"
-    out = tmp_path / "fivebar.mpy"
-    subprocess.run([exe, "-o", str(out), str(FIVEBAR)], check=True, capture_output=True)
-    assert out.stat().st_size > 0
+    for march in ("xtensawin", "x64"):  # native hot path: ESP32 and the unix port
+        out = tmp_path / ("fivebar-%s.mpy" % march)
+        subprocess.run([exe, "-march=" + march, "-o", str(out), str(FIVEBAR)], check=True, capture_output=True)
+        assert out.stat().st_size > 0
 
 
 def test_mp_ik_fk_round_trip(mp):

@@ -313,5 +313,7 @@ def test_advertising_payloads_fit_31_bytes(name, in_adv, in_resp):
 def test_link_ble_compiles_with_mpy_cross(tmp_path):
     exe = os.path.join(os.path.dirname(sys.executable), "mpy-cross")
     for src in (FIRMWARE / "recyglide" / "link_ble.py", MP_DIR / "bluetooth.py"):
-        proc = subprocess.run([exe, "-o", str(tmp_path / "out.mpy"), str(src)], capture_output=True, text=True)
-        assert proc.returncode == 0, proc.stderr
+        for march in ("xtensawin", "x64"):  # native receive path: ESP32 and the unix port
+            proc = subprocess.run([exe, "-march=" + march, "-o", str(tmp_path / "out.mpy"), str(src)],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 0, proc.stderr

@@ -678,6 +678,8 @@ def test_mpy_cross_compiles(tmp_path):
         found = shutil.which("mpy-cross")
         assert found, "mpy-cross is missing: pip install mpy-cross"
         exe = Path(found)
-    target = tmp_path / "patterns.mpy"
-    subprocess.run([str(exe), "-o", str(target), str(SRC)], check=True, capture_output=True, timeout=120)
-    assert target.stat().st_size > 0
+    for march in ("xtensawin", "x64"):  # native hot path: ESP32 and the unix port
+        target = tmp_path / ("patterns-%s.mpy" % march)
+        subprocess.run([str(exe), "-march=" + march, "-o", str(target), str(SRC)], check=True, capture_output=True,
+                       timeout=120)
+        assert target.stat().st_size > 0

@@ -157,6 +157,9 @@ def test_flash_dry_run_prints_the_mpremote_commands():
     assert "-m mpremote connect /dev/ttyUSB7 resume exec" in out
     assert "fs cp" in out and ":recyglide/" in out and ":main.py" in out and "touch :serial_link" in out
     assert out.count("-m mpy_cross") >= 5 and "device.mpy" in out and "+ reset" in out
+    assert out.count("-m mpy_cross -march=xtensawin ") == out.count("-m mpy_cross")  # ESP32 native code
+    out_c3 = ok(cli("flash", "--port", "/dev/ttyUSB7", "--dry-run", "--compile", "--march", "rv32imc"))
+    assert out_c3.count("-march=rv32imc") == out_c3.count("-m mpy_cross") >= 5
     assert "emu_main" not in out and "hal_emu" not in out  # emulator-only files stay home
     out = ok(cli("flash", "--port", "/dev/ttyUSB7", "--dry-run"))
     assert "mpy_cross" not in out and "device.py" in out and '"serial_link"' in out  # flag removed
@@ -170,14 +173,30 @@ def test_flash_missing_port_is_one_line():
     one_line_error(cli("flash", "--port", "/dev/ttyNOPE9"), "/dev/ttyNOPE9", "not found")
 
 
+# sys.implementation._mpy >> 10 of a MicroPython build -> its mpy-cross -march name.
+MPY_ARCHS = (None, "x86", "x64", "armv6", "armv6m", "armv7m", "armv7em", "armv7emsp", "armv7emdp", "xtensa",
+             "xtensawin", "rv32imc", "rv64imc")
+
+
+def native_arch(micropython):
+    """The native-code architecture of a MicroPython executable (for flash --march)."""
+    out = subprocess.run([micropython, "-c", "import sys; print(sys.implementation._mpy >> 10)"],
+                         capture_output=True, text=True, timeout=30, check=True).stdout
+    arch = MPY_ARCHS[int(out)]
+    if arch is None:
+        pytest.skip("this MicroPython build has no native emitter")
+    return arch
+
+
 def test_flash_end_to_end_on_a_virtual_board(tmp_path):
     from virtual_board import VirtualBoard
 
     board = VirtualBoard(tmp_path / "flash", find_micropython())
     try:
         keys = tmp_path / "keys.json"
-        out = ok(cli("flash", "--port", board.path, "--compile", "--serial-link", "--boot-wait", "0.5",
-                     env={"COHAPTICS_KEYS": str(keys)}, timeout=180))
+        # The virtual board is the unix port: native code for this machine, not the ESP32 default.
+        out = ok(cli("flash", "--port", board.path, "--compile", "--march", native_arch(find_micropython()),
+                     "--serial-link", "--boot-wait", "0.5", env={"COHAPTICS_KEYS": str(keys)}, timeout=180))
         assert "verified on serial:%s: firmware" % board.path in out
         # provisioned: the board holds the secret, the host's key store the same one, mode 0600
         board_secret = json.loads((tmp_path / "flash" / "secret.key").read_text())

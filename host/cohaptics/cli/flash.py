@@ -31,6 +31,7 @@ EPILOG = """examples:
   cohaptics flash --port /dev/ttyUSB0 --dry-run            # print what would run
   cohaptics flash --port /dev/ttyUSB0                      # copy .py, reset, verify over BLE
   cohaptics flash --port /dev/ttyUSB0 --compile --serial-link   # .mpy, USB-serial link, verify over serial
+  cohaptics flash --port /dev/ttyACM0 --compile --march rv32imc  # .mpy for an ESP32-C3 board
   cohaptics flash --port COM5 --verify ble:AA:BB:CC:DD:EE:FF
   cohaptics flash --port /dev/ttyUSB0 --no-verify
 
@@ -42,10 +43,16 @@ or set COHAPTICS_KEYS). --no-auth removes the secret: the board then obeys
 anyone in radio range (bench use only).
 --compile precompiles with mpy-cross (its bytecode version must match the
 board's MicroPython: mpy v6 for MicroPython 1.22 and later). main.py is always
-copied as source.
+copied as source. The firmware's 100 Hz functions are @micropython.native, so
+the .mpy files also hold machine code for one CPU: --march names it
+(default xtensawin: ESP32, ESP32-S2, ESP32-S3; rv32imc: ESP32-C3, ESP32-C6;
+host: this computer, e.g. a unix-port board). A board of another architecture
+refuses the files ("incompatible .mpy arch"). Without --compile the board
+compiles the sources itself and --march is not used.
 """
 
 EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
+DEFAULT_MARCH = "xtensawin"  # ESP32 / -S2 / -S3 native code for mpy-cross
 SECRET_FILE = "secret.key"
 REBOOT_WAIT_S = 2.0
 
@@ -55,6 +62,10 @@ def register(sub: "argparse._SubParsersAction") -> None:
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--port", required=True, help="the board's serial port (/dev/ttyUSB0, COM5)")
     p.add_argument("--compile", action="store_true", help="precompile to .mpy with mpy-cross")
+    p.add_argument("--march", default=DEFAULT_MARCH, metavar="ARCH",
+                   help="with --compile: the board's CPU for the native-code functions, passed to "
+                        "mpy-cross -march (default %(default)s = ESP32/-S2/-S3; rv32imc = ESP32-C3/-C6; "
+                        "host = this computer)")
     p.add_argument("--serial-link", action="store_true", help="enable the protocol on USB serial too")
     p.add_argument("--verify", metavar="DEVICE",
                    help="connection string to verify with (default: serial:PORT with --serial-link, "
@@ -96,17 +107,18 @@ def cleanup_code(serial_link: bool, auth: bool = True) -> str:
 
 
 def plan(port: str, stage: str, compile_: bool, serial_link: bool,
-         auth: bool = True) -> tuple[List[List[str]], List[List[str]]]:
-    """(mpy-cross commands, [the mpremote command]) for a deployment staged in ``stage``."""
+         auth: bool = True, march: str = DEFAULT_MARCH) -> tuple[List[List[str]], List[List[str]]]:
+    """(mpy-cross commands, [the mpremote command]) for a deployment staged in ``stage``.
+    ``march``: mpy-cross -march for the @micropython.native functions (with ``compile_``)."""
     pkg, files, proto, main_py = firmware_sources()
     ext = ".mpy" if compile_ else ".py"
     compile_cmds: List[List[str]] = []
     if compile_:
+        mpy_cross = [sys.executable, "-m", "mpy_cross", "-march=" + march]
         for f in files:
-            compile_cmds.append([sys.executable, "-m", "mpy_cross", "-o",
-                                 os.path.join(stage, "recyglide", f[:-3] + ".mpy"), os.path.join(pkg, f)])
-        compile_cmds.append([sys.executable, "-m", "mpy_cross", "-o",
-                             os.path.join(stage, "cohaptics_protocol.mpy"), proto])
+            compile_cmds.append(mpy_cross + ["-o", os.path.join(stage, "recyglide", f[:-3] + ".mpy"),
+                                             os.path.join(pkg, f)])
+        compile_cmds.append(mpy_cross + ["-o", os.path.join(stage, "cohaptics_protocol.mpy"), proto])
     # resume: no soft reset first (the board sits at the maintenance REPL).
     mp = [sys.executable, "-m", "mpremote", "connect", port, "resume",
           "exec", cleanup_code(serial_link, auth),
@@ -159,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         tempfile.gettempdir(), "recyglide-flash-STAGE")
     try:
         auth = not args.no_auth
-        compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link, auth)
+        compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link, auth, args.march)
         verify = None if args.no_verify else (args.verify or ("serial:" + args.port if args.serial_link
                                                               else "ble:RecyGlide"))
         if args.dry_run:
