@@ -6,9 +6,11 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cohaptics.robot import HOME_Q, ProtectiveStopError, RobotError, SimRobot
-from cohaptics.robot.kinematics import UR10, UR10E, fk, jacobian
+from cohaptics.robot.kinematics import UR10, UR10E, fk, jacobian, scale_joint_speeds
 from cohaptics.robot.rtde import URRTDEBackend, load_ur_rtde
 
 
@@ -19,6 +21,34 @@ def test_initial_state_matches_fk():
     np.testing.assert_allclose(s.tcp_pose, fk(UR10, HOME_Q))
     assert not np.any(s.qd) and not np.any(s.tcp_velocity)
     assert s.t == 0.0 and not s.free_drive and not s.protective_stop
+
+
+def test_state_is_a_complete_robot_state():
+    # read_state builds its RobotState without the dataclass __init__: it
+    # must carry every field, equal to what the regular constructor gives,
+    # and stay frozen. Fails if RobotState grows a field or a __post_init__.
+    import dataclasses
+
+    from cohaptics.robot.base import RobotState
+
+    assert "__post_init__" not in vars(RobotState)
+    r = SimRobot(UR10E)
+    r.speedj(np.array([0.1, -0.05, 0.02, 0.0, 0.03, -0.1]), 0.01)
+    moving = r.read_state()
+    r.trigger_protective_stop("bump")
+    for s in (SimRobot().read_state(), moving, r.read_state()):
+        ref = RobotState.from_joints(s.kinematics, s.q, s.qd, s.t, free_drive=s.free_drive,
+                                     protective_stop=s.protective_stop, info=dict(s.info))
+        assert set(vars(s)) == {f.name for f in dataclasses.fields(RobotState)}
+        for f in dataclasses.fields(RobotState):
+            a, b = getattr(s, f.name), getattr(ref, f.name)
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b, err_msg=f.name)
+            else:
+                assert a == b, f.name
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            s.t = 1.0
+    assert r.read_state().info == {"protective_stop_reason": "bump"} and r.read_state().protective_stop
 
 
 def test_integrates_joint_speeds_and_reports_velocity():
@@ -110,6 +140,68 @@ def test_bad_commands_rejected_without_moving(qd, dt):
         r.speedj(qd, dt)
     np.testing.assert_array_equal(r.q, HOME_Q)
     assert r.t == 0.0
+
+
+def _reference_step(q, qd_cmd, dt, model=UR10):
+    """One speedj step as the plain numpy formulation: scale the whole vector
+    into the speed limits, integrate, stop the joints at a position limit."""
+    qmin, qmax = np.array(model.q_min), np.array(model.q_max)
+    qd, _ = scale_joint_speeds(qd_cmd, model.qd_max_array)
+    qn = q + qd * dt
+    hit = (qn < qmin) | (qn > qmax)
+    if np.any(hit):
+        qn = np.clip(qn, qmin, qmax)
+        qd = np.where(hit, 0.0, qd)
+    return qn, qd, bool(np.any(hit))
+
+
+_LIM = UR10.qd_max_array
+# per joint: a plain speed, or one exactly at / one ulp over / well over its limit
+_SPEED = st.one_of(st.floats(-4.0, 4.0), st.sampled_from(["at", "-at", "ulp", "-ulp", "over"]))
+
+
+def _speeds(draw):
+    out = []
+    for v, lim in zip(draw, _LIM):
+        if isinstance(v, float):
+            out.append(v)
+        else:
+            sign = -1.0 if v.startswith("-") else 1.0
+            mag = {"at": lim, "ulp": np.nextafter(lim, np.inf), "over": 3.0 * lim}[v.lstrip("-")]
+            out.append(sign * mag)
+    return np.array(out)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_SPEED, min_size=6, max_size=6), st.lists(st.floats(0.0, 0.3), min_size=6, max_size=6),
+       st.sampled_from([0.001, 0.01, 0.05]))
+def test_speedj_equals_the_plain_formulation(speeds, margin, dt):
+    # The simulator checks the limits on floats and skips the numpy work when
+    # nothing is at a limit: the result must be the plain formulation's,
+    # bit for bit, also at the limits and one ulp over them. Joints start
+    # ``margin`` inside a position limit (upper for even, lower for odd ones).
+    qd_cmd = _speeds(speeds)
+    q0 = np.array([(2 * math.pi - m) if j % 2 == 0 else (-2 * math.pi + m) for j, m in enumerate(margin)])
+    r = SimRobot(q0=q0)
+    q_ref, qd_ref, hit = _reference_step(q0, qd_cmd, dt)
+    r.speedj(qd_cmd, dt)
+    s = r.read_state()
+    np.testing.assert_array_equal(s.q, q_ref)
+    np.testing.assert_array_equal(s.qd, qd_ref)
+    assert r.limit_hits == int(hit)
+    assert np.all(np.abs(s.qd) <= _LIM)
+
+
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+def test_non_finite_speed_in_any_joint_rejected(bad):
+    for j in range(6):
+        r = SimRobot()
+        qd = np.full(6, 0.01)
+        qd[j] = bad
+        with pytest.raises(RobotError, match="finite"):
+            r.speedj(qd, 0.01)
+        np.testing.assert_array_equal(r.q, HOME_Q)
+        assert r.commands == 0
 
 
 def test_apply_transitions():

@@ -199,3 +199,82 @@ def test_progress_bar_writes_to_its_stream():
     bar.close()
     out = buf.getvalue()
     assert "100%" in out and "[" in out and out.count("\n") >= 5
+
+
+_FIELDS = ("t", "tcp", "hand", "d", "branch", "label", "sp_pos_mm", "sp_depth_mm", "sp_slot",
+           "r_pos_mm", "r_depth_mm", "r_m1", "r_m2")
+
+
+def test_tracker_noise_block_size_does_not_change_the_run(monkeypatch):
+    # The loop draws the tracker noise NOISE_BLOCK steps at a time; the run
+    # must not depend on that block size (the generator fills row by row).
+    import cohaptics.sim.runner as runner
+
+    a = run_exp3("with", 3, SHORT3)
+    monkeypatch.setattr(runner, "NOISE_BLOCK", 7)
+    b = run_exp3("with", 3, SHORT3)
+    for nm in _FIELDS:
+        np.testing.assert_array_equal(getattr(a, nm), getattr(b, nm), err_msg=nm)
+    assert a.info == b.info and a.task_time == b.task_time
+
+
+def test_trace_columns_shapes_and_types():
+    tr = run_exp3("none", 0, SHORT3)
+    w = run_exp3("with", 0, SHORT3)
+    for t in (tr, w):
+        n = t.n
+        assert n > 100 and t.t.shape == (n,) and t.tcp.shape == t.hand.shape == (n, 3)
+        np.testing.assert_allclose(t.t, np.arange(n) * DT, rtol=0, atol=1e-12)
+        assert t.branch.dtype == np.int8 and t.label.dtype == np.int8 and t.sp_slot.dtype == np.int16
+        for nm in ("t", "tcp", "hand", "d", "sp_pos_mm", "sp_depth_mm", "r_pos_mm", "r_depth_mm", "r_m1", "r_m2"):
+            assert getattr(t, nm).dtype == np.float64, nm
+        assert set(np.unique(t.label)) <= {0, 1}
+    assert np.all(np.isnan(tr.hand)) and np.all(np.isinf(tr.d))  # no worker: no hand, nothing near
+    assert np.all(np.isfinite(w.hand)) and np.all(np.isfinite(w.d))
+    # the hand recorded at step k is the one the tracker saw then: 1 mm noise
+    assert np.max(np.abs(np.linalg.norm(w.tcp - w.hand, axis=1) - w.d)) < 0.01
+
+
+def test_rendered_follows_pulses_motors_and_servo_map():
+    # rendered() hands back the same record while nothing moved; it must
+    # still follow every change of the pulses, the motor duties and the
+    # servo map (a config change replaces it).
+    from cohaptics.device.emulator import EmulatedRecyGlide
+
+    emu = EmulatedRecyGlide()
+
+    def fresh():
+        dev = emu.device
+        c = dev.servos.contact_from_pulses(dev.pulse[0], dev.pulse[1])
+        return (c[0], c[1], emu.hal.motor_pct[0], emu.hal.motor_pct[1])
+
+    emu.handle(P.encode_setpoint(1, 3000, 20, P.VIB_OFF))
+    emu.advance(300)
+    r = emu.rendered()
+    assert tuple(r) == fresh() and emu.rendered() is r
+    emu.handle(P.encode_setpoint(2, 5000, 20, P.VIB_OFF))
+    emu.advance(10)  # one tick: the pulses slew
+    r2 = emu.rendered()
+    assert tuple(r2) == fresh() and r2.position_mm != r.position_mm
+    emu.advance(290)  # there (within the 500 ms link timeout)
+    at_rest = emu.rendered()
+    emu.handle(P.encode_setpoint(3, 5000, 20, P.SLOT_CRITICAL))
+    emu.advance(10)  # the same pulses, the motors start
+    r3 = emu.rendered()
+    assert r3[:2] == at_rest[:2]
+    assert tuple(r3) == fresh() and r3.m1 > 0 and r3.m2 > 0
+    pulses = tuple(emu.device.pulse)
+    reply = emu.handle(P.encode_command(P.OP_SET_CONFIG, 4, P.CFG_S1_TRIM, 150))  # new servo map, same pulses
+    assert P.decode_event(reply)["event"] != "error"
+    assert tuple(emu.device.pulse) == pulses
+    r4 = emu.rendered()
+    assert tuple(r4) == fresh() and r4.position_mm != r3.position_mm
+    # the runner's Percept follows the same way
+    dev = InProcessDevice()
+    dev.send(P.encode_setpoint(0, 4000, 20, P.VIB_OFF))
+    dev.advance(300)
+    p1 = dev.rendered()
+    assert dev.rendered() is p1 and p1.position_mm == pytest.approx(40.0, abs=0.5)
+    dev.send(P.encode_setpoint(1, 1000, 20, P.VIB_OFF))
+    dev.advance(10)
+    assert dev.rendered().position_mm < p1.position_mm

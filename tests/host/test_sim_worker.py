@@ -178,3 +178,24 @@ def test_circling_worker_keeps_a_distance_that_grows_with_the_range():
     assert med[0] < med[1] < med[2]
     for m, r in zip(med, (0.05, 0.10, 0.20)):
         assert 0.4 * r < m < r  # inside the rendering range, near its light-cue end
+
+
+def test_dwell_jitter_is_the_ou_process_for_each_dt():
+    # The OU coefficients are cached per dt: a change of dt must use the new
+    # ones. A long dwell at a task point draws nothing but the jitter, so a
+    # copy of the task generator predicts every step exactly.
+    import copy
+
+    w = TaskWorker(WorkerParams(dwell_scale=100.0), _task(), feedback=False, visual=False,
+                   rng_task=np.random.default_rng(7), rng_react=np.random.default_rng(8), start_index=0)
+    rng = copy.deepcopy(w.rt)
+    p = w.p
+    base = w.position.copy()
+    jit = np.zeros(3)
+    t = 0.0
+    for dt in (0.01, 0.01, 0.05, 0.002, 0.01):
+        t += dt
+        a = math.exp(-dt / p.jitter_tau)
+        jit = a * jit + p.jitter_sd * math.sqrt(1.0 - a * a) * rng.standard_normal(3)
+        pos = w.step(t, dt, None, None)
+        np.testing.assert_array_equal(pos, base + jit)

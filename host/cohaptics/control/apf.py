@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from cohaptics.numeric import all_finite
 from cohaptics.robot.kinematics import (
     UR10,
     Kinematics,
@@ -213,12 +214,6 @@ class ControllerState:
 # --- input normalisation -------------------------------------------------------
 
 
-def _finite(a: np.ndarray) -> bool:
-    """All entries finite. Checked on a list: np.all(np.isfinite()) costs
-    ~3 us on a 6-vector, a tenth of the whole step."""
-    return all(map(math.isfinite, a.ravel().tolist()))
-
-
 def _hand_points(hand: Any, allow_empty: bool) -> tuple[np.ndarray | None, str]:
     """(points (N, 3), "") if usable, else (None, reason)."""
     if hand is None:
@@ -252,7 +247,7 @@ def _hand_points(hand: Any, allow_empty: bool) -> tuple[np.ndarray | None, str]:
         if allow_empty:
             return P, ""
         return None, "no tracked points in a valid sample (set allow_empty to treat that as an empty cell)"
-    if not _finite(P):
+    if not all_finite(P):
         return None, "non-finite hand point (NaN/inf): tracking invalid"
     return P, ""
 
@@ -270,7 +265,7 @@ def _goal(goal: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | str:
         return "goal is not numeric"
     if p.shape != (3,) or v.shape != (3,) or (R is not None and R.shape != (3, 3)):
         return "goal needs position (3,), velocity (3,) and orientation (3, 3) or None"
-    if not (_finite(p) and _finite(v) and (R is None or _finite(R))):
+    if not (all_finite(p) and all_finite(v) and (R is None or all_finite(R))):
         return "goal contains NaN or inf"
     return p, v, R
 
@@ -312,7 +307,7 @@ def apf_step(
         q = np.asarray(getattr(robot, "q", None), dtype=float)
         qd_meas = np.asarray(getattr(robot, "qd", None), dtype=float)
         bad_robot = (q.shape != (6,) or qd_meas.shape != (6,)
-                     or not (_finite(q) and _finite(qd_meas)))
+                     or not (all_finite(q) and all_finite(qd_meas)))
     except (TypeError, ValueError):
         bad_robot = True
     try:

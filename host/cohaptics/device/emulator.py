@@ -86,6 +86,8 @@ class EmulatedRecyGlide:
         self._t = int(start_ms)
         self._chunks: List[np.ndarray] = []
         self._n_chunk = 0
+        self._rendered: Optional[Rendered] = None  # rendered(): last record and its inputs
+        self._rendered_key: tuple = ()
         self.boots = 0
         self._boot()
         if config:
@@ -178,9 +180,23 @@ class EmulatedRecyGlide:
         """Contact point and motor duties now, from the servo pulses actually
         written (forward kinematics of the firmware's own servo map)."""
         dev = self.device
-        c = dev.servos.contact_from_pulses(dev.pulse[0], dev.pulse[1])
+        servos = dev.servos
+        p1, p2 = dev.pulse[0], dev.pulse[1]
+        m = self.hal.motor_pct
+        m1, m2 = m[0], m[1]
+        # Simulations ask every tick while the actuators mostly hold still:
+        # the same pulses and duties give the same (immutable) record, so the
+        # servo map's FK runs only when something moved. The ServoMap is
+        # replaced, never changed, on a config change: key on its identity.
+        r = self._rendered
+        if r is not None and self._rendered_key == (servos, p1, p2, m1, m2):
+            return r
+        c = servos.contact_from_pulses(p1, p2)
         pos, depth = (float("nan"), float("nan")) if c is None else (float(c[0]), float(c[1]))
-        return Rendered(pos, depth, int(self.hal.motor_pct[0]), int(self.hal.motor_pct[1]))
+        r = Rendered(pos, depth, int(m1), int(m2))
+        self._rendered = r
+        self._rendered_key = (servos, p1, p2, m1, m2)
+        return r
 
     def _harvest(self) -> None:
         hal = self.hal

@@ -67,6 +67,17 @@ class RobotState:
         return matrix_to_pose(self.tcp_pose)
 
     @classmethod
+    def from_fields(cls, fields: dict) -> "RobotState":
+        """A state from a dict naming every field, made without the frozen
+        dataclass __init__ (one object.__setattr__ per field, ~1.8 us): for
+        back-ends that build one state per 10 ms step. The result is the
+        same frozen instance; test_robot_sim checks it against the
+        constructor."""
+        st = object.__new__(cls)
+        st.__dict__.update(fields)
+        return st
+
+    @classmethod
     def from_joints(cls, kin: Kinematics, q, qd=None, t: float = 0.0, **flags) -> "RobotState":
         """State computed from joint values with the given kinematics."""
         q = np.array(q, dtype=float)

@@ -11,13 +11,17 @@ limits stop the joint that reaches them.
 from __future__ import annotations
 
 import math
+from operator import gt, lt, truediv
 
 import numpy as np
+
+from cohaptics.numeric import all_finite
 
 from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
 from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
 
 __all__ = ["SimRobot", "HOME_Q"]
+
 
 # A comfortable start pose: elbow up, tool pointing down, well away from all
 # three singularities (sigma_min ~ 0.3 with a zero TCP offset).
@@ -44,7 +48,7 @@ class SimRobot(RobotBackend):
         self.kinematics = kinematics if kinematics is not None else Kinematics(model, tcp)
         self.model = self.kinematics.model
         q = HOME_Q.copy() if q0 is None else np.array(q0, dtype=float)
-        if q.shape != (6,) or not np.all(np.isfinite(q)):
+        if q.shape != (6,) or not all_finite(q):
             raise RobotError("SimRobot q0 must be 6 finite joint angles (rad), got %r" % (q0,))
         if joint_accel is not None and not joint_accel > 0:
             raise RobotError("SimRobot joint_accel must be > 0 rad/s^2 or None, got %r" % (joint_accel,))
@@ -58,6 +62,12 @@ class SimRobot(RobotBackend):
         self._qmin = np.array(self.model.q_min)
         self._qmax = np.array(self.model.q_max)
         self._qdmax = self.model.qd_max_array
+        # The same limits as float lists: the per-step checks run in plain
+        # Python, cheaper than numpy on 6 elements.
+        self._qmin_l = self._qmin.tolist()
+        self._qmax_l = self._qmax.tolist()
+        self._qdmax_l = self._qdmax.tolist()
+        self._qdmax_pos = all(v > 0.0 for v in self._qdmax_l)  # else always scale_joint_speeds
         self.limit_hits = 0  # times a joint position limit stopped a joint
         self.commands = 0  # speedj calls accepted
 
@@ -65,12 +75,15 @@ class SimRobot(RobotBackend):
 
     def read_state(self) -> RobotState:
         T, J = self.kinematics.fk_jacobian(self._q)
-        return RobotState(
-            self._q.copy(), self._qd.copy(), T, J @ self._qd, self._t,
-            free_drive=self._free_drive, protective_stop=self._pstop is not None,
-            info={"protective_stop_reason": self._pstop} if self._pstop else {},
-            jacobian=J, kinematics=self.kinematics,
-        )
+        qd = self._qd
+        pstop = self._pstop
+        return RobotState.from_fields({
+            "q": self._q.copy(), "qd": qd.copy(), "tcp_pose": T,
+            "tcp_velocity": J.dot(qd),  # = J @ qd, at half the call cost
+            "t": self._t, "free_drive": self._free_drive, "protective_stop": pstop is not None,
+            "emergency_stop": False, "info": {"protective_stop_reason": pstop} if pstop else {},
+            "jacobian": J, "kinematics": self.kinematics,
+        })
 
     def speedj(self, qd, dt: float) -> None:
         self._check_open()
@@ -79,7 +92,7 @@ class SimRobot(RobotBackend):
         if self._free_drive:
             raise RobotError("speedj refused: robot is in free drive; call free_drive(False) first")
         qd = np.asarray(qd, dtype=float)
-        if qd.shape != (6,) or not np.all(np.isfinite(qd)):
+        if qd.shape != (6,) or not all_finite(qd):
             raise RobotError("speedj needs 6 finite joint speeds (rad/s), got %r" % (qd,))
         self._check_dt(dt)
         self.commands += 1
@@ -170,7 +183,15 @@ class SimRobot(RobotBackend):
             raise RobotError("dt must be a finite time step > 0 s, got %r" % (dt,))
 
     def _integrate(self, qd_cmd: np.ndarray, dt: float) -> None:
-        qd, _ = scale_joint_speeds(qd_cmd, self._qdmax)
+        # Usually every joint is within its limit already (the controller
+        # scales too): then scale_joint_speeds would return qd_cmd itself, so
+        # skip it. Its own test, ``max(|qd| / qd_max) <= 1``, on floats;
+        # qd_cmd is finite here (speedj rejects anything else, and the held
+        # speed came through it), so Python's max cannot skip a NaN.
+        if self._qdmax_pos and max(map(truediv, map(abs, qd_cmd.tolist()), self._qdmax_l)) <= 1.0:
+            qd = qd_cmd
+        else:
+            qd, _ = scale_joint_speeds(qd_cmd, self._qdmax)
         if self._accel is not None:
             dq = qd - self._qd
             lead = float(np.max(np.abs(dq)))
@@ -181,8 +202,11 @@ class SimRobot(RobotBackend):
 
     def _step_positions(self, qd: np.ndarray, dt: float) -> None:
         q = self._q + qd * dt
-        hit = (q < self._qmin) | (q > self._qmax)
-        if np.any(hit):
+        # Limit check on floats (no joint at its limit is the usual case);
+        # the numpy clip only when one is.
+        ql = q.tolist()
+        if any(map(lt, ql, self._qmin_l)) or any(map(gt, ql, self._qmax_l)):
+            hit = (q < self._qmin) | (q > self._qmax)
             self.limit_hits += 1
             q = np.clip(q, self._qmin, self._qmax)
             qd = np.where(hit, 0.0, qd)

@@ -76,6 +76,7 @@ __all__ = [
 
 DT = 0.01  # s, controller and device period (100 Hz)
 TICK_MS = 10
+NOISE_BLOCK = 1024  # control steps of tracker noise drawn at once
 EMULATORS = ("in-process", "micropython")
 _BRANCH_CODE = {b: BRANCH_CODES[b.value] for b in Branch}
 
@@ -113,6 +114,8 @@ class InProcessDevice(DeviceLink):
         self.emu = EmulatedRecyGlide(trace=trace)
         self.frames = 0
         self.errors: list[dict] = []
+        self._r = None  # last Rendered record and its Percept (rendered())
+        self._pc = Percept()
 
     def send(self, frame: bytes) -> None:
         self.frames += 1
@@ -127,7 +130,12 @@ class InProcessDevice(DeviceLink):
 
     def rendered(self) -> Percept:
         r = self.emu.rendered()
-        return Percept(r.position_mm, r.depth_mm, float(r.m1), float(r.m2))
+        # The emulator hands back the same record while the actuators hold
+        # still: then so do we (Percept is immutable).
+        if r is not self._r:
+            self._r = r
+            self._pc = Percept(r.position_mm, r.depth_mm, float(r.m1), float(r.m2))
+        return self._pc
 
 
 class MicroPythonDevice(DeviceLink):
@@ -241,24 +249,33 @@ class RunTrace:
 
 
 class _Recorder:
-    def __init__(self, n: int) -> None:
-        self.t = np.zeros(n)
-        self.tcp = np.zeros((n, 3))
-        self.hand = np.full((n, 3), np.nan)
-        self.d = np.full(n, np.inf)
-        self.branch = np.zeros(n, dtype=np.int8)
-        self.label = np.zeros(n, dtype=np.int8)
-        self.sp = np.zeros((n, 3))
-        self.r = np.zeros((n, 4))
-        self.k = 0
+    """Per-step records in Python lists, made arrays once at the end:
+    appending a tuple costs a tenth of writing the same values one by one
+    into numpy arrays. ``rows`` gets one tuple per step: (t, d, branch code,
+    label, sp position, sp depth, sp slot, r position, r depth, r m1, r m2);
+    ``tcp`` and ``hand`` get 3-lists (copies: the arrays they come from may
+    be reused)."""
+
+    FIELDS = 11
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+        self.tcp: list[list[float]] = []
+        self.hand: list[list[float]] = []  # empty without a worker: NaN
+
+    @property
+    def k(self) -> int:
+        return len(self.rows)
 
     def trace(self, experiment: str, condition: str, seed: int, **kw: Any) -> RunTrace:
         k = self.k
-        return RunTrace(experiment, condition, seed, self.t[:k].copy(), self.tcp[:k].copy(), self.hand[:k].copy(),
-                        self.d[:k].copy(), self.branch[:k].copy(), self.label[:k].copy(),
-                        self.sp[:k, 0].copy(), self.sp[:k, 1].copy(), self.sp[:k, 2].astype(np.int16),
-                        self.r[:k, 0].copy(), self.r[:k, 1].copy(), self.r[:k, 2].copy(), self.r[:k, 3].copy(),
-                        **kw)
+        a = np.array(self.rows, dtype=float).reshape(k, self.FIELDS)
+        tcp = np.array(self.tcp, dtype=float).reshape(k, 3)
+        hand = np.array(self.hand, dtype=float).reshape(k, 3) if self.hand else np.full((k, 3), np.nan)
+        return RunTrace(experiment, condition, seed, a[:, 0].copy(), tcp, hand, a[:, 1].copy(),
+                        a[:, 2].astype(np.int8), a[:, 3].astype(np.int8),
+                        a[:, 4].copy(), a[:, 5].copy(), a[:, 6].astype(np.int16),
+                        a[:, 7].copy(), a[:, 8].copy(), a[:, 9].copy(), a[:, 10].copy(), **kw)
 
 
 # --- progress -----------------------------------------------------------------------------------
@@ -353,7 +370,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN)
     hold = Goal(x0, None, TOOL_DOWN)
     nmax = int(round(max_time / DT))
-    rec = _Recorder(nmax)
+    rec = _Recorder()
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     seq = 0
@@ -361,9 +378,20 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     wall0 = time.perf_counter()
     frames0 = getattr(device, "frames", 0)
     status_every = 50
+    # The loop runs ~10^4 times per run: look the per-step callables up once.
+    read_state, ctrl_step, render = robot.read_state, ctrl.step, renderer.render_output
+    send, apply, advance, rendered = device.send, robot.apply, device.advance, device.rendered
+    # Tracker noise comes in blocks of NOISE_BLOCK steps: one (NOISE_BLOCK, 3)
+    # draw gives exactly the values of as many draws of 3 (the generator
+    # fills row by row), at a fraction of the per-call cost. rng_tracker is
+    # this run's alone, so drawing ahead changes nothing else.
+    normal = rng_tracker.standard_normal
+    noise = empty
+    j = NOISE_BLOCK
+    add_row, add_tcp, add_hand = rec.rows.append, rec.tcp.append, rec.hand.append
     for k in range(nmax):
         t = k * DT
-        state = robot.read_state()
+        state = read_state()
         x = state.tcp_position
         if t >= settle:
             via.update(x, t)
@@ -371,35 +399,32 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
             end_k = k + int(round(tail / DT))
         if end_k is not None and k >= end_k:
             break
-        goal = via.goal(x, t) if (t >= settle and not via.done) else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
+        tracking = t >= settle and not via.done
+        goal = via.goal(x, t) if tracking else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
         if hand is not None:
-            sample = hand + tracker_noise * rng_tracker.standard_normal(3) if tracker_noise > 0 else hand
+            if tracker_noise > 0:
+                if j == NOISE_BLOCK:
+                    noise = normal((NOISE_BLOCK, 3))
+                    noise *= tracker_noise
+                    j = 0
+                sample = hand + noise[j]
+                j += 1
+            else:
+                sample = hand
         else:
             sample = empty
-        out = ctrl.step(state, sample, goal, DT)
-        sp = renderer.render_output(out)
-        device.send(sp.frame(seq))
+        out = ctrl_step(state, sample, goal, DT)
+        sp = render(out)
+        send(sp.frame(seq))
         seq = (seq + 1) & 0xFF
-        robot.apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
-        device.advance(TICK_MS)
-        pc = device.rendered()
-        i = rec.k
-        rec.t[i] = t
-        rec.tcp[i] = x
-        if hand is not None:
-            rec.hand[i] = hand
-        rec.d[i] = out.d_ro
-        rec.branch[i] = _BRANCH_CODE[out.branch]
-        rec.label[i] = via.label if (t >= settle and not via.done) else 0
-        rec.sp[i, 0] = sp.position_mm
-        rec.sp[i, 1] = sp.depth_mm
-        rec.sp[i, 2] = sp.slot
-        rec.r[i, 0] = pc.position_mm
-        rec.r[i, 1] = pc.depth_mm
-        rec.r[i, 2] = pc.m1
-        rec.r[i, 3] = pc.m2
-        rec.k += 1
+        apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
+        advance(TICK_MS)
+        pc = rendered()
+        add_row((t, out.d_ro, _BRANCH_CODE[out.branch], via.label if tracking else 0,
+                 sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
+        add_tcp(x.tolist())
         if worker is not None:
+            add_hand(hand.tolist())
             hand = worker.step(t + DT, DT, pc, x)
         if progress is not None and k % status_every == 0:
             progress.update(t, "%s/%s seed %d t=%5.1f s" % (experiment, condition, seed, t))
@@ -479,7 +504,7 @@ def run_exp1(d_sr: float, seed: int = 0, scenario: Exp1Scenario | None = None, *
     own = device is None
     dev = device if device is not None else open_device("in-process")
     n = int(round(scn.duration / DT))
-    rec = _Recorder(n)
+    rec = _Recorder()
     seq = 0
     wall0 = time.perf_counter()
     frames0 = getattr(dev, "frames", 0)
@@ -494,13 +519,10 @@ def run_exp1(d_sr: float, seed: int = 0, scenario: Exp1Scenario | None = None, *
             seq = (seq + 1) & 0xFF
             dev.advance(TICK_MS)
             pc = dev.rendered()
-            rec.t[k] = t
-            rec.tcp[k] = point
-            rec.hand[k] = hand
-            rec.d[k] = float(np.linalg.norm(hand - point))
-            rec.sp[k] = (sp.position_mm, sp.depth_mm, sp.slot)
-            rec.r[k] = (pc.position_mm, pc.depth_mm, pc.m1, pc.m2)
-            rec.k += 1
+            rec.rows.append((t, float(np.linalg.norm(hand - point)), 0, 0, sp.position_mm, sp.depth_mm, sp.slot,
+                             pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
+            rec.tcp.append(point.tolist())
+            rec.hand.append(hand.tolist())
             hand = worker.step(t + DT, DT, pc)
             if progress is not None and k % 50 == 0:
                 progress.update(t, "exp1 d_SR=%2.0f cm seed %d t=%4.1f s" % (d_sr * 100, seed, t))

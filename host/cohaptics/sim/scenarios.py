@@ -70,6 +70,19 @@ class Waypoint:
     name: str = ""
 
 
+def _norm(v: np.ndarray) -> float:
+    """Length of a 3-vector: the same float as np.linalg.norm (sqrt of the
+    dot product), for a third of its cost (called every control step)."""
+    return math.sqrt(float(v.dot(v)))
+
+
+def _speed(x: np.ndarray, t: float, last: tuple[float, np.ndarray] | None) -> float:
+    """Speed (m/s) from the previous sample ``last`` = (t_last, x_last) to x at t; inf without one."""
+    if last is None or not t > last[0]:
+        return math.inf
+    return _norm(x - last[1]) / (t - last[0])
+
+
 class ViaPointTracker:
     """Turns a list of via-points into the APF controller's goal, step by step.
 
@@ -129,7 +142,7 @@ class ViaPointTracker:
         """The goal for this control step, given the TCP position x."""
         if self.done or self._dwell_until is not None or self.L <= 1e-9:
             return Goal(self.E, None, self.R)
-        s = min(self.L, max(self.s, float((x - self.S) @ self.u)))
+        s = min(self.L, max(self.s, float((x - self.S).dot(self.u))))
         self.s = s
         wp = self.wps[self.i]
         r = self.L - s
@@ -146,9 +159,7 @@ class ViaPointTracker:
         if self.done:
             return
         x = np.asarray(x, dtype=float)
-        speed = math.inf
-        if self._last is not None and t > self._last[0]:
-            speed = float(np.linalg.norm(x - self._last[1])) / (t - self._last[0])
+        last = self._last
         self._last = (t, x.copy())
         wp = self.wps[self.i]
         if self._dwell_until is not None:
@@ -157,8 +168,9 @@ class ViaPointTracker:
                 self._next(t)
             return
         if wp.stop:
-            err = float(np.linalg.norm(x - self.E))
-            if err <= self.settle_tol and speed < self.settle_speed:
+            err = _norm(x - self.E)
+            # The speed matters only this close: computed here only.
+            if err <= self.settle_tol and _speed(x, t, last) < self.settle_speed:
                 if self._still_since is None:
                     self._still_since = t
             else:
@@ -170,8 +182,8 @@ class ViaPointTracker:
                     self._dwell_until = None
                     self._next(t)
         else:
-            s = float((x - self.S) @ self.u) if self.L > 1e-9 else 0.0
-            if self.L - s <= self.blend or float(np.linalg.norm(x - self.E)) <= self.blend:
+            s = float((x - self.S).dot(self.u)) if self.L > 1e-9 else 0.0
+            if self.L - s <= self.blend or _norm(x - self.E) <= self.blend:
                 self._next(t)
 
     def _next(self, t: float) -> None:

@@ -271,8 +271,10 @@ class TaskWorker:
         self._resume_after = 0.0
         self._visual_episode = False
         self._visual_noticed = False
-        # jitter (OU) state
-        self._jit = np.zeros(3)
+        # jitter (OU) state, 3 floats; its coefficients (a, c) for the step dt _jit_dt
+        self._jit = (0.0, 0.0, 0.0)
+        self._jit_dt = math.nan
+        self._jit_a = self._jit_c = 0.0
         self.position = p0.copy()
         # counters for the report
         self.reactions = 0
@@ -306,12 +308,15 @@ class TaskWorker:
         self._at_target = False
 
     def _offset(self, t: float) -> np.ndarray:
+        """The retreat offset now (callers only read it)."""
+        if not self._subs:
+            return self._done  # no submovement under way (usual): nothing to add, no copy
         off = self._done.copy()
         keep = []
         for s in self._subs:
             tau = (t - s.t0) / s.T
             if tau >= 1.0:
-                self._done += s.D
+                self._done = self._done + s.D  # a new array: an offset handed out stays as it was
                 off += s.D
             else:
                 off += s.D * min_jerk(tau)
@@ -378,7 +383,8 @@ class TaskWorker:
         if self.feedback and percept is not None:
             felt, want, alarm = self._felt(percept)
         if self.visual and tcp is not None:
-            d = float(np.linalg.norm(self.position - tcp))
+            v = self.position - tcp
+            d = math.sqrt(float(v.dot(v)))  # = np.linalg.norm(v), without its overhead
             if d < p.visual_notice_distance:
                 if not self._visual_episode:
                     self._visual_episode = True
@@ -465,13 +471,21 @@ class TaskWorker:
         else:
             self._advance_task(t, felt)
 
-        # Jitter while the hand works at a task point.
-        a = math.exp(-dt / p.jitter_tau)
-        self._jit = a * self._jit + p.jitter_sd * math.sqrt(1.0 - a * a) * self.rt.standard_normal(3)
-        pos = self._base(t) + off + (self._jit if self._at_target else 0.0)
-        if pos[2] < p.hand_min_z:
-            pos = pos.copy()
-            pos[2] = p.hand_min_z
+        # Jitter while the hand works at a task point (OU process:
+        # jit = a * jit + c * N(0, 1)); a and c depend on dt only. On floats:
+        # numpy's per-call cost on 3 elements is many times the arithmetic
+        # (the same IEEE operations, so the same values).
+        if dt != self._jit_dt:
+            a = math.exp(-dt / p.jitter_tau)
+            self._jit_dt, self._jit_a, self._jit_c = dt, a, p.jitter_sd * math.sqrt(1.0 - a * a)
+        a, c = self._jit_a, self._jit_c
+        z0, z1, z2 = self.rt.standard_normal(3).tolist()
+        j0, j1, j2 = self._jit
+        j0, j1, j2 = self._jit = (a * j0 + c * z0, a * j1 + c * z1, a * j2 + c * z2)
+        x, y, z = (self._base(t) + off).tolist()
+        if self._at_target:
+            x, y, z = x + j0, y + j1, z + j2
+        pos = np.array((x, y, p.hand_min_z if z < p.hand_min_z else z))  # never below the table
         self.position = pos
         return pos
 
