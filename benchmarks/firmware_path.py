@@ -17,7 +17,7 @@ from __future__ import annotations
 import os
 import subprocess
 
-from cohaptics.device.pty_emulator import find_micropython, firmware_paths
+from cohaptics.device.mp_port import emulator_paths, find_micropython
 
 from .common import Row, speedup
 
@@ -157,9 +157,9 @@ else:
 
 
 def _run(code: str, heap: list[str]) -> dict:
-    fw, proto = firmware_paths()
-    env = dict(os.environ, MICROPYPATH=os.pathsep.join([fw, proto]))
-    res = subprocess.run([find_micropython()] + heap + ["-c", code], capture_output=True, text=True,
+    exe = find_micropython()
+    env = dict(os.environ, MICROPYPATH=os.pathsep.join(emulator_paths(exe)))
+    res = subprocess.run([exe] + heap + ["-c", code], capture_output=True, text=True,
                          env=env, timeout=600)
     if res.returncode != 0:
         tail = (res.stdout + res.stderr).strip().splitlines()

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from cohaptics.device.mp_port import emulator_paths
+
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE = ROOT / "firmware"
 PROTOCOL = ROOT / "protocol"
@@ -22,9 +24,10 @@ def run_micropython(script, timeout=120, heap="8M"):
     """Run a script under the real MicroPython unix port with the firmware
     and protocol directories on its path; return stdout, fail on error."""
     env = dict(os.environ)
-    env["MICROPYPATH"] = os.pathsep.join([str(FIRMWARE), str(PROTOCOL), str(ROOT / "tests" / "mp"), ".frozen"])
+    exe = micropython_exe()
+    env["MICROPYPATH"] = os.pathsep.join([*emulator_paths(exe), str(ROOT / "tests" / "mp"), ".frozen"])
     proc = subprocess.run(
-        [micropython_exe(), "-X", "heapsize=" + heap, "-c", script],
+        [exe, "-X", "heapsize=" + heap, "-c", script],
         capture_output=True, text=True, timeout=timeout, env=env, cwd=str(ROOT),
     )
     if proc.returncode != 0:

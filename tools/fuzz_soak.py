@@ -54,8 +54,10 @@ def micropython_exe() -> str:
 
 
 def mp_env() -> dict[str, str]:
+    from cohaptics.device.mp_port import emulator_paths
+
     env = dict(os.environ)
-    env["MICROPYPATH"] = os.pathsep.join([str(ROOT / "firmware"), str(ROOT / "protocol"), str(MP_DIR), ".frozen"])
+    env["MICROPYPATH"] = os.pathsep.join([*emulator_paths(micropython_exe()), str(MP_DIR), ".frozen"])
     return env
 
 

@@ -24,6 +24,8 @@ from typing import Any, Dict, Optional
 import numpy as np
 import pytest
 
+from cohaptics.device.mp_port import emulator_paths
+
 import cohaptics_protocol as P
 from cohaptics.ble.virtual_peripheral import MP_STANDIN_DIR, MicroPythonPeripheral, VirtualPeripheral
 from cohaptics.device.client import Device
@@ -50,8 +52,9 @@ def run_standin(script: str, timeout: float = 60.0) -> str:
     """Run a script under the MicroPython unix port with the forwarding
     stand-in ``bluetooth`` first on the path (not tests/mp's test double)."""
     env = dict(os.environ)
-    env["MICROPYPATH"] = os.pathsep.join([MP_STANDIN_DIR, str(ROOT / "firmware"), str(ROOT / "protocol"), ".frozen"])
-    proc = subprocess.run([micropython_exe(), "-X", "heapsize=8M", "-c", script], capture_output=True, text=True,
+    exe = micropython_exe()
+    env["MICROPYPATH"] = os.pathsep.join([MP_STANDIN_DIR, *emulator_paths(exe), ".frozen"])
+    proc = subprocess.run([exe, "-X", "heapsize=8M", "-c", script], capture_output=True, text=True,
                           timeout=timeout, env=env, cwd=str(ROOT))
     if proc.returncode != 0:
         raise AssertionError("micropython failed (rc=%d):\n%s\n%s" % (proc.returncode, proc.stdout, proc.stderr))

@@ -25,6 +25,14 @@ import pytest
 import cohaptics_protocol as P
 from conftest import FIRMWARE, PROTOCOL, ROOT, micropython_exe, run_micropython
 
+from cohaptics.device.mp_port import emulator_paths, has_native_emitter
+
+# On a port without a native emitter (e.g. arm64) the emulators run a
+# bytecode copy of the firmware (cohaptics.device.mp_port); these tests
+# are about the native build and need the emitter.
+needs_native = pytest.mark.skipif(not has_native_emitter(micropython_exe()),
+                                  reason="this MicroPython port has no native emitter")
+
 MP_DIR = ROOT / "tests" / "mp"
 if str(MP_DIR) not in sys.path:
     sys.path.insert(0, str(MP_DIR))  # the bluetooth stand-in, for link_ble under CPython
@@ -101,11 +109,13 @@ print("bytecode:", bad)
 """
 
 
+@needs_native
 def test_every_hot_path_function_is_native_code_under_micropython():
     out = run_micropython("HOT = %r\n" % HOT + TYPES)
     assert out.strip() == "bytecode: []"
 
 
+@needs_native
 def test_the_type_check_tells_bytecode_apart():
     # The same check on functions known to stay bytecode (configuration time).
     out = run_micropython("HOT = %r\n" % [("recyglide.device", "Device._configure"),
@@ -266,6 +276,7 @@ EXPECTED = ["wide True 0", "plain 0 0", "auth 0 0", "serial 0 0 True 99",
             "ble 0 14 0"]
 
 
+@needs_native
 def test_hot_paths_take_nothing_from_the_heap_not_even_frames():
     assert run_micropython(HEAP).strip().splitlines() == EXPECTED
 
@@ -285,6 +296,7 @@ def _mpy_cross(src, dst, march):
     assert proc.returncode == 0, "%s: %s" % (src, proc.stderr)
 
 
+@needs_native
 def test_precompiled_mpy_files_run_the_hot_path_without_heap(tmp_path):
     """What `cohaptics flash --compile` deploys, for this machine's CPU."""
     exe = micropython_exe()
@@ -367,7 +379,7 @@ def test_serial_link_ready_check_allocates_nothing(eof, expect):
     # Polled at every main-loop pass (~1 kHz), frame or not. EOF reads as
     # ready (service() then sees it and closes); an idle pipe as not ready.
     env = dict(os.environ)
-    env["MICROPYPATH"] = os.pathsep.join([str(FIRMWARE), str(PROTOCOL)])
+    env["MICROPYPATH"] = os.pathsep.join(emulator_paths(micropython_exe()))
     proc = subprocess.Popen([micropython_exe(), "-c", STDIN_READY], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env, cwd=str(ROOT))
     try:

@@ -518,15 +518,13 @@ class MicroPythonPeripheral(BumblePeripheral):
         return exe
 
     async def start(self) -> "MicroPythonPeripheral":
-        import cohaptics_protocol
-        import recyglide
+        from cohaptics.device.mp_port import emulator_paths
 
         await super().start()
+        exe = self._exe()
         env = dict(os.environ)
-        env["MICROPYPATH"] = os.pathsep.join([
-            MP_STANDIN_DIR, os.path.dirname(os.path.dirname(os.path.abspath(recyglide.__file__))),
-            os.path.dirname(os.path.abspath(cohaptics_protocol.__file__)), ".frozen"])
-        args = [self._exe(), "-X", "heapsize=" + self.heap, os.path.join(MP_STANDIN_DIR, "ble_emu_main.py"),
+        env["MICROPYPATH"] = os.pathsep.join([MP_STANDIN_DIR, *emulator_paths(exe), ".frozen"])
+        args = [exe, "-X", "heapsize=" + self.heap, os.path.join(MP_STANDIN_DIR, "ble_emu_main.py"),
                 "--trace", str(self.trace_capacity), "--mac", _mac_hex(self.address)]
         if self.tick_per_setpoint:
             args.append("--lockstep")
