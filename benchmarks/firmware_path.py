@@ -7,7 +7,8 @@ with the servo pulses computed by straightforward float inverse kinematics
 of the five-bar on every frame (``ServoMap.solve`` with the same workspace
 clamping the table was built with), which is what the table replaces.
 
-Heap bytes per frame come from ``gc.mem_alloc()`` with the collector off;
+Heap bytes per frame come from ``micropython.mem_total()`` (every byte the
+heap hands out, also blocks freed at once) with the collector off;
 our path is also run under ``micropython.heap_lock()``, where any allocation
 raises MemoryError.
 """
@@ -85,11 +86,13 @@ def best_us(hal, dev):
 
 
 def alloc_bytes(hal, dev):
+    # mem_total counts every byte the heap hands out, also blocks freed
+    # again at once (the per-call frames of big bytecode functions).
     gc.collect()
     gc.disable()
-    a0 = gc.mem_alloc()
+    a0 = micropython.mem_total()
     run(hal, dev, NA)
-    a1 = gc.mem_alloc()
+    a1 = micropython.mem_total()
     gc.enable()
     gc.collect()
     return (a1 - a0) / NA
@@ -187,14 +190,15 @@ def rows(quick: bool = False) -> list[Row]:
             ratio is not None and ratio >= 10.0,
             "handle(SETPOINT) + tick, best of repeats; servo targets of the two paths differ by at most "
             "%d ns of pulse (table interpolation). Both timed after gc.collect(); right after a table build "
-            "left garbage in the heap, our path took %.2f us/frame (the VM's per-call frames of big bytecode "
-            "functions come from the heap and are freed at return)" % (m["max_pulse_diff_ns"], m["ours_fragmented_us"])),
+            "left the heap full of garbage our path took %.2f us/frame (its functions are native code, so no "
+            "per-call frame comes from the heap)" % (m["max_pulse_diff_ns"], m["ours_fragmented_us"])),
         Row(1, "servo kinematics alone (MicroPython)", m["kin_lut_us"], "us/frame", m["kin_float_us"],
             "float five-bar IK with workspace checks", speedup(m["kin_float_us"], m["kin_lut_us"]), "-", None,
             "ServoMap.pulses (integer table) vs the same call doing exact IK: the part of row 1 the table replaces"),
         Row(1, "firmware heap per frame (MicroPython)", m["ours_alloc"], "B/frame", m["float_alloc"],
             "float IK path", None, "0 B/frame", zero,
-            "gc.mem_alloc() delta with the collector off; our path also ran %s under micropython.heap_lock() "
+            "micropython.mem_total() delta (every byte handed out, also frames freed at return); our path also "
+            "ran %s under micropython.heap_lock() "
             "(the float path %s)" % ("clean" if m["heap_lock_ok"] else "into MemoryError",
                                      "raised MemoryError there" if not m["heap_lock_float_ok"] else "did not allocate")),
     ]
