@@ -76,8 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", default=",".join(GROUPS),
                     help="comma-separated groups to run, from: %s" % ", ".join(GROUPS))
     ap.add_argument("--quick", action="store_true", help="tiny sample counts (smoke run)")
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON results file (default %(default)s)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="JSON results file (default benchmarks/results.json, results-quick.json with --quick)")
     a = ap.parse_args(argv)
+    if a.out is None:  # a smoke run never overwrites the real figures
+        a.out = DEFAULT_OUT.with_name("results-quick.json") if a.quick else DEFAULT_OUT
     groups = [g.strip() for g in a.only.split(",") if g.strip()]
     bad = [g for g in groups if g not in GROUPS]
     if bad:
