@@ -169,7 +169,9 @@ def scaling_rows(quick: bool = False) -> list[Row]:
     for n in sizes:
         hands = cell.hands[:n]
         step, _ = our_step(cell, hands, per_worker=True)
-        step_us[n] = median(per_call_us(step, calls))
+        # Least of three medians: a burst of load elsewhere would otherwise
+        # bend the growth curve.
+        step_us[n] = min(median(per_call_us(step, calls)) for _ in range(3))
         # The renderers alone: one per worker, each fed its own distance.
         rs = [HapticRenderer() for _ in range(n)]
         d = np.linalg.norm(hands - cell.kin.fk(cell.q)[:3, 3], axis=1).tolist()
@@ -178,7 +180,7 @@ def scaling_rows(quick: bool = False) -> list[Row]:
             for r, dj in zip(rs, d):
                 r.render(dj).frame(1)
 
-        render_us[n] = median(per_call_us(render, calls))
+        render_us[n] = min(median(per_call_us(render, calls)) for _ in range(3))
     rows = []
     big = max(sizes)
     for n in sizes:
