@@ -215,6 +215,23 @@ def test_speed_cap_and_joint_limits_every_branch(pts, goal, vel):
     assert out.nearest == int(np.argmin(np.linalg.norm(hands - X0, axis=1)))
 
 
+huge = st.floats(-1e300, 1e300, allow_nan=False, allow_infinity=False)
+huge_vec = st.lists(huge, min_size=3, max_size=3).map(np.array)
+
+
+@settings(max_examples=300, deadline=None)
+@given(pts=st.lists(huge_vec, min_size=1, max_size=12), goal=huge_vec, gvel=huge_vec,
+       qd=st.lists(huge, min_size=6, max_size=6))
+def test_extreme_finite_input_never_raises_and_never_exceeds_limits(pts, goal, gvel, qd):
+    # Finite but absurd values (a tracker glitch, a unit mix-up) must not
+    # raise (float ** and math.* overflow where numpy would not) and must
+    # still give bounded joint speeds or a stop.
+    st_ = RobotState.from_joints(KIN, HOME_Q, np.array(qd))
+    out = APFController(CFG, KIN).step(st_, np.array(pts), Goal(goal, velocity=gvel), DT)
+    assert np.all(np.isfinite(out.qd))
+    assert np.all(np.abs(out.qd) <= UR10.qd_max_array + 1e-12)
+
+
 # --- several tracked points -------------------------------------------------------------------
 
 

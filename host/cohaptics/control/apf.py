@@ -339,13 +339,16 @@ def apf_step(
     xr0, xr1, xr2 = x_r.tolist()
     if 0 < P.shape[0] <= _FEW_POINTS:
         # A few points: plain floats beat numpy's per-call overhead.
-        dl = [math.sqrt((xr0 - a) ** 2 + (xr1 - b) ** 2 + (xr2 - c) ** 2) for a, b, c in P.tolist()]
+        # x * x, not x ** 2: float ** raises OverflowError on huge (finite) input.
+        dl = [math.sqrt((xr0 - a) * (xr0 - a) + (xr1 - b) * (xr1 - b) + (xr2 - c) * (xr2 - c))
+              for a, b, c in P.tolist()]
         d = min(dl)
         i = dl.index(d)
         dists = np.array(dl)
     elif P.shape[0]:
         diff = x_r - P
-        dists = np.sqrt((diff * diff).sum(axis=1))
+        with np.errstate(over="ignore"):  # absurd points are just far away (inf)
+            dists = np.sqrt((diff * diff).sum(axis=1))
         i = int(np.argmin(dists))
         d = float(dists[i])
     else:  # allow_empty: nobody in the cell
