@@ -40,7 +40,9 @@ COUNT_ALLOC = %(count_alloc)d
 
 
 class FloatIKServoMap(ServoMap):
-    # The baseline: exact float IK per frame instead of the table.
+    # The baseline: exact float IK per frame instead of the table; native
+    # like the method it replaces, so only the kinematics differ.
+    @micropython.native
     def pulses(self, pos, depth, out):
         flag = 0
         if pos < 0 or pos > P.POS_MAX or depth < 0 or depth > P.DEPTH_MAX:

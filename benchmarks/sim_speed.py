@@ -5,9 +5,10 @@ simulated seconds per wall second.
                  the firmware's own Device on a virtual clock + worker model
                  feeling what the device rendered (what ``cohaptics demo``
                  runs). Best of the repeats.
-  no device      baseline, same run: the same loop with the frames handed
-                 to a stand-in that renders nothing (the worker feels
-                 nothing); the ratio is the cost of the firmware in the loop.
+  replay         baseline, same run: the same loop with the frames handed to
+                 a stand-in that replays the percepts the firmware rendered
+                 in a recorded run, so robot and worker do exactly the same
+                 (checked); the ratio is the cost of the firmware in the loop.
   MicroPython    the firmware under the MicroPython unix port on a pty
                  (``--emulator micropython``). It keeps its own wall clock,
                  so this loop is paced to real time by construction; the
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from cohaptics.sim.runner import DeviceLink, InProcessDevice, MicroPythonDevice, RunTrace, run_exp3
 from cohaptics.sim.scenarios import Exp3Scenario
 from cohaptics.sim.worker import Percept
@@ -25,12 +28,29 @@ from cohaptics.sim.worker import Percept
 from .common import Row
 
 
-class NullDevice(DeviceLink):
-    """Takes the frames and renders nothing (the baseline's device)."""
-
-    name = "none"
+class RecordingDevice(InProcessDevice):
+    """The in-process device, keeping every percept it hands the worker."""
 
     def __init__(self) -> None:
+        super().__init__(trace=True)
+        self.percepts: list[Percept] = []
+
+    def rendered(self) -> Percept:
+        pc = super().rendered()
+        self.percepts.append(pc)
+        return pc
+
+
+class ReplayDevice(DeviceLink):
+    """The baseline's device: takes the frames and hands back, in order, the
+    percepts the firmware rendered in a recorded run, so the worker and the
+    robot do exactly the same as with the firmware, without running it."""
+
+    name = "replay"
+
+    def __init__(self, percepts: list[Percept]) -> None:
+        self.percepts = percepts
+        self.k = 0
         self.frames = 0
         self.errors: list = []
 
@@ -41,7 +61,9 @@ class NullDevice(DeviceLink):
         pass
 
     def rendered(self) -> Percept:
-        return Percept()
+        pc = self.percepts[self.k]
+        self.k += 1
+        return pc
 
 
 def best_rate(run, repeat: int) -> tuple[float, float]:
@@ -60,8 +82,20 @@ def best_rate(run, repeat: int) -> tuple[float, float]:
 def rows(quick: bool = False) -> list[Row]:
     scn = Exp3Scenario(objects=1, max_time=3.0) if quick else Exp3Scenario()
     repeat = 1 if quick else 3
+    rec = RecordingDevice()
+    ref = run_exp3("with", 0, scn, device=rec)  # unmeasured: the percepts to replay
     sim, full = best_rate(lambda: run_exp3("with", 0, scn, device=InProcessDevice(trace=True)), repeat)
-    _, bare = best_rate(lambda: run_exp3("with", 0, scn, device=NullDevice()), repeat)
+    replays: list[ReplayDevice] = []
+
+    def baseline() -> RunTrace:
+        replays.append(ReplayDevice(rec.percepts))
+        return run_exp3("with", 0, scn, device=replays[-1])
+
+    _, bare = best_rate(baseline, repeat)
+    replayed = run_exp3("with", 0, scn, device=ReplayDevice(rec.percepts))
+    if not (np.array_equal(replayed.branch, ref.branch) and np.array_equal(replayed.tcp, ref.tcp)
+            and all(r.k == len(rec.percepts) for r in replays)):
+        raise RuntimeError("the replayed baseline did not simulate the same run")
     mp_scn = Exp3Scenario(objects=1, max_time=1.0 if quick else 20.0)
 
     dev = MicroPythonDevice()  # started and connected outside the timing
@@ -71,7 +105,8 @@ def rows(quick: bool = False) -> list[Row]:
         dev.close()
     return [
         Row(5, "experiment 3 sim speed, in-process device", full, "sim s/wall s", bare,
-            "same loop, device replaced by a stand-in that renders nothing", full / bare, ">= 100x real time",
+            "same run with the firmware's percepts replayed instead of running it", full / bare,
+            ">= 100x real time",
             full >= 100.0,
             "%.0f simulated s, seed 0, condition 'with', best of %d; ratio < 1 is the firmware's share of the "
             "loop; the worker is a model" % (sim, repeat)),

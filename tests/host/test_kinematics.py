@@ -545,3 +545,30 @@ def test_singularity_measures_match_formulas(q, th):
         assert s.near == tuple(n for _, n in sorted(ratios))
         full = singularity(model, q)
         assert full.sigma_min == pytest.approx(np.linalg.svd(ref_jacobian(model, q), compute_uv=False)[-1], abs=1e-12)
+
+
+def test_nan_joint_gives_nan_pose_and_jacobian():
+    from cohaptics.robot import HOME_Q
+    # NaN in, NaN out: skipping zero DH terms must not make a bad q look fine.
+    q = np.array(HOME_Q, dtype=float)
+    q[5] = math.nan
+    T, J = fk_jacobian(UR10, q)
+    assert np.all(np.isnan(T[:3])) and np.all(np.isnan(J[:3]))  # the axes z_0..z_5 do not depend on q6
+    q = np.array(HOME_Q, dtype=float)
+    q[0] = math.inf
+    assert np.all(np.isnan(fk(UR10, q)[:3]))
+
+
+def test_undamped_dls_at_a_near_singular_jacobian_stays_finite(recwarn):
+    # lambda_max = 0 and sigma_min tiny: LU would break down into NaN; the
+    # SVD sum gives the (huge but finite) exact answer, as before.
+    U, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(6, 6)))
+    V, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(6, 6)))
+    s = np.array([1.0, 0.8, 0.5, 0.3, 0.1, 1e-17])
+    J = U @ np.diag(s) @ V.T
+    xd = np.linspace(-0.1, 0.1, 6)
+    res = dls_solve(J, xd, lambda_max=0.0, eps=0.08)
+    assert np.all(np.isfinite(res.qd)) and res.damping == 0.0
+    Uj, sj, Vtj = np.linalg.svd(J)
+    np.testing.assert_allclose(res.qd, Vtj.T @ ((Uj.T @ xd) / sj), rtol=1e-9)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]

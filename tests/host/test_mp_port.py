@@ -56,3 +56,38 @@ def test_bytecode_copy_has_no_native_code_and_runs_the_hot_path(tmp_path):
     out = subprocess.run([exe, "-c", script], capture_output=True, text=True, env=env, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
     assert out.stdout.split() == ["None", "2500", str(P.STATE_ACTIVE)]
+
+
+def test_stage_lives_in_a_private_per_user_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    fw, _ = emulator_paths(find_micropython(), force_bytecode=True)
+    stage = Path(fw)
+    assert stage.parent == tmp_path / "cache" / "cohaptics"
+    assert not stage.stat().st_mode & 0o077 and not stage.parent.stat().st_mode & 0o077
+    assert emulator_paths(find_micropython(), force_bytecode=True)[0] == fw  # reused
+
+
+def test_a_stage_others_could_write_is_never_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    fw, _ = emulator_paths(find_micropython(), force_bytecode=True)
+    stage = Path(fw)
+    planted = stage / "recyglide" / "device.py"
+    planted.write_text("raise SystemExit('planted code ran')\n")
+    stage.chmod(0o777)  # as if someone else could have written it
+    fw2, _ = emulator_paths(find_micropython(), force_bytecode=True)
+    assert "planted" not in (Path(fw2) / "recyglide" / "device.py").read_text()
+    assert not Path(fw2).stat().st_mode & 0o022
+
+
+def test_a_source_change_gives_a_new_stage(tmp_path, monkeypatch):
+    import cohaptics.device.mp_port as mp
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    src = tmp_path / "src.py"
+    src.write_text("@micropython.native\ndef f():\n    return 1\n")
+    real = mp._sources
+    monkeypatch.setattr(mp, "_sources", lambda: real() + [("extra.py", src)])
+    first = mp.emulator_paths(find_micropython(), force_bytecode=True)[0]
+    src.write_text("@micropython.native\ndef f():\n    return 2\n")
+    second = mp.emulator_paths(find_micropython(), force_bytecode=True)[0]
+    assert first != second and "return 2" in (Path(second) / "extra.py").read_text()

@@ -423,3 +423,15 @@ def test_rtde_connection_failure_is_one_line():
     with pytest.raises(RobotError) as ei:
         URRTDEBackend("10.0.0.9", control_factory=bad, receive_factory=FakeRTDEReceive)
     assert "10.0.0.9" in str(ei.value) and "\n" not in str(ei.value)
+
+
+def test_speedj_keeps_its_own_copy_of_the_command():
+    # A caller reusing its buffer (here: poisoning it) after speedj must not
+    # change what the simulated robot keeps integrating.
+    r = SimRobot()
+    cmd = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    r.speedj(cmd, 0.01)
+    cmd[1] = math.nan
+    r.advance(0.01)
+    st = r.read_state()
+    assert np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.qd))

@@ -76,22 +76,61 @@ def _sources() -> list[tuple[str, Path]]:
     return files + [("cohaptics_protocol.py", Path(proto) / "cohaptics_protocol.py")]
 
 
-@functools.lru_cache(maxsize=None)
+def _private_dir(path: Path) -> bool:
+    """Whether path is a directory only this user can write (safe to run
+    code from: a shared temp dir could hold someone else's planted copy)."""
+    try:
+        st = path.lstat()
+    except OSError:
+        return False
+    return path.is_dir() and not path.is_symlink() and st.st_uid == os.getuid() and not st.st_mode & 0o022
+
+
+def _cache_root() -> Path | None:
+    """This user's cache directory for staged firmware, made 0700; None if
+    there is none we can use."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    root = Path(base) / "cohaptics"
+    try:
+        root.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return root if _private_dir(root) else None
+
+
+_process_stage: dict[str, str] = {}  # digest -> private temp stage (no usable cache dir)
+
+
 def _staged() -> str:
     files = [(rel, src.read_text()) for rel, src in _sources()]
     digest = hashlib.sha256("\0".join(rel + "\0" + text for rel, text in files).encode()).hexdigest()[:16]
-    stage = Path(tempfile.gettempdir()) / ("cohaptics-fw-bytecode-" + digest)
-    if stage.is_dir():
+    root = _cache_root()
+    if root is None:
+        if digest not in _process_stage or not _private_dir(Path(_process_stage[digest])):
+            _process_stage[digest] = _write_stage(Path(tempfile.mkdtemp(prefix="cohaptics-fw-")), files)
+        return _process_stage[digest]
+    stage = root / ("fw-bytecode-" + digest)  # the digest keys the content: never stale
+    if _private_dir(stage):
         return str(stage)
-    tmp = Path(tempfile.mkdtemp(prefix=stage.name + ".", dir=stage.parent))
-    for rel, text in files:
-        dst = tmp / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        dst.write_text(strip_native(text))
+    if stage.is_symlink() or stage.is_file():  # not a private stage: never run it, replace it
+        stage.unlink()
+    elif stage.exists():
+        shutil.rmtree(stage, ignore_errors=True)
+    tmp = _write_stage(Path(tempfile.mkdtemp(prefix=stage.name + ".", dir=root)), files)
     try:
         os.rename(tmp, stage)
     except OSError:  # another process staged the same content first
+        if not _private_dir(stage):
+            return tmp
         shutil.rmtree(tmp, ignore_errors=True)
+    return str(stage)
+
+
+def _write_stage(stage: Path, files: list[tuple[str, str]]) -> str:
+    for rel, text in files:
+        dst = stage / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        dst.write_text(strip_native(text))
     return str(stage)
 
 

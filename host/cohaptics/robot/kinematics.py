@@ -217,6 +217,7 @@ def _as_q(q: Sequence[float]) -> list[float]:
 
 
 _Frame = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
+_NAN_FRAME: _Frame = (math.nan,) * 12  # type: ignore[assignment]
 
 
 def _chain(model: URModel, q: list[float]) -> list[_Frame]:
@@ -230,7 +231,12 @@ def _chain(model: URModel, q: list[float]) -> list[_Frame]:
     xx, xy, xz, yx, yy, yz, zx, zy, zz = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
     frames = [(xx, xy, xz, yx, yy, yz, zx, zy, zz, px, py, pz)]
-    for qi, d, a, ca, sa in zip(q, model.d, model.a, model._ca, model._sa):
+    for k, (qi, d, a, ca, sa) in enumerate(zip(q, model.d, model.a, model._ca, model._sa)):
+        if not math.isfinite(qi):
+            # NaN in, NaN out, as the matrix product gave: skipping the zero
+            # terms below would otherwise leave parts of the pose finite.
+            frames += [_NAN_FRAME] * (6 - k)
+            break
         c = cos(qi)
         s = sin(qi)
         ux = c * yx - s * xx
@@ -482,10 +488,10 @@ def dls_solve(J: np.ndarray, xd: np.ndarray, lambda_max: float = 0.05, eps: floa
             return _dls_svd(J, xd, lambda_max, eps)
         Jt = J.T  # ndarray.dot: less call overhead than @ on 6x6
         qd = _solve1(Jt.dot(J) + lam2 * _EYE6, Jt.dot(xd))
-    elif smin > 0.0:
-        qd = _solve1(J, xd)  # J^-1 xd: the undamped SVD sum
+    elif smin > 1e-8 * s[0]:
+        qd = _solve1(J, xd)  # J^-1 xd: the undamped SVD sum (LU is accurate this far from singular)
     else:
-        return _dls_svd(J, xd, lambda_max, eps)  # singular and undamped: inf/nan as before
+        return _dls_svd(J, xd, lambda_max, eps)  # (nearly) singular and undamped: the SVD sum as before
     return DLSResult(qd, smin, math.sqrt(lam2))
 
 

@@ -91,7 +91,7 @@ class SimRobot(RobotBackend):
             raise ProtectiveStopError("robot in protective stop (%s): clear it before moving" % self._pstop)
         if self._free_drive:
             raise RobotError("speedj refused: robot is in free drive; call free_drive(False) first")
-        qd = np.asarray(qd, dtype=float)
+        qd = np.array(qd, dtype=float)  # a copy: the caller may reuse its buffer
         if qd.shape != (6,) or not all_finite(qd):
             raise RobotError("speedj needs 6 finite joint speeds (rad/s), got %r" % (qd,))
         self._check_dt(dt)
