@@ -27,7 +27,8 @@ def test_sources_are_used_when_the_port_has_the_emitter():
         assert emulator_paths(exe) == firmware_paths()
 
 
-def test_bytecode_copy_has_no_native_code_and_runs_the_hot_path(tmp_path):
+def test_bytecode_copy_has_no_native_code_and_runs_the_hot_path(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))  # not the user's cache
     exe = find_micropython()
     fw, proto = emulator_paths(exe, force_bytecode=True)
     assert (fw, proto) != firmware_paths()
