@@ -31,18 +31,17 @@ import threading
 import time
 import tty
 
-import numpy as np
-
 import cohaptics_protocol as P
 from cohaptics.device import connect
 from cohaptics.device.pty_emulator import PtyEmulator
 
-from .common import Row
+from .common import Row, median, p99
 
 
 def pct(xs: list) -> tuple:
-    a = np.asarray(xs) * 1000.0
-    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+    """(p50, p99) in ms of latencies in s."""
+    ms = [x * 1000.0 for x in xs]
+    return median(ms), p99(ms)
 
 
 def raw_echo(n: int) -> list:
@@ -131,9 +130,9 @@ def rows(quick: bool = False) -> list[Row]:
     for key, label, count in (("setpoint -> status", "setpoint -> status over pty", n),
                               ("GET_STATUS", "GET_STATUS -> status over pty", n),
                               ("setpoint -> push", "setpoint -> pushed status over pty", n_push)):
-        p50, p99 = pct(res[key])
+        q50, q99 = pct(res[key])
         main = key == "setpoint -> status"
-        for q, v, b in (("p50", p50, e50), ("p99", p99, e99)):
+        for q, v, b in (("p50", q50, e50), ("p99", q99, e99)):
             out.append(Row(4, "%s, %s" % (label, q), v, "ms", b, "raw pty echo of the same bytes, no firmware",
                            b / v, "p99 <= 2 ms" if main and q == "p99" else "-",
                            (v <= 2.0) if main and q == "p99" else None,

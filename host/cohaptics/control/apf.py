@@ -278,11 +278,6 @@ def _cap3(x: float, y: float, z: float, vmax: float) -> tuple[float, float, floa
     return x, y, z
 
 
-def _cap(v: np.ndarray, vmax: float) -> np.ndarray:
-    s = math.sqrt(float(v @ v))
-    return v * (vmax / s) if s > vmax else v
-
-
 # --- the step -------------------------------------------------------------------
 
 

@@ -38,6 +38,8 @@ from typing import Sequence
 
 import numpy as np
 
+from cohaptics.numeric import all_finite
+
 __all__ = [
     "URModel",
     "UR10",
@@ -431,14 +433,13 @@ _NORMAL_EQ_COND_MAX = 1e4
 def _gufunc_ok(J: object) -> bool:
     # The gufunc paths take a finite float64 6x6 J; anything else (and a
     # non-finite J, where numpy.linalg.svd raises or warns) goes through the
-    # public functions, so edge cases behave exactly as before. A sum that
-    # overflows to inf only sends a finite J the slow way.
+    # public functions, so edge cases behave exactly as before.
     return (
         _svdvals is not None
         and type(J) is np.ndarray
         and J.shape == (6, 6)
         and J.dtype == np.float64
-        and math.isfinite(sum(J.ravel().tolist()))
+        and all_finite(J)
     )
 
 
