@@ -10,15 +10,16 @@ LOCKOUT_MS = 1000  # after a failed proof, refuse the next handshake this long
 
 
 def load_secret(fs):
-    """Return (device_id, secret) or None if the file is absent. A file that
-    is present but unusable returns (id, None): auth stays required and can
+    """Return (device_id, secret) or None if the file is definitely absent
+    (fs.read gives None only for ENOENT). A file that is present but
+    unreadable or unusable returns (id, None): auth stays required and can
     never succeed, so the device fails closed."""
     import json
 
-    data = fs.read(SECRET_FILE)
-    if data is None:
-        return None
     try:
+        data = fs.read(SECRET_FILE)
+        if data is None:
+            return None
         d = json.loads(data)
         dev_id = bytes.fromhex(d["id"])
         key = bytes.fromhex(d["key"])

@@ -8,6 +8,8 @@ import json
 
 import cohaptics_protocol as P
 
+ENOENT = 2  # errno on every MicroPython port and on POSIX
+
 CONFIG_FILE = "recyglide.cfg"
 TEMP_FILE = "recyglide.cfg.new"
 FORMAT_VERSION = 1
@@ -31,11 +33,16 @@ class FileSystem:
         return self.root + "/" + name if self.root else name
 
     def read(self, name):
+        """The file's bytes, or None only if it definitely does not exist
+        (ENOENT). Any other failure (a directory, EIO) raises OSError: the
+        caller must not mistake an unreadable file for an absent one."""
         try:
             with open(self._p(name), "rb") as f:
                 return f.read()
-        except OSError:
-            return None
+        except OSError as e:
+            if e.args and e.args[0] == ENOENT:
+                return None
+            raise
 
     def write(self, name, data):
         with open(self._p(name), "wb") as f:
