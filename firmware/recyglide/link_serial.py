@@ -1,15 +1,19 @@
 # USB-serial link: protocol frames in COBS + CRC-16 envelopes over stdin and
 # stdout. Ctrl-C is disabled while it runs so frame bytes never interrupt
-# the firmware; a host that wants the REPL back (mpremote sends CR, Ctrl-C)
-# starts an envelope with 0x0D 0x03, which no valid envelope can (a 13-byte
-# COBS block cannot begin with the 5-byte PLAY opcode), and the link exits.
+# the firmware. A host that wants the REPL back (mpremote sends CR, Ctrl-C,
+# then waits) starts an "envelope" with 0x0D 0x03 and never ends it. An
+# envelope carrying a malformed frame can start the same way (the 10-byte
+# PLAY 03 01 ..., COBS code 0x0D), so 0x0D 0x03 only arms the break: a
+# delimiter makes it an envelope like any other, and only a line left idle
+# BREAK_IDLE_MS inside it hands the board back (the link raises).
 
 import sys
 
 import cohaptics_protocol as P
 from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 
-MAX_ENVELOPE = P.MAX_FRAME + 4  # frame + CRC + COBS overhead
+MAX_ENVELOPE = P.MAX_FRAME + 4  # frame + CRC + COBS overhead, delimiter not counted
+BREAK_IDLE_MS = 50  # an envelope arrives in one burst; mpremote waits far longer
 
 
 class ReplRequested(KeyboardInterrupt):
@@ -37,6 +41,8 @@ class SerialLink:
         self.frame = bytearray(MAX_ENVELOPE)
         self.one = bytearray(1)
         self.closed = False
+        self.armed = False  # the open envelope began 0x0D 0x03: maybe a break
+        self.armed_at = 0
 
     def start(self):
         try:
@@ -59,6 +65,11 @@ class SerialLink:
                 self.closed = True  # EOF: the host side went away
                 return
             self._byte(self.one[0])
+        if self.armed and not self.closed:
+            hal = self.device.hal
+            if hal.ticks_diff(hal.ticks_ms(), self.armed_at) >= BREAK_IDLE_MS:
+                self.armed = False
+                raise ReplRequested()
 
     def _poll_ready(self):
         return self.poll.poll(0)
@@ -72,7 +83,9 @@ class SerialLink:
     def _byte(self, b):
         if b != 0:
             if self.n == 1 and self.raw[0] == 0x0D and b == 0x03:
-                raise ReplRequested()
+                self.armed = True
+            if self.armed:
+                self.armed_at = self.device.hal.ticks_ms()  # idle counts from the last byte
             if self.n < MAX_ENVELOPE:
                 self.raw[self.n] = b
                 self.n += 1
@@ -81,6 +94,7 @@ class SerialLink:
             return
         n = self.n
         self.n = 0
+        self.armed = False  # delimited: an envelope, not a break
         if n == 0:
             return
         if self.overflow:

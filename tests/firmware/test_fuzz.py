@@ -124,7 +124,8 @@ def test_mutation_fuzzer_under_micropython():
     assert s["probes"] >= s["frames"] // 100 - 2
     assert s["rebuilds"] >= 1 and s["saves"] >= 1 and s["reboots"] >= 1
     assert s["uploads_committed"] >= 100
-    assert s["envelopes"] > 1000 and 0 < s["bad_envelopes"] < s["envelopes"] and s["repl_requests"] > 0
+    assert s["envelopes"] > 1000 and 0 < s["bad_envelopes"] < s["envelopes"]
+    assert s["repl_requests"] == 0  # a fed stream never idles inside an envelope: no break
 
 
 def test_fuzzer_is_identical_on_both_interpreters():

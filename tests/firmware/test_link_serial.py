@@ -37,3 +37,10 @@ def test_flood_does_not_starve_tick_or_watchdog():
 def test_mpremote_interrupt_returns_to_repl():
     assert link_checks.repl_escape() == "ack"
     assert run_micropython("import link_checks\nprint(link_checks.repl_escape())").strip() == "ack"
+
+
+def test_malformed_frame_starting_0d_03_is_answered_not_a_repl_break():
+    expect = ([("error", P.ERR_TOO_LONG, 1), ("ack", None, 2)], 1, "0d03")
+    assert link_checks.malformed_play_is_an_envelope() == expect
+    out = run_micropython("import link_checks\nprint(link_checks.malformed_play_is_an_envelope())")
+    assert out.strip() == str(expect)

@@ -710,9 +710,9 @@ class Harness:
         outcome = None  # None: incomplete; "bad"; or the frame
         for b in seg:
             if b:
-                if len(pend) == 1 and pend[0] == 0x0D and b == 0x03:
-                    expect_repl += 1
-                elif len(pend) < P.MAX_FRAME + 4:
+                # 0x0D 0x03 only arms the REPL break; it fires on an idle
+                # line, which a fed segment never leaves: no escape expected.
+                if len(pend) < P.MAX_FRAME + 4:
                     pend.append(b)
                 else:
                     self.pend_over = True

@@ -4,7 +4,7 @@ import cohaptics_protocol as P
 from recyglide import app
 from recyglide.device import Device
 from recyglide.hal_emu import EmuHal, MemFS
-from recyglide.link_serial import ReplRequested, SerialLink
+from recyglide.link_serial import BREAK_IDLE_MS, ReplRequested, SerialLink
 
 
 class MemStream:
@@ -107,14 +107,48 @@ def flood(ms=2000):
     return hal.feeds - start, dev.state
 
 
+def _drain(link, rx, hal, idle_ms=0):
+    # Service until the input is consumed, then let the line stay idle.
+    while rx.any():
+        link.service()
+    hal.advance(idle_ms)
+    link.service()
+
+
 def repl_escape():
+    """mpremote's CR, Ctrl-C after a frame, then silence: the link raises
+    once the line has been idle BREAK_IDLE_MS, not before."""
     hal = EmuHal()
     dev = Device(hal, MemFS())
-    rx = MemStream(P.wrap(P.encode_command(P.OP_HEARTBEAT, 1)) + b"\r\x03\x03")
+    rx = MemStream(P.wrap(P.encode_command(P.OP_HEARTBEAT, 1)) + b"\r\x03\r\x01")
     link = SerialLink(dev, rx, rx)
     try:
-        while rx.any():
-            link.service()
+        _drain(link, rx, hal, BREAK_IDLE_MS - 1)
+    except ReplRequested:
+        return "escaped too early"
+    try:
+        _drain(link, rx, hal, 1)
     except ReplRequested:
         return P.decode_event(P.unwrap(bytes(rx.out[:-1])))["event"]
     return "no escape"
+
+
+REPRO_PLAY = bytes.fromhex("03010464011111111111")  # 10-byte PLAY: envelope starts 0x0D 0x03
+
+
+def malformed_play_is_an_envelope():
+    """The 10-byte PLAY is answered TOO_LONG and the link stays up, even
+    idle afterwards; a corrupted copy is dropped and counted."""
+    hal = EmuHal()
+    dev = Device(hal, MemFS())
+    env = P.wrap(REPRO_PLAY)
+    bad = bytearray(env)
+    bad[5] ^= 0x40
+    rx = MemStream(env + bytes(bad) + P.wrap(P.encode_command(P.OP_HEARTBEAT, 2)))
+    link = SerialLink(dev, rx, rx)
+    try:
+        _drain(link, rx, hal, 10 * BREAK_IDLE_MS)
+    except ReplRequested:
+        return "escaped"
+    got = [P.decode_event(f) for f in P.EnvelopeReader().feed(bytes(rx.out))]
+    return ([(e["event"], e.get("code"), e["seq"]) for e in got], dev.envelope_errors, env[:2].hex())
