@@ -348,8 +348,10 @@ def _check_fields(op, args):
         slot, total, first, loops, segs = args
         if not USER_SLOT_FIRST <= slot <= USER_SLOT_LAST:
             return ERR_READ_ONLY if 1 <= slot <= BUILTIN_SLOTS else ERR_BAD_SLOT
-        if total < 1 or total > MAX_SEGMENTS or first + len(segs) > total:
+        if total > MAX_SEGMENTS:
             return ERR_PATTERN_TOO_LARGE
+        if total < 1 or first + len(segs) > total:
+            return ERR_OUT_OF_RANGE  # total 0, or a chunk past the total it declares
         if not 0 <= loops <= 0xFF:
             return ERR_OUT_OF_RANGE
         for s in segs:
@@ -624,14 +626,19 @@ def wrap(frame):
     return cobs_encode(bytes(frame) + bytes(bytearray((c & 0xFF, c >> 8)))) + b"\x00"
 
 
+MAX_ENVELOPE = MAX_FRAME + 4  # bytes before the 0x00 delimiter (not counting it)
+
+
 def unwrap(envelope):
-    """Envelope (without the 0x00 delimiter) -> frame, or ProtocolError
-    (ERR_BAD_ENVELOPE, ERR_BAD_CRC, ERR_TOO_SHORT, ERR_TOO_LONG)."""
-    if len(envelope) > MAX_FRAME + 4:
-        raise ProtocolError(ERR_TOO_LONG)
+    """Envelope (without the 0x00 delimiter) -> frame, or ProtocolError with
+    ERR_BAD_CRC or ERR_BAD_ENVELOPE (bad COBS, longer than MAX_ENVELOPE, or
+    no frame byte before the CRC). Receivers drop and count these, never
+    answer them."""
+    if len(envelope) > MAX_ENVELOPE:
+        raise ProtocolError(ERR_BAD_ENVELOPE, "envelope longer than %d bytes" % MAX_ENVELOPE)
     raw = cobs_decode(envelope)
     if len(raw) < 3:
-        raise ProtocolError(ERR_TOO_SHORT)
+        raise ProtocolError(ERR_BAD_ENVELOPE, "envelope holds no frame")
     c = raw[-2] | (raw[-1] << 8)
     if crc16(raw, len(raw) - 2) != c:
         raise ProtocolError(ERR_BAD_CRC)

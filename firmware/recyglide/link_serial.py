@@ -12,7 +12,7 @@ import sys
 import cohaptics_protocol as P
 from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
 
-MAX_ENVELOPE = P.MAX_FRAME + 4  # frame + CRC + COBS overhead, delimiter not counted
+MAX_ENVELOPE = P.MAX_ENVELOPE  # frame + CRC + COBS overhead, delimiter not counted
 BREAK_IDLE_MS = 50  # an envelope arrives in one burst; mpremote waits far longer
 
 

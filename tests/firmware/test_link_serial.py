@@ -44,3 +44,10 @@ def test_malformed_frame_starting_0d_03_is_answered_not_a_repl_break():
     assert link_checks.malformed_play_is_an_envelope() == expect
     out = run_micropython("import link_checks\nprint(link_checks.malformed_play_is_an_envelope())")
     assert out.strip() == str(expect)
+
+
+def test_golden_invalid_envelopes_are_dropped_and_counted_never_answered():
+    got = link_checks.golden_envelopes()
+    assert got and all(err in (P.ERR_BAD_CRC, P.ERR_BAD_ENVELOPE) and sent == 0 and counted == 1
+                       for err, sent, counted in got), got
+    assert run_micropython("import link_checks\nprint(link_checks.golden_envelopes())").strip() == str(got)

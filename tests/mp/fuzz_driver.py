@@ -712,7 +712,7 @@ class Harness:
             if b:
                 # 0x0D 0x03 only arms the REPL break; it fires on an idle
                 # line, which a fed segment never leaves: no escape expected.
-                if len(pend) < P.MAX_FRAME + 4:
+                if len(pend) < P.MAX_ENVELOPE:
                     pend.append(b)
                 else:
                     self.pend_over = True

@@ -152,3 +152,22 @@ def malformed_play_is_an_envelope():
         return "escaped"
     got = [P.decode_event(f) for f in P.EnvelopeReader().feed(bytes(rx.out))]
     return ([(e["event"], e.get("code"), e["seq"]) for e in got], dev.envelope_errors, env[:2].hex())
+
+
+def golden_envelopes():
+    """Each invalid envelope of the golden vectors, fed to the firmware link
+    after a valid one: [(error in the vector, replies sent, envelope errors
+    counted)]. The spec: dropped and counted, never answered."""
+    import json
+
+    with open("protocol/golden_vectors.json") as f:
+        vecs = json.load(f)["invalid_envelopes"]
+    out = []
+    for v in vecs:
+        hal = EmuHal()
+        dev = Device(hal, MemFS())
+        rx = MemStream(bytes.fromhex(v["hex"]))
+        link = SerialLink(dev, rx, rx)
+        _drain(link, rx, hal)
+        out.append((v["error"], len(rx.out), dev.envelope_errors))
+    return out
