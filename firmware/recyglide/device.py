@@ -78,6 +78,8 @@ class Device:
         self.direct_timed = False
         self.direct = bytearray(2)
         self.status_buf = bytearray(P.STATUS_LEN)
+        self.err_buf = bytearray(4)  # ERROR reply when the heap is exhausted
+        self.internal_errors = 0  # faults handle() caught (e.g. MemoryError)
         now = hal.ticks_ms()
         # Uptime as seconds + ms, advanced by the tick: ticks_diff from boot
         # would wrap after 6.2 days, and one ms counter would outgrow a small int.
@@ -139,7 +141,8 @@ class Device:
                         return None
                 return self._error(buf, n, err)
             return self._command(buf, n)
-        except Exception:
+        except Exception:  # MemoryError too: a full heap must not kill the link
+            self.internal_errors += 1
             return self._error(buf, n, P.ERR_INTERNAL)
 
     def _auth_command(self, buf, n):
@@ -181,7 +184,19 @@ class Device:
     def _error(self, buf, n, code):
         if self.frame_errors < 0xFFFF:
             self.frame_errors += 1
-        return P.encode_error(buf[1] if n > 1 else 0, code, buf[0] if n else 0)
+        seq = buf[1] if n > 1 else 0
+        op = buf[0] if n else 0
+        try:
+            return P.encode_error(seq, code, op)
+        except MemoryError:
+            # No heap: answer from the preallocated frame (valid until the
+            # next error; the links send it before handling another frame).
+            e = self.err_buf
+            e[0] = P.EV_ERROR
+            e[1] = seq
+            e[2] = code
+            e[3] = op
+            return e
 
     @micropython.native
     def _apply_setpoint(self):
