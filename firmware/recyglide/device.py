@@ -64,6 +64,7 @@ class Device:
         self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
         self.target = array("i", [0, 0])  # servo targets, ns
         self.pulse = array("i", [0, 0])  # servo outputs after slew, ns
+        self.at = array("i", [0, 0])  # contact the targets command (STATUS), after clamping
         self.mix = bytearray(2)  # pattern intensities before thresholds
         self.out = bytearray(2)  # motor duties written
         self.state = P.STATE_IDLE
@@ -89,7 +90,7 @@ class Device:
         self.last_tick = now
         self.last_status = now
         self.last_refill = now
-        self.servos.home(self.target)
+        self._home()
         self.pulse[0] = self.target[0]
         self.pulse[1] = self.target[1]
         self.tick(now)
@@ -213,6 +214,7 @@ class Device:
             self.flags |= P.FLAG_CLAMPED
         else:
             self.flags &= ~P.FLAG_CLAMPED
+        self.servos.contact(self.at)
         self.state = P.STATE_ACTIVE
         if vib == P.VIB_OFF:
             self.player.stop()
@@ -309,15 +311,21 @@ class Device:
             self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
         if self.state == P.STATE_ACTIVE:
             self.servos.pulses(self.position, self.depth, self.target)
+            self.servos.contact(self.at)
         else:
-            self.servos.home(self.target)
+            self._home()
         return 0
 
     def _stop_all(self):
         self.player.stop()
         self.direct_on = False
         self.slot = 0
+        self._home()
+
+    @micropython.native
+    def _home(self):
         self.servos.home(self.target)
+        self.servos.home_contact(self.at)
 
     # 100 Hz path ---------------------------------------------------------------------
     @micropython.native
@@ -373,7 +381,7 @@ class Device:
         self.state = P.STATE_SAFE
         self.flags |= P.FLAG_LINK_LOST
         self.direct_on = False
-        self.servos.home(self.target)
+        self._home()
         self.player.play(P.SLOT_LINK_LOST, 100, 1, now)
         self.slot = P.SLOT_LINK_LOST
 
@@ -389,7 +397,7 @@ class Device:
 
     def status_frame(self, now):
         P.pack_status_into(
-            self.status_buf, self.seq, self.state, self.flags, self.position, self.depth,
+            self.status_buf, self.seq, self.state, self.flags, self.at[0], self.at[1],
             self.mix[0], self.mix[1], self.slot, self.frame_errors, self.envelope_errors,
             self.hal.battery_pct(), self.up_s * 1000 + self.up_ms,
         )

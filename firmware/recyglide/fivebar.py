@@ -127,6 +127,15 @@ def xy_to_stroke(x, y, geom):
     return x + _HALF_STROKE, y - geom.contact_y
 
 
+def _setpoint_units(x, y, geom):
+    # Linkage point (mm) -> (position 0.01 mm, depth 0.1 mm) inside the box.
+    p, d = xy_to_stroke(x, y, geom)
+    p = int(math.floor(p * 100.0 + 0.5))
+    d = int(math.floor(d * 10.0 + 0.5))
+    p = 0 if p < 0 else POS_MAX if p > POS_MAX else p
+    return p, 0 if d < 0 else DEPTH_MAX if d > DEPTH_MAX else d
+
+
 def _acos(c):
     # Rounding can push a cosine just past +-1; acos would raise.
     return math.acos(1.0 if c > 1.0 else -1.0 if c < -1.0 else c)
@@ -285,15 +294,22 @@ class ServoMap:
         self.feasible = self.anchor is not None
         # Nodes interleaved: lut[2 * (i * N_DEPTH + j) + s], s = servo index.
         self._lut = lut = array("i", [0] * (2 * N_POS * N_DEPTH))
+        # The contact each node's pulses command after clamping, the same
+        # layout: position (0.01 mm), depth (0.1 mm). STATUS reports it.
+        self._at = at = array("i", [0] * (2 * N_POS * N_DEPTH))
+        self._k = 0  # cell of the last pulses() call, for contact()
+        self._fp = 0
+        self._fd = 0
         node_clamped = bytearray(N_POS * N_DEPTH)
         self.clamped_nodes = 0
         for i in range(N_POS):
             for j in range(N_DEPTH):
                 x, y = stroke_to_xy(i * POS_STEP / 100.0, j * DEPTH_STEP / 10.0, g)
                 k = i * N_DEPTH + j
-                p1, p2, c = self._solve_clamped(x, y)
+                p1, p2, c, cx, cy = self._solve_clamped(x, y)
                 lut[2 * k] = p1
                 lut[2 * k + 1] = p2
+                at[2 * k], at[2 * k + 1] = _setpoint_units(cx, cy, g)
                 if c:
                     node_clamped[k] = 1
                     self.clamped_nodes += 1
@@ -306,10 +322,11 @@ class ServoMap:
                     cc[i * (N_DEPTH - 1) + j] = 1
         hx = cfg_value(cfg, CFG_HOME_POS) / 100.0 - _HALF_STROKE
         hy = g.contact_y - cfg_value(cfg, CFG_HOME_LIFT) / 1000.0
-        h1, h2, hc = self._solve_clamped(hx, hy)
+        h1, h2, hc, cx, cy = self._solve_clamped(hx, hy)
         self._home1 = h1
         self._home2 = h2
         self.home_clamped = hc
+        self._home_pos = _setpoint_units(cx, cy, g)[0]  # lifted: depth reported 0
 
     # --- configuration-time float helpers ------------------------------------
     def solve(self, x, y):
@@ -357,14 +374,29 @@ class ServoMap:
         return ax + lo * (x - ax), ay + lo * (y - ay), True
 
     def _solve_clamped(self, x, y):
+        # (p1_ns, p2_ns, clamped, x, y): pulses and the point they reach.
         c = self.clamp(x, y)
         if c is None:
             # Nothing reachable: park both servos mid-range, never out of range.
             s1 = self.s1
             s2 = self.s2
-            return (s1.lo_ns + s1.hi_ns) // 2, (s2.lo_ns + s2.hi_ns) // 2, True
+            return (s1.lo_ns + s1.hi_ns) // 2, (s2.lo_ns + s2.hi_ns) // 2, True, x, y
         p = self.solve(c[0], c[1])
-        return p[0], p[1], c[2]
+        return p[0], p[1], c[2], c[0], c[1]
+
+    def line_reachable(self, stroke=POS_MAX):
+        """True if every grid node on the contact line (depth 0) from 0 to
+        stroke (0.01 mm) is reached without clamping: the linkage closes
+        where it must touch the skin."""
+        g = self.geom
+        i = 0
+        while i * POS_STEP <= stroke:
+            x, y = stroke_to_xy(i * POS_STEP / 100.0, 0.0, g)
+            if self.solve(x, y) is None:
+                return False
+            i += 1
+        x, y = stroke_to_xy(stroke / 100.0, 0.0, g)
+        return self.solve(x, y) is not None
 
     def _find_anchor(self):
         g = self.geom
@@ -431,6 +463,28 @@ class ServoMap:
         out[1] = self._home2
 
     @micropython.native
+    def home_contact(self, at):
+        """Where home puts the contact: at[0] position, at[1] depth 0 (lifted)."""
+        at[0] = self._home_pos
+        at[1] = 0
+
+    @micropython.native
+    def contact(self, at):
+        """The contact the last pulses() call commands, after clamping:
+        at[0] position (0.01 mm), at[1] depth (0.1 mm). No allocation."""
+        lut = self._at
+        fp = self._fp
+        fd = self._fd
+        k = self._k
+        k2 = k + (N_DEPTH << 1)
+        for s in range(2):
+            a = lut[k + s]
+            a = a + (lut[k2 + s] - a) * fp // POS_STEP
+            b = lut[k + 2 + s]
+            b = b + (lut[k2 + 2 + s] - b) * fp // POS_STEP
+            at[s] = a + (b - a) * fd // DEPTH_STEP
+
+    @micropython.native
     def pulses(self, pos, depth, out):
         """Write servo pulses (ns) for setpoint pos (0.01 mm) and depth
         (0.1 mm) into out[0], out[1]. Out-of-range inputs are clamped.
@@ -461,6 +515,9 @@ class ServoMap:
         lut = self._lut
         k = (i * N_DEPTH + j) << 1
         k2 = k + (N_DEPTH << 1)  # next position node
+        self._k = k
+        self._fp = fp
+        self._fd = fd
         a = lut[k]
         a = a + (lut[k2] - a) * fp // POS_STEP
         b = lut[k + 2]
