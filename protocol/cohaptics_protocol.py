@@ -33,7 +33,7 @@ else:  # CPython (host SDK, firmware tests), even with a PyPI "micropython" arou
 
 
 PROTO_MAJOR = 1
-PROTO_MINOR = 0
+PROTO_MINOR = 1  # 1.1: factory envelope (errors 19, 20; status flag 0x10)
 
 # --- GATT layout -----------------------------------------------------------
 SERVICE_UUID = "c0a70001-5e1d-4b7a-9f3c-52ec0bada701"
@@ -90,6 +90,8 @@ ERR_REPLAY = 15
 ERR_RATE_LIMITED = 16
 ERR_BAD_STATE = 17
 ERR_INTERNAL = 18
+ERR_OUTSIDE_ENVELOPE = 19
+ERR_CONFIG_CONFLICT = 20
 
 ERROR_NAMES = {
     ERR_TOO_SHORT: "frame too short",
@@ -110,6 +112,9 @@ ERROR_NAMES = {
     ERR_RATE_LIMITED: "rate limited",
     ERR_BAD_STATE: "not allowed in this state",
     ERR_INTERNAL: "internal firmware error (frame ignored)",
+    ERR_OUTSIDE_ENVELOPE: "outside the device's factory envelope (only 'cohaptics flash --envelope' changes it)",
+    ERR_CONFIG_CONFLICT: "conflicts with the rest of the config (a pulse minimum above its maximum, "
+                         "home past the stroke, or a linkage that cannot reach the contact line)",
 }
 
 # --- setpoint units and limits ------------------------------------------------
@@ -157,6 +162,7 @@ FLAG_CONFIG_DEFAULTED = 0x01  # config file missing or corrupt at boot
 FLAG_LINK_LOST = 0x02  # the link watchdog has tripped since boot
 FLAG_CLAMPED = 0x04  # last setpoint was clamped into the workspace
 FLAG_AUTHENTICATED = 0x08
+FLAG_ENVELOPE_FAULT = 0x10  # factory.json present but unreadable: depth held at 0
 
 # capability flags
 CAP_AUTH = 0x0001  # device supports the authentication handshake
@@ -232,6 +238,99 @@ def check_config(key, value):
         return ERR_OUT_OF_RANGE
     if key in _DIRECTION_KEYS and value == 0:
         return ERR_OUT_OF_RANGE
+    return 0
+
+
+# --- factory envelope (PROTOCOL.md, Security: Factory envelope) -----------------
+# Hard limits SET_CONFIG cannot leave. `cohaptics flash` writes them to the
+# board's ENVELOPE_FILE in maintenance mode; no command writes that file. A
+# board without one uses these conservative defaults: the servo pulse range
+# of typical hobby servos, +-5 deg of trim, the linkage and servo model as
+# built, and a contact line that may be raised 5 mm but never lowered (its
+# upper limit is the contact line the depth is measured from).
+ENVELOPE_FILE = "factory.json"
+ENVELOPE_VERSION = 1
+ENVELOPE_LIMITS = (  # (key, lo, hi); other keys: their CONFIG_KEYS range
+    (CFG_S1_PULSE_MIN, 500, 2500), (CFG_S1_PULSE_MAX, 500, 2500),
+    (CFG_S2_PULSE_MIN, 500, 2500), (CFG_S2_PULSE_MAX, 500, 2500),
+    (CFG_S1_TRIM, -50, 50), (CFG_S2_TRIM, -50, 50),
+    (CFG_S1_DIR, 1, 1), (CFG_S2_DIR, 1, 1),
+    (CFG_S1_NEUTRAL, 1400, 1400), (CFG_S2_NEUTRAL, 400, 400),
+    (CFG_US_PER_90, 1000, 1000),
+    (CFG_AXIS_SEP, 20000, 20000), (CFG_PROXIMAL, 25000, 25000), (CFG_DISTAL, 50000, 50000),
+    (CFG_CONTACT_Y, 40000, 45000),
+)
+_PULSE_PAIRS = ((CFG_S1_PULSE_MIN, CFG_S1_PULSE_MAX), (CFG_S2_PULSE_MIN, CFG_S2_PULSE_MAX))
+
+
+def default_envelope():
+    """The envelope of a board without ENVELOPE_FILE: {"limits": {key: (lo,
+    hi)} for every config key, "depth_max": 0.1 mm, "stroke": 0.01 mm}."""
+    limits = {}
+    for row in CONFIG_KEYS:
+        limits[row[0]] = (row[2], row[3])
+    for key, lo, hi in ENVELOPE_LIMITS:
+        limits[key] = (lo, hi)
+    return {"limits": limits, "depth_max": DEPTH_MAX, "stroke": POS_MAX}
+
+
+def _int_in(v, lo, hi, what):
+    if not isinstance(v, int) or isinstance(v, bool) or v < lo or v > hi:
+        raise ValueError("%s must be a whole number %d..%d, got %r" % (what, lo, hi, v))
+    return v
+
+
+def parse_envelope(obj):
+    """ENVELOPE_FILE contents (decoded JSON) -> envelope dict; ValueError
+    says what is wrong. Limits are by key name; unnamed keys keep the
+    defaults; every limit must lie inside the key's protocol range."""
+    if not isinstance(obj, dict) or obj.get("v") != ENVELOPE_VERSION:
+        raise ValueError("not a version %d factory envelope" % ENVELOPE_VERSION)
+    env = default_envelope()
+    env["depth_max"] = _int_in(obj.get("depth_max", DEPTH_MAX), 0, DEPTH_MAX, "depth_max (0.1 mm)")
+    env["stroke"] = _int_in(obj.get("stroke", POS_MAX), 0, POS_MAX, "stroke (0.01 mm)")
+    limits = obj.get("limits", {})
+    if not isinstance(limits, dict):
+        raise ValueError("limits must map config key names to [min, max]")
+    for name in limits:
+        row = CONFIG_BY_NAME.get(name)
+        pair = limits[name]
+        if row is None:
+            raise ValueError("unknown config key %r in limits" % name)
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+            raise ValueError("limits.%s must be [min, max]" % name)
+        lo = _int_in(pair[0], row[2], row[3], "limits.%s min" % name)
+        hi = _int_in(pair[1], lo, row[3], "limits.%s max" % name)
+        if row[0] in _DIRECTION_KEYS and lo == 0 and hi == 0:
+            raise ValueError("limits.%s cannot be only 0" % name)
+        env["limits"][row[0]] = (lo, hi)
+    return env
+
+
+def envelope_json(env):
+    """The envelope as the JSON-able object ENVELOPE_FILE holds (every key)."""
+    limits = {}
+    for row in CONFIG_KEYS:
+        lo, hi = env["limits"][row[0]]
+        limits[row[1]] = [lo, hi]
+    return {"v": ENVELOPE_VERSION, "depth_max": env["depth_max"], "stroke": env["stroke"], "limits": limits}
+
+
+def check_envelope(env, key, value):
+    """0, or ERR_OUTSIDE_ENVELOPE if value leaves the envelope's limit for key."""
+    lo, hi = env["limits"][key]
+    return ERR_OUTSIDE_ENVELOPE if value < lo or value > hi else 0
+
+
+def check_config_set(cfg, env):
+    """Rules across keys for a whole config (dict key -> value): 0 or
+    ERR_CONFIG_CONFLICT. (The linkage check needs the kinematics: the
+    firmware adds it.)"""
+    for lo_key, hi_key in _PULSE_PAIRS:
+        if cfg[lo_key] >= cfg[hi_key]:
+            return ERR_CONFIG_CONFLICT
+    if cfg[CFG_HOME_POS] > env["stroke"]:
+        return ERR_CONFIG_CONFLICT
     return 0
 
 
@@ -465,11 +564,12 @@ def encode_config_value(seq, key, value):
     return struct.pack("<BBBi", EV_CONFIG, seq & 0xFF, key, value)
 
 
-def encode_caps_payload(fw_version, flags, proto=None):
-    """The capabilities record: GATT-readable as is, and the body of EV_CAPS."""
+def encode_caps_payload(fw_version, flags, proto=None, stroke=POS_MAX, depth_max=DEPTH_MAX):
+    """The capabilities record: GATT-readable as is, and the body of EV_CAPS.
+    stroke and depth_max: the factory envelope's (0.01 mm, 0.1 mm)."""
     major, minor = proto if proto else (PROTO_MAJOR, PROTO_MINOR)
     return struct.pack(CAPS_FORMAT, major, minor, fw_version[0], fw_version[1], fw_version[2],
-                       flags, N_SLOTS, USER_SLOT_FIRST, MAX_SEGMENTS, POS_MAX, DEPTH_MAX, 2, 2)
+                       flags, N_SLOTS, USER_SLOT_FIRST, MAX_SEGMENTS, stroke, depth_max, 2, 2)
 
 
 def encode_caps(seq, payload):

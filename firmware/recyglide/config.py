@@ -15,11 +15,36 @@ TEMP_FILE = "recyglide.cfg.new"
 FORMAT_VERSION = 1
 
 
-def defaults():
+def defaults(env=None):
+    """The default config, each value moved into the envelope's limits (a
+    factory envelope may exclude a protocol default, e.g. direction -1)."""
     cfg = {}
+    limits = env["limits"] if env is not None else None
     for row in P.CONFIG_KEYS:
-        cfg[row[0]] = row[4]
+        v = row[4]
+        if limits is not None:
+            lo, hi = limits[row[0]]
+            v = lo if v < lo else hi if v > hi else v
+        cfg[row[0]] = v
     return cfg
+
+
+def load_envelope(fs):
+    """Return (envelope, ok). No file (ENOENT): the protocol's conservative
+    default envelope, ok. A file that exists but cannot be read or parsed
+    fails closed: the defaults with depth_max 0 (the contact may touch the
+    contact line, never press), ok=False."""
+    import json
+
+    try:
+        data = fs.read(P.ENVELOPE_FILE) if fs is not None else None
+        if data is None:
+            return P.default_envelope(), True
+        return P.parse_envelope(json.loads(data)), True
+    except Exception:
+        env = P.default_envelope()
+        env["depth_max"] = 0
+        return env, False
 
 
 class FileSystem:
@@ -76,8 +101,9 @@ def encode(cfg, patterns):
     return line + b"\n" + ("%04x" % P.crc16(line)).encode()
 
 
-def decode(data):
-    """Return (cfg, patterns) or raise ValueError for anything not ours."""
+def decode(data, env=None):
+    """Return (cfg, patterns) or raise ValueError for anything not ours,
+    or for a value outside the protocol range or the envelope."""
     cut = data.rfind(b"\n")
     if cut < 0:
         raise ValueError("no checksum")
@@ -87,7 +113,7 @@ def decode(data):
     body = json.loads(line)
     if not isinstance(body, dict) or body.get("v") != FORMAT_VERSION:
         raise ValueError("foreign file")
-    cfg = defaults()
+    cfg = defaults(env)
     raw = body.get("cfg")
     if not isinstance(raw, dict):
         raise ValueError("no cfg")
@@ -96,6 +122,8 @@ def decode(data):
         value = raw[k]
         if not isinstance(value, int) or P.check_config(key, value):
             raise ValueError("bad value for key %d" % key)
+        if env is not None and P.check_envelope(env, key, value):
+            raise ValueError("key %d outside the factory envelope" % key)
         cfg[key] = value
     patterns = body.get("patterns", [])
     if not isinstance(patterns, list):
@@ -104,24 +132,28 @@ def decode(data):
 
 
 class ConfigStore:
-    def __init__(self, fs):
+    def __init__(self, fs, env=None):
         self.fs = fs
+        self.env = env  # factory envelope the loaded values must lie in
         self.errors = 0  # load failures since boot
 
     def load(self):
         """Return (cfg, patterns, ok). Never raises: a missing, corrupt or
-        foreign file gives defaults, ok=False and a bumped error counter."""
+        foreign file, or one outside the envelope, gives defaults, ok=False
+        and a bumped error counter."""
         for name in (CONFIG_FILE, TEMP_FILE):
             try:
                 data = self.fs.read(name)
                 if data is None:
                     continue
-                cfg, patterns = decode(data)
+                cfg, patterns = decode(data, self.env)
+                if self.env is not None and P.check_config_set(cfg, self.env):
+                    continue
                 return cfg, patterns, True
             except Exception:
                 continue
         self.errors += 1
-        return defaults(), [], False
+        return defaults(self.env), [], False
 
     def save(self, cfg, patterns):
         """Return 0 or ERR_STORAGE. The old file stays valid until rename."""

@@ -31,13 +31,22 @@ _GEOMETRY_KEYS = (
 
 
 class Device:
-    def __init__(self, hal, fs=None, caps_flags=0, secret=None, rng=None):
+    def __init__(self, hal, fs=None, caps_flags=0, secret=None, rng=None, envelope=None):
         """secret: (device_id, key) from auth.load_secret(); when given, only
-        capabilities, status and the handshake work until authenticated."""
+        capabilities, status and the handshake work until authenticated.
+        envelope: the factory envelope (default: read from fs, see
+        config.load_envelope); no config may leave it."""
         self.hal = hal
-        self.store = config.ConfigStore(fs) if fs is not None else None
         self.flags = 0
-        cfg, patterns, ok = self.store.load() if self.store else (config.defaults(), [], True)
+        if envelope is None:
+            envelope, ok = config.load_envelope(fs)
+            if not ok:
+                self.flags |= P.FLAG_ENVELOPE_FAULT
+        self.env = envelope
+        self.stroke_cap = envelope["stroke"]
+        self.depth_cap = envelope["depth_max"]
+        self.store = config.ConfigStore(fs, envelope) if fs is not None else None
+        cfg, patterns, ok = self.store.load() if self.store else (config.defaults(envelope), [], True)
         if not ok:
             self.flags |= P.FLAG_CONFIG_DEFAULTED
         self.bank = PatternBank()
@@ -48,9 +57,10 @@ class Device:
         self.player = Player(self.bank, hal.ticks_diff)
         self.cfg = cfg
         if self._configure(cfg):
-            # Stored geometry the linkage cannot use: fall back to defaults.
-            self.cfg = config.defaults()
-            self._configure(self.cfg)
+            # Stored geometry the linkage cannot use: fall back to defaults
+            # (the factory's, kept even if they fail the reach check).
+            self.cfg = config.defaults(envelope)
+            self._configure(self.cfg, False)
             self.flags |= P.FLAG_CONFIG_DEFAULTED
         self.auth = None
         if secret is not None:
@@ -58,7 +68,8 @@ class Device:
 
             self.auth = Auth(secret[0], secret[1], hal.ticks_diff, rng)
             caps_flags |= P.CAP_AUTH | P.CAP_AUTH_REQUIRED
-        self.caps = P.encode_caps_payload(FW_VERSION, caps_flags | (P.CAP_PERSIST if fs is not None else 0))
+        self.caps = P.encode_caps_payload(FW_VERSION, caps_flags | (P.CAP_PERSIST if fs is not None else 0),
+                                          stroke=self.stroke_cap, depth_max=self.depth_cap)
         self.trusted = True  # the frame being handled may actuate
         self.heavy_tokens = HEAVY_BURST
         self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
@@ -96,14 +107,17 @@ class Device:
         self.tick(now)
 
     # configuration (float work allowed: not the 100 Hz path) -------------------
-    def _configure(self, cfg):
+    def _configure(self, cfg, check=True):
         """Rebuild the servo lookup table (float work, ~10-150 ms): geometry,
-        calibration and slew keys only."""
+        calibration and slew keys only. With check, refuse (and change
+        nothing) unless the linkage reaches the contact line over the stroke."""
         try:
             servos = ServoMap(cfg)
             step = servos.max_step_ns(cfg[P.CFG_SLEW_DEG_S], 1)
         except Exception:
-            return P.ERR_OUT_OF_RANGE
+            return P.ERR_CONFIG_CONFLICT
+        if check and not servos.line_reachable(self.stroke_cap):
+            return P.ERR_CONFIG_CONFLICT
         self.servos = servos
         self.step_per_ms = step
         self._settings(cfg)
@@ -208,9 +222,19 @@ class Device:
         now = self.hal.ticks_ms()
         self.last_rx = now
         self.seq = sp[0]
-        self.position = sp[1]
-        self.depth = sp[2]
-        if self.servos.pulses(sp[1], sp[2], self.target):
+        # The factory envelope caps stroke and depth before the workspace does.
+        pos = sp[1]
+        depth = sp[2]
+        capped = False
+        if pos > self.stroke_cap:
+            pos = self.stroke_cap
+            capped = True
+        if depth > self.depth_cap:
+            depth = self.depth_cap
+            capped = True
+        self.position = pos
+        self.depth = depth
+        if self.servos.pulses(pos, depth, self.target) or capped:
             self.flags |= P.FLAG_CLAMPED
         else:
             self.flags &= ~P.FLAG_CLAMPED
@@ -295,16 +319,22 @@ class Device:
         return bank.put_chunk(slot, first, buf, P.DEFINE_HEADER, len(segs))
 
     def _set_config(self, key, value):
-        if key not in _GEOMETRY_KEYS:
-            self.cfg[key] = value
-            self._settings(self.cfg)
-            return 0
+        # Refused, never clamped later: outside the factory envelope, or a
+        # config that contradicts itself or cannot reach the contact line.
+        err = P.check_envelope(self.env, key, value)
+        if err:
+            return err
         old = self.cfg[key]
         self.cfg[key] = value
-        err = self._configure(self.cfg)
+        err = P.check_config_set(self.cfg, self.env)
+        if err == 0 and key in _GEOMETRY_KEYS:
+            err = self._configure(self.cfg)
         if err:
             self.cfg[key] = old
             return err
+        if key not in _GEOMETRY_KEYS:
+            self._settings(self.cfg)
+            return 0
         # A narrower pulse range must hold from the next tick, not after slew.
         for i in range(2):
             lo, hi = self.servos.pulse_limits_ns(i)

@@ -191,6 +191,9 @@ def define_raw(seq, slot, total, first, loops, segs):
     return out
 
 
+_ENVELOPE = P.default_envelope()  # the emulated board has no factory.json
+
+
 def set_config_raw(seq, key, value):
     return bytearray(struct.pack("<BBBi", P.OP_SET_CONFIG, seq & 0xFF, key & 0xFF, value))
 
@@ -928,6 +931,8 @@ class Fuzzer:
         else:
             row = rng.pick(P.CONFIG_KEYS)
             key, lo, hi, dflt = row[0], row[2], row[3], row[4]
+            if rng.below(2):  # the factory envelope's edges (inside it, the LUT rebuilds)
+                lo, hi = _ENVELOPE["limits"][key]
         k = rng.below(12)
         if k < 3:
             v = lo
