@@ -2,7 +2,10 @@
 
 Values are integers in the units the key's name says (ms, um, us, tenths of a
 degree). ``set`` changes RAM only; add ``--save`` (or run ``save``) to keep the
-change across power cycles. ``list`` needs no device.
+change across power cycles. ``list`` needs no device. Each device also
+keeps a factory envelope (written by ``cohaptics flash``): a value outside it,
+or one that contradicts the rest of the config, is refused by the device and
+changes nothing; ``list`` shows the default envelope.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import asyncio
 
 import cohaptics_protocol as P
 
-from cohaptics.errors import ConfigError
+from cohaptics.errors import ConfigError, DeviceRejectedError
 from ._device import add_device_options, open_device
 
 EPILOG = """examples:
@@ -73,9 +76,12 @@ def run(args: argparse.Namespace) -> int:
         args._parser.print_help()
         return 2
     if args.action == "list":
-        print("%-18s %8s %8s %8s" % ("key", "min", "max", "default"))
+        env = P.default_envelope()["limits"]
+        print("%-18s %8s %8s %8s   %s" % ("key", "min", "max", "default", "default factory envelope"))
         for key, name, lo, hi, default in P.CONFIG_KEYS:
-            print("%-18s %8d %8d %8d" % (name, lo, hi, default))
+            elo, ehi = env[key]
+            print("%-18s %8d %8d %8d   %s" % (name, lo, hi, default,
+                                             "%d..%d" % (elo, ehi) if (elo, ehi) != (lo, hi) else "-"))
         return 0
     if args.action == "set":
         args.parsed = parse_pairs(args.pairs)  # before touching the device
@@ -98,7 +104,7 @@ async def _run(args: argparse.Namespace) -> int:
                     print("%s=%d" % (k, v))
         elif args.action == "set":
             for name, value in args.parsed:
-                await dev.set_config(name, value)
+                await _set_one(dev, name, value)
                 print("%s=%d" % (name, await dev.get_config(name)))
             if args.save:
                 await dev.save_config()
@@ -109,3 +115,20 @@ async def _run(args: argparse.Namespace) -> int:
     finally:
         await dev.close()
     return 0
+
+
+async def _set_one(dev, name: str, value: int) -> None:
+    # The device is the last line: it refuses values outside its factory
+    # envelope or in conflict with the rest of its config; say which value.
+    try:
+        await dev.set_config(name, value)
+    except DeviceRejectedError as e:
+        if e.code == P.ERR_OUTSIDE_ENVELOPE:
+            raise ConfigError("%s=%d is outside the factory envelope of %s (see 'cohaptics config list'; only "
+                              "'cohaptics flash --envelope' changes it); nothing changed"
+                              % (name, value, dev.name)) from None
+        if e.code == P.ERR_CONFIG_CONFLICT:
+            raise ConfigError("%s=%d conflicts with the other settings of %s (a pulse minimum at or above its "
+                              "maximum, home past the stroke, or a linkage that cannot reach the contact "
+                              "line); nothing changed" % (name, value, dev.name)) from None
+        raise

@@ -6,7 +6,9 @@ reboot into maintenance mode (REPL, no watchdog); (2) optionally precompile
 the firmware with mpy-cross; (3) one mpremote session: remove the old
 firmware files, copy ``recyglide/*``, ``cohaptics_protocol`` and ``main.py``,
 set or clear the ``serial_link`` flag, provision a fresh per-device secret
-(``secret.key``; the host keeps it in its key store, mode 0600), hard reset;
+(``secret.key``; the host keeps it in its key store, mode 0600) and the
+factory envelope (``factory.json``: the hard limits no SET_CONFIG can leave),
+hard reset;
 (4) reconnect, authenticate and read the capabilities. MicroPython must
 already be on the board (esptool).
 """
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import shlex
 import shutil
@@ -22,10 +25,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import List
+from typing import List, Optional
+
+import cohaptics_protocol as P
 
 from cohaptics.device.keystore import KeyStore, new_identity, secret_file
-from cohaptics.errors import CohapticsError
+from cohaptics.errors import CohapticsError, ConfigError
 
 EPILOG = """examples:
   cohaptics flash --port /dev/ttyUSB0 --dry-run            # print what would run
@@ -34,6 +39,7 @@ EPILOG = """examples:
   cohaptics flash --port /dev/ttyACM0 --compile --march rv32imc  # .mpy for an ESP32-C3 board
   cohaptics flash --port COM5 --verify ble:AA:BB:CC:DD:EE:FF
   cohaptics flash --port /dev/ttyUSB0 --no-verify
+  cohaptics flash --port /dev/ttyUSB0 --envelope cell3-envelope.json
 
 --serial-link writes the flag file 'serial_link' so the firmware also speaks
 the protocol on USB serial; without it the flag is removed (BLE only).
@@ -49,11 +55,19 @@ the .mpy files also hold machine code for one CPU: --march names it
 host: this computer, e.g. a unix-port board). A board of another architecture
 refuses the files ("incompatible .mpy arch"). Without --compile the board
 compiles the sources itself and --march is not used.
+Every flash also writes factory.json, the factory envelope: hard limits on
+contact depth, stroke, servo pulse range, trim, linkage and contact line that
+no SET_CONFIG can leave (only flashing changes them). Without --envelope it
+holds the conservative defaults; --envelope FILE gives a JSON object such as
+{"v": 1, "depth_max": 30, "stroke": 7500, "limits": {"s1_trim_ddeg": [-80, 80]}}
+(depth_max in 0.1 mm, stroke in 0.01 mm, limits by config key name; keys not
+named keep the defaults). --dry-run prints the envelope it would write.
 """
 
 EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
 DEFAULT_MARCH = "xtensawin"  # ESP32 / -S2 / -S3 native code for mpy-cross
 SECRET_FILE = "secret.key"
+ENVELOPE_FILE = P.ENVELOPE_FILE
 REBOOT_WAIT_S = 2.0
 
 
@@ -77,6 +91,8 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--no-auth", action="store_true",
                    help="do not provision a secret (and remove an old one): anyone may control the board")
     p.add_argument("--label", default="", help="a note stored with the key (e.g. 'bench A')")
+    p.add_argument("--envelope", metavar="FILE",
+                   help="factory envelope JSON to write as factory.json (default: the conservative defaults)")
     p.set_defaults(func=run)
 
 
@@ -129,6 +145,7 @@ def plan(port: str, stage: str, compile_: bool, serial_link: bool,
         mp += ["+", "fs", "touch", ":serial_link"]
     if auth:
         mp += ["+", "fs", "cp", os.path.join(stage, SECRET_FILE), ":" + SECRET_FILE]
+    mp += ["+", "fs", "cp", os.path.join(stage, ENVELOPE_FILE), ":" + ENVELOPE_FILE]
     mp += ["+", "reset"]
     return compile_cmds, [mp]
 
@@ -140,6 +157,29 @@ def _stage_sources(stage: str, compile_: bool) -> None:
         for f in files:
             shutil.copy(os.path.join(pkg, f), os.path.join(stage, "recyglide", f))
         shutil.copy(proto, os.path.join(stage, "cohaptics_protocol.py"))
+
+
+def load_envelope(path: Optional[str]) -> dict:
+    """The factory envelope to provision: the file's (checked by the codec
+    the firmware uses; ConfigError names the problem), or the defaults."""
+    if path is None:
+        return P.default_envelope()
+    try:
+        with open(path, encoding="utf-8") as f:
+            obj = json.load(f)
+    except OSError as e:
+        raise ConfigError("cannot read the envelope file %s: %s" % (path, e.strerror)) from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ConfigError("envelope file %s is not JSON: %s" % (path, e)) from None
+    try:
+        return P.parse_envelope(obj)
+    except ValueError as e:
+        raise ConfigError("envelope file %s: %s" % (path, e)) from None
+
+
+def envelope_text(env: dict) -> str:
+    """factory.json as written to the board: one JSON object, keys sorted."""
+    return json.dumps(P.envelope_json(env), sort_keys=True)
 
 
 def _run_cmd(cmd: List[str], what: str) -> None:
@@ -171,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
         tempfile.gettempdir(), "recyglide-flash-STAGE")
     try:
         auth = not args.no_auth
+        envelope = envelope_text(load_envelope(args.envelope))  # before touching the board
         compile_cmds, mp_cmds = plan(args.port, stage, args.compile, args.serial_link, auth, args.march)
         verify = None if args.no_verify else (args.verify or ("serial:" + args.port if args.serial_link
                                                               else "ble:RecyGlide"))
@@ -186,11 +227,15 @@ def run(args: argparse.Namespace) -> int:
                 print(shlex.join(c))
             if auth:
                 print("#    %s: a new device id and secret, also recorded in %s" % (SECRET_FILE, KeyStore().path))
+            print("#    %s (factory envelope%s):" % (ENVELOPE_FILE, "" if args.envelope else ", defaults"))
+            print("#    " + envelope)
             print("# 4. verify: %s" % ("read capabilities from %s" % verify if verify else "skipped"))
             return 0
         interrupt_firmware(args.port)  # one-line error here if the port is missing or busy
         time.sleep(REBOOT_WAIT_S)
         _stage_sources(stage, args.compile)
+        with open(os.path.join(stage, ENVELOPE_FILE), "w", encoding="utf-8") as f:
+            f.write(envelope)
         if auth:
             # Record the key before the board gets it: a failed copy then
             # leaves an unused key, never a board nobody can authenticate to.
