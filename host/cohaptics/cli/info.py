@@ -64,7 +64,8 @@ async def _run(args: argparse.Namespace) -> int:
           % (caps.stroke_mm, caps.depth_max_mm, caps.motors, caps.servos))
     print("status      %s" % st)
     flags = [n for n, on in (("link-lost-since-boot", st.link_lost), ("clamped", st.clamped),
-                             ("config-defaulted", st.config_defaulted)) if on]
+                             ("config-defaulted", st.config_defaulted),
+                             ("envelope-fault", st.envelope_fault)) if on]
     print("            flags: %s; errors: %d frames, %d envelopes; battery %s"
           % (", ".join(flags) or "none", st.frame_errors, st.envelope_errors,
              "%d %%" % st.battery if st.battery is not None else "unknown"))

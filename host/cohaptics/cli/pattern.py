@@ -193,7 +193,7 @@ async def _view(dev: Any, args: argparse.Namespace, stop: asyncio.Event, duratio
             peak[1] = max(peak[1], st.m2)
             line = "%6.2fs  %-6s  pos %5.2f mm  depth %3.1f mm  m1 %s %3d%%  m2 %s %3d%%  %s" % (
                 time.monotonic() - t0, st.state, st.position_mm, st.depth_mm, bar(st.m1), st.m1,
-                bar(st.m2), st.m2, st.slot_name)
+                bar(st.m2), st.m2, st.slot_name) + ("  clamped" if st.clamped and st.state == "active" else "")
             if tty:
                 sys.stdout.write("\r\x1b[K" + line)
                 sys.stdout.flush()

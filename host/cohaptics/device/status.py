@@ -31,7 +31,9 @@ class Status:
             ``get_status()`` reply: that request's own number).
         state: ``"idle"``, ``"active"`` (setpoints arriving) or ``"safe"``
             (the link watchdog tripped: contact home, motors off).
-        position_mm, depth_mm: the contact setpoint the device is commanding.
+        position_mm, depth_mm: where the device is commanding the contact:
+            the last setpoint after clamping (see ``clamped``), or home
+            (depth 0) after STOP or link loss, never a stale request.
         m1, m2: motor intensities of the playing pattern or direct vibration, %.
         slot: pattern slot playing (0: none).
         frame_errors, envelope_errors: bad frames / corrupt serial envelopes since boot.
@@ -81,6 +83,11 @@ class Status:
     def config_defaulted(self) -> bool:
         """The saved config was missing or corrupt at boot: defaults in use."""
         return bool(self.flags & P.FLAG_CONFIG_DEFAULTED)
+
+    @property
+    def envelope_fault(self) -> bool:
+        """The factory envelope file was unreadable at boot: depth held at 0."""
+        return bool(self.flags & P.FLAG_ENVELOPE_FAULT)
 
     @property
     def slot_name(self) -> str:
