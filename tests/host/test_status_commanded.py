@@ -8,7 +8,7 @@ import asyncio
 from cohaptics.device import connect
 
 
-def test_status_after_stop_and_link_loss_shows_home():
+def test_status_after_stop_shows_home():
     async def go():
         dev = await connect("emu:")
         try:
