@@ -75,3 +75,34 @@ def test_envelope_json_round_trip_and_defaults_inside_it():
     assert P.parse_envelope(P.envelope_json(env)) == env
     for key, value in config.defaults(env).items():
         assert P.check_envelope(env, key, value) == 0 and P.check_config(key, value) == 0
+
+
+GOLDEN = r"""
+import json
+import cohaptics_protocol as P
+from recyglide.device import Device
+from recyglide.hal_emu import EmuHal, MemFS
+out = []
+for v in json.load(open(%r))['envelope_commands']['vectors']:
+    dev = Device(EmuHal(), MemFS())
+    f = bytes.fromhex(v['hex'])
+    r = P.decode_event(bytes(dev.handle(f, len(f))))
+    out.append(r['code'] if r['event'] == 'error' else 0)
+print(out)
+"""
+
+
+def test_golden_envelope_commands_cpython_and_micropython():
+    import contextlib
+    import io
+    import json
+
+    path = ROOT / "protocol" / "golden_vectors.json"
+    vecs = json.loads(path.read_text())["envelope_commands"]["vectors"]
+    script = GOLDEN % str(path)
+    expect = str([v["error"] for v in vecs])
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        exec(script, {})
+    assert buf.getvalue().strip() == expect
+    assert run_micropython(script).strip() == expect
