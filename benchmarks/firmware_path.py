@@ -50,7 +50,7 @@ class FloatIKServoMap(ServoMap):
             pos = min(max(pos, 0), P.POS_MAX)
             depth = min(max(depth, 0), P.DEPTH_MAX)
         x, y = stroke_to_xy(pos / 100.0, depth / 10.0, self.geom)
-        p1, p2, c = self._solve_clamped(x, y)
+        p1, p2, c = self._solve_clamped(x, y)[:3]
         out[0] = p1
         out[1] = p2
         return P.FLAG_CLAMPED if c else flag

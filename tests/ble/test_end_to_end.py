@@ -262,7 +262,7 @@ def test_protocol_major_mismatch_is_refused(central, peripheral):
         try:
             with pytest.raises(ProtocolMismatchError) as err:
                 await open_sdk(central)
-            assert "protocol %d.0" % (P.PROTO_MAJOR + 1) in str(err.value) and "\n" not in str(err.value)
+            assert "protocol %d." % (P.PROTO_MAJOR + 1) in str(err.value) and "\n" not in str(err.value)
             # refused means let go: the central disconnected
             loop = asyncio.get_running_loop()
             end = loop.time() + 5

@@ -118,7 +118,7 @@ def test_protocol_major_from_the_caps_characteristic(peripherals):
     peripherals[1].proto_major = 2
 
     async def go():
-        with pytest.raises(ProtocolMismatchError, match="speaks protocol 2.0"):
+        with pytest.raises(ProtocolMismatchError, match="speaks protocol 2.%d" % P.PROTO_MINOR):
             await connect("ble:AA:BB:CC:DD:EE:02", **B)
         return peripherals[1].client
 

@@ -270,7 +270,7 @@ def test_protocol_major_mismatch_refused_with_clear_message():
         return str(ei.value), dev.transport.is_open
 
     msg, still_open = run(go())
-    assert "speaks protocol 2.0 but this SDK speaks 1.x" in msg and "\n" not in msg
+    assert "speaks protocol 2.%d but this SDK speaks 1.x" % P.PROTO_MINOR in msg and "\n" not in msg
     assert not still_open
 
 

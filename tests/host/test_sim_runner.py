@@ -264,7 +264,7 @@ def test_rendered_follows_pulses_motors_and_servo_map():
     assert r3[:2] == at_rest[:2]
     assert tuple(r3) == fresh() and r3.m1 > 0 and r3.m2 > 0
     pulses = tuple(emu.device.pulse)
-    reply = emu.handle(P.encode_command(P.OP_SET_CONFIG, 4, P.CFG_S1_TRIM, 150))  # new servo map, same pulses
+    reply = emu.handle(P.encode_command(P.OP_SET_CONFIG, 4, P.CFG_S1_TRIM, 50))  # new servo map, same pulses
     assert P.decode_event(reply)["event"] != "error"
     assert tuple(emu.device.pulse) == pulses
     r4 = emu.rendered()
