@@ -3,8 +3,6 @@
 only a definitely absent file (ENOENT) means an open board. The real
 FileSystem class, on a real directory, under CPython and MicroPython."""
 
-import pytest
-
 import cohaptics_protocol as P
 from conftest import run_micropython
 from recyglide import auth as fw_auth

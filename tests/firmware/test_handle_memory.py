@@ -39,7 +39,8 @@ finally:
     micropython.heap_unlock()
 replies = [tuple(got[4 * i:4 * i + 4]) for i in range(4)]
 raised = raised[0]
-print([(hex(a), b, c, d) for a, b, c, d in replies], raised, sp_reply, dev.internal_errors, dev.cfg[P.CFG_S1_TRIM], dev.position)
+print([(hex(a), b, c, d) for a, b, c, d in replies], raised, sp_reply, dev.internal_errors,
+      dev.cfg[P.CFG_S1_TRIM], dev.position)
 r = P.decode_event(bytes(dev.handle(frames[0], len(frames[0]))))
 print(r['event'], r['value'])
 """
@@ -47,7 +48,8 @@ print(r['event'], r['value'])
 
 def test_handle_under_heap_lock_answers_internal_never_raises():
     out = run_micropython(HEAP_LOCKED).strip().splitlines()
-    assert out[0] == "[('0x81', 7, 18, 6), ('0x81', 8, 18, 3), ('0x81', 9, 18, 7), ('0x81', 10, 18, 11)] 0 None 4 0 3000", out
+    errors = "[('0x81', 7, 18, 6), ('0x81', 8, 18, 3), ('0x81', 9, 18, 7), ('0x81', 10, 18, 11)]"
+    assert out[0] == errors + " 0 None 4 0 3000", out  # 4 INTERNAL replies, none raised, nothing changed
     assert out[1] == "config 600"
 
 

@@ -229,7 +229,8 @@ def test_no_device_found():
 def test_protocol_major_mismatch():
     env = dict(FAKE_BLE, FAKE_BLE_DEVICES=json.dumps([{"name": "RecyGlide", "address": "AA:BB:CC:DD:EE:0A",
                                                        "proto_major": P.PROTO_MAJOR + 1}]))
-    one_line_error(cli("info", "-d", "ble:RecyGlide", env=env), "speaks protocol %d.%d" % (P.PROTO_MAJOR + 1, P.PROTO_MINOR))
+    one_line_error(cli("info", "-d", "ble:RecyGlide", env=env),
+                   "speaks protocol %d.%d" % (P.PROTO_MAJOR + 1, P.PROTO_MINOR))
 
 
 def test_port_busy_and_missing(emu, dev):
