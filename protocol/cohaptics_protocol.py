@@ -32,7 +32,9 @@ else:  # CPython (host SDK, firmware tests), even with a PyPI "micropython" arou
             return x
 
 
-PROTO_MAJOR = 1
+# 2.0: in a session, ACK / ERROR / CONFIG carry a tag and STATUS becomes
+# SEALED_STATUS (PROTOCOL.md, Versioning and Sealed events).
+PROTO_MAJOR = 2
 PROTO_MINOR = 0
 
 # --- GATT layout -----------------------------------------------------------
@@ -70,6 +72,7 @@ EV_CONFIG = 0x83
 EV_CAPS = 0x84
 EV_CHALLENGE = 0x85
 EV_AUTH_OK = 0x86
+EV_SEALED_STATUS = 0x87  # STATUS inside an authenticated session (tagged)
 
 # --- error codes ---------------------------------------------------------------
 ERR_TOO_SHORT = 1
@@ -529,6 +532,11 @@ def decode_event(frame):
         if n != 2 + PROOF_LEN:
             raise ProtocolError(ERR_TOO_SHORT if n < 18 else ERR_TOO_LONG)
         return {"event": "auth_ok", "seq": frame[1], "proof": bytes(frame[2:18])}
+    if ev == EV_SEALED_STATUS:
+        # Only the opened body (open_status: tag checked and removed) decodes.
+        if n != SEALED_STATUS_LEN:
+            raise ProtocolError(ERR_TOO_SHORT if n < SEALED_STATUS_LEN else ERR_TOO_LONG)
+        return _decode_sealed_status(frame)
     if ev == EV_CAPS:
         out = decode_caps_payload(frame[2:])
         out["event"] = "caps"
@@ -835,3 +843,122 @@ def encode_challenge(seq, dev_id, dev_nonce):
 
 def encode_auth_ok(seq, proof):
     return bytes(bytearray((EV_AUTH_OK, seq & 0xFF))) + bytes(proof)
+
+
+# --- sealed events (PROTOCOL.md, Security: Sealed events) --------------------------
+# In a session the device tags what confirms actuation. ACK, ERROR and CONFIG
+# answer a sealed command: tag = CMAC(session key, event . counter of that
+# command)[0:4], appended; the counter is not sent (the host knows it). STATUS
+# becomes SEALED_STATUS: a 16-byte body whose uptime strictly increases within
+# a session, + tag = CMAC(session key, body)[0:4] = 20 bytes. The first byte
+# (event opcodes >= 0x80, commands < 0x20) keeps the two directions apart.
+MAX_BAD_TAGS = 8  # bad tags one session survives; the next one ends it
+LOCKOUT_MS = 1000  # handshake lockout after the first failed proof or killed session
+LOCKOUT_MAX_MS = 32000  # each further strike doubles the lockout, up to this
+SEALED_REPLIES = (EV_ACK, EV_ERROR, EV_CONFIG)
+SEALED_STATUS_FORMAT = "<BBBHBBBBBBBI"
+SEALED_STATUS_LEN = 16  # the body; on the wire + TAG_LEN = 20
+SEALED_STATUS_FIELDS = ("seq", "flags", "position", "depth", "m1", "m2", "state_slot",
+                        "frame_errors", "envelope_errors", "battery", "uptime_ms")
+UPTIME_HALF = 1 << 31  # sealed uptimes compare modulo 2**32 within this window
+
+
+def lockout_ms(strikes):
+    """Handshake lockout after `strikes` (>= 1) consecutive failures."""
+    ms = LOCKOUT_MS
+    while strikes > 1 and ms < LOCKOUT_MAX_MS:
+        ms <<= 1
+        strikes -= 1
+    return ms if ms < LOCKOUT_MAX_MS else LOCKOUT_MAX_MS
+
+
+def _tag_ok(cmac, msg, n, tag, off):
+    # Constant-time compare of tag[off:off + TAG_LEN] with the tag of msg[0:n].
+    mine = bytearray(TAG_LEN)
+    cmac.tag_into(msg, n, mine, 0)
+    diff = 0
+    for i in range(TAG_LEN):
+        diff |= mine[i] ^ tag[off + i]
+    return diff == 0
+
+
+def _reply_msg(frame, n, ctr):
+    msg = bytearray(frame[:n])
+    msg.append(ctr & 0xFF)
+    msg.append((ctr >> 8) & 0xFF)
+    msg.append((ctr >> 16) & 0xFF)
+    return msg
+
+
+def seal_reply(cmac, frame, ctr):
+    """Device side: ACK / ERROR / CONFIG answering the sealed command with
+    counter ctr -> frame + tag. Replies are not on the 100 Hz path."""
+    out = bytearray(frame)
+    out.extend(bytes(TAG_LEN))
+    msg = _reply_msg(frame, len(frame), ctr)
+    cmac.tag_into(msg, len(msg), out, len(frame))
+    return bytes(out)
+
+
+def open_reply(cmac, frame, ctr):
+    """Host side: the reply without its tag if the tag is right for the
+    command sent with counter ctr, else None."""
+    n = len(frame) - TAG_LEN
+    if n < 3 or ctr < 1 or not _tag_ok(cmac, _reply_msg(frame, n, ctr), n + CTR_LEN, frame, n):
+        return None
+    return bytes(frame[:n])
+
+
+@micropython.native
+def pack_sealed_status_into(buf, cmac, seq, state, flags, position, depth, m1, m2, slot,
+                            frame_errors, envelope_errors, battery, up_s, up_ms):
+    """Device side: fill a preallocated bytearray(SEALED_STATUS_LEN +
+    TAG_LEN) and tag it. Counters saturate at 255; uptime (up_s s + up_ms
+    ms) is written mod 2**32 with small ints only. Allocates nothing."""
+    buf[0] = EV_SEALED_STATUS
+    buf[1] = seq & 0xFF
+    buf[2] = flags & 0xFF
+    buf[3] = position & 0xFF
+    buf[4] = (position >> 8) & 0xFF
+    buf[5] = depth
+    buf[6] = m1
+    buf[7] = m2
+    buf[8] = ((state & 0x0F) << 4) | (slot & 0x0F)
+    buf[9] = frame_errors if frame_errors < 255 else 255
+    buf[10] = envelope_errors if envelope_errors < 255 else 255
+    buf[11] = battery
+    lo = (up_s & 0xFFFF) * 1000 + up_ms
+    hi = ((up_s >> 16) * 1000 + (lo >> 16)) & 0xFFFF
+    buf[12] = lo & 0xFF
+    buf[13] = (lo >> 8) & 0xFF
+    buf[14] = hi & 0xFF
+    buf[15] = hi >> 8
+    cmac.tag_into(buf, SEALED_STATUS_LEN, buf, SEALED_STATUS_LEN)
+
+
+def open_status(cmac, frame):
+    """Host side: the 16-byte body of a SEALED_STATUS whose tag is right,
+    else None (freshness is the caller's: see sealed_uptime_newer)."""
+    if len(frame) != SEALED_STATUS_LEN + TAG_LEN or frame[0] != EV_SEALED_STATUS:
+        return None
+    if not _tag_ok(cmac, frame, SEALED_STATUS_LEN, frame, SEALED_STATUS_LEN):
+        return None
+    return bytes(frame[:SEALED_STATUS_LEN])
+
+
+def sealed_uptime_newer(uptime, last):
+    """True if uptime is strictly after last, modulo 2**32."""
+    d = (uptime - last) & 0xFFFFFFFF
+    return 0 < d < UPTIME_HALF
+
+
+def _decode_sealed_status(body):
+    vals = struct.unpack_from(SEALED_STATUS_FORMAT, body, 0)
+    out = {"event": "status"}
+    for i in range(len(SEALED_STATUS_FIELDS)):
+        out[SEALED_STATUS_FIELDS[i]] = vals[i + 1]
+    ss = out.pop("state_slot")
+    out["state"] = ss >> 4
+    out["slot"] = ss & 0x0F
+    out["sealed"] = True
+    return out

@@ -128,19 +128,28 @@ class Device:
                     return self._command(buf, n)
                 err = self.auth.verify(buf, n)
                 if err:
+                    if self.auth.ended:
+                        self._session_ended()
                     return self._error(buf, n, err)
                 self.trusted = True
-                n -= P.AUTH_SUFFIX
-            if n >= 1 and buf[0] == P.OP_SETPOINT:
-                err = P.decode_setpoint_into(buf, n, self.sp)
-                if err == 0:
-                    err = self._apply_setpoint()
-                    if err == 0:
-                        return None
-                return self._error(buf, n, err)
-            return self._command(buf, n)
+                # Replies confirming a sealed command carry a tag (Sealed events).
+                r = self._dispatch(buf, n - P.AUTH_SUFFIX)
+                return None if r is None else self.auth.seal_reply(r)
+            return self._dispatch(buf, n)
         except Exception:
             return self._error(buf, n, P.ERR_INTERNAL)
+
+    @micropython.native
+    def _dispatch(self, buf, n):
+        # A plain (or verified and unsealed) command in buf[0:n].
+        if n >= 1 and buf[0] == P.OP_SETPOINT:
+            err = P.decode_setpoint_into(buf, n, self.sp)
+            if err == 0:
+                err = self._apply_setpoint()
+                if err == 0:
+                    return None
+            return self._error(buf, n, err)
+        return self._command(buf, n)
 
     def _auth_command(self, buf, n):
         op = buf[0]
@@ -167,12 +176,32 @@ class Device:
             self.auth.reset()
             self.flags &= ~P.FLAG_AUTHENTICATED
 
-    def _heavy_allowed(self, now):
-        d = self.hal.ticks_diff(now, self.last_refill)
-        if d >= HEAVY_REFILL_MS:
-            add = d // HEAVY_REFILL_MS
-            self.heavy_tokens = min(HEAVY_BURST, self.heavy_tokens + add)
+    def _session_ended(self):
+        # MAX_BAD_TAGS bad tags: someone is guessing. The session is gone, so
+        # go safe now rather than after the watchdog, and back off hellos.
+        self.auth.ended = False
+        now = self.hal.ticks_ms()
+        self.auth.strike(now)
+        self.flags &= ~P.FLAG_AUTHENTICATED
+        self._enter_safe(now)
+
+    @micropython.native
+    def _refill(self, now):
+        # Called every tick: a full bucket keeps last_refill current, so the
+        # stamp is never old enough for ticks_diff to wrap (2**29 ms).
+        if self.heavy_tokens >= HEAVY_BURST:
             self.last_refill = now
+            return
+        d = self.hal.ticks_diff(now, self.last_refill)
+        if d < 0:  # a stamp older than the wrap: refilled long since
+            d = HEAVY_BURST * HEAVY_REFILL_MS
+        if d >= HEAVY_REFILL_MS:
+            t = self.heavy_tokens + d // HEAVY_REFILL_MS
+            self.heavy_tokens = t if t < HEAVY_BURST else HEAVY_BURST
+            self.last_refill = now
+
+    def _heavy_allowed(self, now):
+        self._refill(now)
         if self.heavy_tokens <= 0:
             return False
         self.heavy_tokens -= 1
@@ -322,6 +351,9 @@ class Device:
             dt = MAX_TICK_MS
         if self.state != P.STATE_SAFE and hal.ticks_diff(now, self.last_rx) > self.timeout:
             self._enter_safe(now)
+        self._refill(now)
+        if self.auth is not None:
+            self.auth.tick(now)
         mix = self.mix
         if self.direct_on:
             if self.direct_timed and hal.ticks_diff(now, self.direct_until) >= 0:
@@ -373,6 +405,13 @@ class Device:
         return False
 
     def status_frame(self, now):
+        a = self.auth
+        if a is not None and a.cmac is not None:
+            # In a session every STATUS is sealed (no allocation: pushed
+            # statuses are on the 100 Hz path).
+            return a.seal_status(self.seq, self.state, self.flags, self.position, self.depth, self.mix[0],
+                                 self.mix[1], self.slot, self.frame_errors, self.envelope_errors,
+                                 self.hal.battery_pct(), self.up_s, self.up_ms)
         P.pack_status_into(
             self.status_buf, self.seq, self.state, self.flags, self.position, self.depth,
             self.mix[0], self.mix[1], self.slot, self.frame_errors, self.envelope_errors,

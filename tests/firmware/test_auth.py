@@ -146,7 +146,11 @@ def test_replayed_streams_rejected():
     # later, after a new handshake (another central, or the same one)
     other = Session(dev, SECRET, host_nonce=b"\x09" * 8)
     assert other.login()["event"] == "auth_ok"
-    assert all(s.send(f)["code"] == P.ERR_AUTH_FAILED for f in recorded)
+    codes = [s.send(f)["code"] for f in recorded]
+    # the bad-tag limit ends that session: the rest is refused outright
+    assert codes == [P.ERR_AUTH_FAILED] * P.MAX_BAD_TAGS + [P.ERR_NOT_AUTHENTICATED] * (50 - P.MAX_BAD_TAGS)
+    hal.advance(P.LOCKOUT_MS)
+    assert other.login()["event"] == "auth_ok"
     # reordering inside a session: an older counter is a replay
     a, b = other.seal(P.encode_command(P.OP_HEARTBEAT, 1)), other.seal(P.encode_command(P.OP_HEARTBEAT, 2))
     assert other.send(b)["event"] == "ack" and other.send(a)["code"] == P.ERR_REPLAY

@@ -13,7 +13,26 @@ class Session:
 
     def send(self, frame):
         r = self.device.handle(frame, len(frame))
-        return None if r is None else P.decode_event(bytes(r))
+        return None if r is None else self.open(bytes(r))
+
+    def open(self, r, ctr=None):
+        """Decode an event; in a session check its tag (against the counter
+        of the last sealed frame unless ctr is given): a bad one decodes as
+        {"event": "bad-tag"}, a good one gets "sealed": True."""
+        if self.cmac is not None and r[0] == P.EV_SEALED_STATUS:
+            body = P.open_status(self.cmac, r)
+            return {"event": "bad-tag"} if body is None else P.decode_event(body)
+        try:
+            return P.decode_event(r)
+        except P.ProtocolError:
+            if self.cmac is None or r[0] not in P.SEALED_REPLIES:
+                raise
+        body = P.open_reply(self.cmac, r, self.ctr if ctr is None else ctr)
+        if body is None:
+            return {"event": "bad-tag"}
+        d = P.decode_event(body)
+        d["sealed"] = True
+        return d
 
     def login(self, seq=200):
         ch = self.send(P.encode_auth_hello(seq, self.host_nonce))
