@@ -254,11 +254,11 @@ def test_no_answer_gives_timeout_with_one_line_message():
 
 
 class MajorTwo(EmuTransport):
-    """Rewrites the capability replies to protocol major 2."""
+    """Rewrites the capability replies to the next protocol major."""
 
     def _deliver(self, frame):
         if frame[0] == P.EV_CAPS:
-            frame = frame[:2] + bytes([2]) + frame[3:]
+            frame = frame[:2] + bytes([P.PROTO_MAJOR + 1]) + frame[3:]
         super()._deliver(frame)
 
 
@@ -270,7 +270,8 @@ def test_protocol_major_mismatch_refused_with_clear_message():
         return str(ei.value), dev.transport.is_open
 
     msg, still_open = run(go())
-    assert "speaks protocol 2.0 but this SDK speaks 1.x" in msg and "\n" not in msg
+    assert "speaks protocol %d.0 but this SDK speaks %d.x" % (P.PROTO_MAJOR + 1, P.PROTO_MAJOR) in msg
+    assert "\n" not in msg
     assert not still_open
 
 

@@ -161,6 +161,21 @@ res = [P.encode_auth_hello(5, h(A['host_nonce'])).hex() == A['hello'],
 c = P.Cmac(P.session_key(K, T), P.default_aes())
 for s in A['sealed']:
     res.append(P.seal(c, h(s['frame']), s['ctr']).hex() == s['hex'])
+# sealed events: the tag binds the reply to the counter of the command it answers
+for e in A['sealed_events']:
+    f = h(e['event'])
+    s = P.seal_reply(c, f, e['ctr'])
+    res.append(s.hex() == e['hex'] and P.open_reply(c, s, e['ctr']) == f
+               and P.open_reply(c, s, e['ctr'] + 1) is None and P.open_reply(c, f, e['ctr']) is None)
+st = A['sealed_status']
+a = st['args']
+buf = bytearray(P.SEALED_STATUS_LEN + P.TAG_LEN)
+P.pack_sealed_status_into(buf, c, a['seq'], a['state'], a['flags'], a['position'], a['depth'], a['m1'], a['m2'],
+                          a['slot'], a['frame_errors'], a['envelope_errors'], a['battery'], a['up_s'], a['up_ms'])
+bad = bytearray(buf)
+bad[6] = 0  # a relay rewrites motor 1 to 0 %
+res.append(bytes(buf).hex() == st['hex'] and P.decode_event(P.open_status(c, bytes(buf))) == st['fields']
+           and P.open_status(c, bytes(bad)) is None)
 print(res)
 """
 
@@ -172,8 +187,8 @@ def test_auth_vectors_cpython():
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         exec(AUTH_SCRIPT, {})
-    assert buf.getvalue().strip() == str([True] * 7)
+    assert buf.getvalue().strip() == str([True] * 11)
 
 
 def test_auth_vectors_micropython():
-    assert run_micropython(AUTH_SCRIPT).strip() == str([True] * 7)
+    assert run_micropython(AUTH_SCRIPT).strip() == str([True] * 11)

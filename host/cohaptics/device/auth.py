@@ -24,7 +24,7 @@ class AuthError(CohapticsError):
 class HostSession:
     """One authenticated session: create, send :meth:`hello`, feed the
     challenge to :meth:`prove`, the AUTH_OK to :meth:`accept`, then
-    :meth:`seal` every command."""
+    :meth:`seal` every command and :meth:`open_event` every event."""
 
     def __init__(self) -> None:
         self.host_nonce = secrets.token_bytes(P.HOST_NONCE_LEN)
@@ -33,6 +33,8 @@ class HostSession:
         self._secret: Optional[bytes] = None
         self._cmac: Optional[P.Cmac] = None
         self.counter = 0
+        self._ctr_by_seq = [0] * 256  # counter each seq was last sealed with
+        self._last_uptime: Optional[int] = None  # of the last sealed STATUS
 
     @property
     def active(self) -> bool:
@@ -55,6 +57,8 @@ class HostSession:
                             % self.device_id.hex())
         self._cmac = P.Cmac(P.session_key(self._secret, self._transcript), P.default_aes())
         self.counter = 0
+        self._ctr_by_seq = [0] * 256
+        self._last_uptime = None
 
     def seal(self, frame: bytes) -> bytes:
         """frame -> frame + counter + tag. Raises AuthError when the session
@@ -63,4 +67,35 @@ class HostSession:
         self.counter += 1
         if self.counter > P.CTR_MAX:
             raise AuthError("authenticated session used up its %d frames: reconnect" % P.CTR_MAX)
-        return P.seal(self._cmac, frame, self.counter)
+        sealed = P.seal(self._cmac, frame, self.counter)
+        self._ctr_by_seq[frame[1]] = self.counter
+        return sealed
+
+    def open_event(self, frame: bytes) -> Optional[bytes]:
+        """Check an event received in the session (PROTOCOL.md, Sealed
+        events). Returns the frame to decode (tag removed), or None for a
+        confirmation whose tag is missing, wrong, or a replay: such a frame
+        must confirm nothing. An untagged ERROR is passed through, as it can
+        only fail a request; CAPS and the handshake events are not sealed."""
+        assert self._cmac is not None
+        if not frame:
+            return None
+        ev = frame[0]
+        if ev == P.EV_SEALED_STATUS:
+            body = P.open_status(self._cmac, frame)
+            if body is None:
+                return None
+            up = P.decode_event(body)["uptime_ms"]
+            if self._last_uptime is not None and not P.sealed_uptime_newer(up, self._last_uptime):
+                return None  # replayed or reordered
+            self._last_uptime = up
+            return body
+        if ev == P.EV_ERROR and len(frame) == 4:
+            return frame
+        if ev in P.SEALED_REPLIES:
+            if len(frame) < 2:
+                return None
+            return P.open_reply(self._cmac, frame, self._ctr_by_seq[frame[1]])
+        if ev == P.EV_STATUS:
+            return None  # a plain STATUS inside a session: not from the device
+        return frame

@@ -171,7 +171,7 @@ class Device:
         self.status: Optional[Status] = None
         self.link_timeout_ms = 500
         self.status_period_ms = 100
-        self.stats: Dict[str, int] = dict(frames_rx=0, bad_events=0, unmatched=0, setpoints_sent=0,
+        self.stats: Dict[str, int] = dict(frames_rx=0, bad_events=0, bad_tags=0, unmatched=0, setpoints_sent=0,
                                           device_errors=0, reconnects=0, reboots=0, heartbeats=0)
         self._seq = 0
         self._pending: Dict[int, _Pending] = {}
@@ -342,7 +342,15 @@ class Device:
     async def _authenticate(self) -> None:
         """Challenge-response with the device's secret (PROTOCOL.md, Security)."""
         session = HostSession()
-        challenge = await self._exchange(P.OP_AUTH_HELLO, session.hello, link=False)
+        try:
+            challenge = await self._exchange(P.OP_AUTH_HELLO, session.hello, link=False)
+        except DeviceRejectedError as e:
+            if e.code == P.ERR_RATE_LIMITED:
+                # A lockout anyone in range can trigger: no reason to re-provision.
+                raise AuthError("%s refused the handshake: too many failed attempts recently (rate limited); "
+                                "wait up to %d s and connect again; if this repeats without you, someone else "
+                                "may be trying to connect" % (self.name, P.LOCKOUT_MAX_MS // 1000)) from None
+            raise
         dev_id = challenge["device_id"]
         secret = self.key
         if secret is None:
@@ -355,7 +363,7 @@ class Device:
         try:
             ok = await self._exchange(P.OP_AUTH_PROVE, lambda seq: session.prove(seq, challenge, secret), link=False)
         except DeviceRejectedError as e:
-            if e.code in (P.ERR_AUTH_FAILED, P.ERR_RATE_LIMITED):
+            if e.code == P.ERR_AUTH_FAILED:
                 raise AuthError("%s (device id %s) refused our key: the key on this host does not match the "
                                 "device's; re-provision it with 'cohaptics flash'" % (self.name, dev_id.hex())) from None
             raise
@@ -525,8 +533,14 @@ class Device:
 
     def _on_frame(self, frame: bytes) -> None:
         now = self._now()
-        self._last_rx = now
         self.stats["frames_rx"] += 1
+        s = self._session
+        if s is not None and s.active:
+            opened = s.open_event(frame)
+            if opened is None:
+                return self._unsealed(frame)
+            frame = opened
+        self._last_rx = now  # only authentic frames show the device is there
         try:
             ev = P.decode_event(frame)
         except P.ProtocolError:
@@ -566,6 +580,18 @@ class Device:
         elif kind == "auth_ok":
             if p is not None and p.op == P.OP_AUTH_PROVE:
                 _resolve(p.fut, ev)
+
+    def _unsealed(self, frame: bytes) -> None:
+        # A confirmation without a valid tag: forged, replayed or corrupted
+        # on the way. It confirms nothing, and the request it names fails.
+        self.stats["bad_tags"] += 1
+        p = self._pending.get(frame[1]) if len(frame) > 1 else None
+        what = "event 0x%02x" % frame[0] if frame else "empty event"
+        log.warning("%s: %s without a valid session tag dropped", self.name, what)
+        if p is not None:
+            _reject(p.fut, AuthError(
+                "%s not confirmed: the reply from %s had no valid session tag (forged or altered on the "
+                "link?); the device may not have acted" % (OP_NAMES.get(p.op, p.op), self.name)))
 
     def _on_status(self, st: Status) -> None:
         self.status = st
