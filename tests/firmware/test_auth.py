@@ -241,3 +241,101 @@ print('ok', bad, dev.state)
 def test_authenticated_hot_path_does_not_allocate_micropython():
     out = run_micropython(AUTH_HOT_PATH).split()
     assert out == ["auth_ok", "ok", "0", str(P.STATE_ACTIVE)]
+
+
+SEALED_STATUS_HOT_PATH = r"""
+import micropython
+import cohaptics_protocol as P
+from recyglide.device import Device
+from recyglide.hal_emu import EmuHal, MemFS
+from auth_host import Session
+hal = EmuHal(start_ms=(1 << 30) - 5000, trace_capacity=64)  # crosses the tick wrap
+dev = Device(hal, MemFS(), secret=(bytes.fromhex('c0ffee01'), bytes(range(32))))
+s = Session(dev, bytes(range(32)))
+print(s.login()['event'])
+frames = [bytearray(s.seal(P.encode_setpoint(i & 0xFF, (i * 37) % 7501, i % 41, P.SLOT_NEAR))) for i in range(2000)]
+n = [0]
+def hot(a, b):
+    for i in range(a, b):
+        dev.handle(frames[i], len(frames[i]))
+        hal.now = (hal.now + 10) & 0x3FFFFFFF
+        dev.tick(hal.now)
+        if dev.status_due(hal.now):
+            if len(dev.status_frame(hal.now)) == 20:
+                n[0] += 1
+        hal.n = 0
+hot(0, 100)
+dev.status_period = 10  # a status on every tick
+n[0] = 0
+micropython.heap_lock()
+try:
+    hot(100, 2000)
+finally:
+    micropython.heap_unlock()
+last = bytes(dev.status_frame(hal.now))
+ev = s.open(last)
+print('ok', n[0], len(last), ev['event'], ev['m1'], ev['state'], ev['seq'] == 1999 & 0xFF)
+"""
+
+
+def test_sealed_status_on_the_hot_path_does_not_allocate_micropython():
+    out = run_micropython(SEALED_STATUS_HOT_PATH).split()
+    assert out == ["auth_ok", "ok", "1900", "20", "status", "40", str(P.STATE_ACTIVE), "True"]
+
+
+SEALED_EVENTS = r"""
+import cohaptics_protocol as P
+from recyglide.device import Device
+from recyglide.hal_emu import EmuHal, MemFS
+from auth_host import Session
+hal = EmuHal()
+dev = Device(hal, MemFS(), secret=(bytes.fromhex('c0ffee01'), bytes(range(32))))
+s = Session(dev, bytes(range(32)))
+def raw(frame):
+    return bytes(dev.handle(frame, len(frame)))
+out = [s.login()['event'] == 'auth_ok']
+stop = s.seal(P.encode_command(P.OP_STOP, 5))
+r = raw(stop)
+# ACK . tag, bound to the STOP's counter: no other counter opens it
+out.append(len(r) == 3 + P.TAG_LEN and P.open_reply(s.cmac, r, s.ctr) == bytes([P.EV_ACK, 5, P.OP_STOP]))
+out.append(P.open_reply(s.cmac, r, s.ctr + 1) is None and P.open_reply(s.cmac, r, s.ctr - 1) is None)
+# an error answering a verified command is sealed too; CONFIG as well
+e = s.open(raw(s.seal(P.encode_command(P.OP_PLAY, 6, 12, 100, 1))))
+out.append(e.get('sealed') is True and e['code'] == P.ERR_BAD_SLOT)
+c = s.open(raw(s.seal(P.encode_command(P.OP_GET_CONFIG, 7, P.CFG_LINK_TIMEOUT_MS))))
+out.append(c.get('sealed') is True and c['value'] == 500)
+# a frame that fails verification gets a plain error: the device has no counter it trusts
+f = bytearray(s.seal(P.encode_command(P.OP_STOP, 8)))
+f[-1] ^= 0x55
+r = raw(bytes(f))
+out.append(len(r) == 4 and P.decode_event(r)['code'] == P.ERR_AUTH_FAILED)
+# STATUS in a session is sealed, pushed or requested, and its uptime strictly
+# increases even for two statuses in the same millisecond
+a = raw(P.encode_command(P.OP_GET_STATUS, 9))
+b = bytes(dev.status_frame(hal.ticks_ms()))
+sa, sb = s.open(a), s.open(b)
+out.append(len(a) == 20 and a[0] == P.EV_SEALED_STATUS and sa['seq'] == 9 and sa['flags'] & P.FLAG_AUTHENTICATED != 0)
+out.append(P.sealed_uptime_newer(sb['uptime_ms'], sa['uptime_ms']))
+t = bytearray(b)
+t[6] = 76  # a relay rewrites motor 1
+out.append(s.open(bytes(t))['event'] == 'bad-tag')
+# no session, plain STATUS again
+dev.link_reset()
+out.append(len(dev.status_frame(hal.ticks_ms())) == P.STATUS_LEN)
+print(out)
+"""
+
+
+@pytest.mark.parametrize("backend", ["cpython", "micropython"])
+def test_device_seals_confirmations_in_a_session(backend):
+    if backend == "micropython":
+        out = run_micropython(SEALED_EVENTS)
+    else:
+        import contextlib
+        import io
+
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            exec(SEALED_EVENTS, {})
+        out = buf.getvalue()
+    assert out.strip() == str([True] * 10)
