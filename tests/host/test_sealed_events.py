@@ -151,6 +151,35 @@ def test_relay_rewriting_status_is_never_published(store):
     asyncio.run(go())
 
 
+def test_replayed_statuses_do_not_hide_a_dead_link(store):
+    """A relay that cuts the link but keeps replaying the last genuine
+    STATUS must not keep the SDK's dead-link detector quiet."""
+    async def go():
+        emu = EmulatedRecyGlide(secret=(DEV_ID, SECRET))
+        relay = Relay(EmuTransport(emu, realtime=True))
+        dev = Device(relay, keystore=store, reconnect=False, dead_after=0.5)
+        events = []
+        dev.on_connection(lambda what, detail: events.append(what))
+        last = []
+        await dev.open()
+        relay.inner.on_frame = lambda f: (last.append(f) if f[0] in (P.EV_STATUS, SEALED_STATUS) else None,
+                                          relay._from_device(f))
+        await dev.wait_for_status(timeout=2.0)
+        relay.inner.on_frame = lambda f: None  # cut both ways
+        relay.send = lambda frame, response: asyncio.sleep(0)
+        relay.send_nowait = lambda frame: None
+        for _ in range(100):  # 5 s at most
+            relay._deliver(last[-1])  # the last status the SDK saw, again and again
+            if "lost" in events:
+                break
+            await asyncio.sleep(0.05)
+        await dev.close()
+        return events, dev.stats["bad_tags"]
+
+    events, bad = asyncio.run(go())
+    assert "lost" in events and bad > 0
+
+
 def test_replayed_sealed_status_is_refused():
     """A relay replaying an older genuine STATUS of the same session (motors
     still off then) is refused: sealed uptimes must increase."""
