@@ -174,7 +174,7 @@ def test_replayed_statuses_do_not_hide_a_dead_link(store):
                 break
             await asyncio.sleep(0.05)
         await dev.close()
-        return events, dev.stats["bad_tags"]
+        return events, dev.stats.get("bad_tags", 0)
 
     events, bad = asyncio.run(go())
     assert "lost" in events and bad > 0
