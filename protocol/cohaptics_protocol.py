@@ -852,7 +852,7 @@ def encode_auth_ok(seq, proof):
 # becomes SEALED_STATUS: a 16-byte body whose uptime strictly increases within
 # a session, + tag = CMAC(session key, body)[0:4] = 20 bytes. The first byte
 # (event opcodes >= 0x80, commands < 0x20) keeps the two directions apart.
-MAX_BAD_TAGS = 8  # bad tags one session survives; the next one ends it
+MAX_BAD_TAGS = 8  # the 8th bad tag in a session ends it (and is a strike)
 LOCKOUT_MS = 1000  # handshake lockout after the first failed proof or killed session
 LOCKOUT_MAX_MS = 32000  # each further strike doubles the lockout, up to this
 SEALED_REPLIES = (EV_ACK, EV_ERROR, EV_CONFIG)
