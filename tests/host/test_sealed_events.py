@@ -180,6 +180,35 @@ def test_replayed_statuses_do_not_hide_a_dead_link(store):
     assert "lost" in events and bad > 0
 
 
+def test_injected_bad_tags_end_the_session_and_the_sdk_authenticates_again(store):
+    """MAX_BAD_TAGS forged frames injected toward the device end its session
+    (safe state); the SDK notices the silence and makes a new handshake
+    after the device's back-off."""
+    async def go():
+        emu = EmulatedRecyGlide(secret=(DEV_ID, SECRET))
+        relay = Relay(EmuTransport(emu, realtime=True))
+        dev = Device(relay, keystore=store, backoff=(0.1, 0.5), dead_after=0.5)
+        events = []
+        dev.on_connection(lambda what, detail: events.append(what))
+        await dev.open()
+        await dev.vibrate(76, 76)
+        for i in range(P.MAX_BAD_TAGS):
+            await relay.inner.send(P.encode_command(P.OP_VIBRATE, i, 100, 100, 0) + os.urandom(P.AUTH_SUFFIX), False)
+        assert emu.device.state == P.STATE_SAFE and emu.status()["flags"] & P.FLAG_AUTHENTICATED == 0
+        for _ in range(200):  # 10 s at most
+            if "reconnected" in events:
+                break
+            if not relay.inner.is_open:
+                emu.advance(50)  # the emulator's clock stops with its transport; a board's does not
+            await asyncio.sleep(0.05)
+        assert events[:2] == ["lost", "reconnected"], events
+        await dev.vibrate(30, 30)  # a new session works
+        await dev.close()
+        return emu.device.auth.failures
+
+    assert asyncio.run(go()) == 1
+
+
 def test_replayed_sealed_status_is_refused():
     """A relay replaying an older genuine STATUS of the same session (motors
     still off then) is refused: sealed uptimes must increase."""

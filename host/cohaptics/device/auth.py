@@ -8,7 +8,7 @@ the same code on both sides.
 from __future__ import annotations
 
 import secrets
-from typing import Optional
+from typing import Optional, Tuple
 
 import cohaptics_protocol as P
 
@@ -71,12 +71,13 @@ class HostSession:
         self._ctr_by_seq[frame[1]] = self.counter
         return sealed
 
-    def open_event(self, frame: bytes) -> Optional[bytes]:
+    def open_event(self, frame: bytes) -> Optional[Tuple[bytes, bool]]:
         """Check an event received in the session (PROTOCOL.md, Sealed
-        events). Returns the frame to decode (tag removed), or None for a
-        confirmation whose tag is missing, wrong, or a replay: such a frame
-        must confirm nothing. An untagged ERROR is passed through, as it can
-        only fail a request; CAPS and the handshake events are not sealed."""
+        events). Returns (frame to decode, tag removed; sealed), or None for
+        a confirmation whose tag is missing, wrong, or a replay: such a frame
+        must confirm nothing. Unsealed frames that pass (sealed False) are a
+        plain ERROR, which can only fail a request, and CAPS and the
+        handshake events; they are no sign that the device is there."""
         assert self._cmac is not None
         if not frame:
             return None
@@ -89,13 +90,12 @@ class HostSession:
             if self._last_uptime is not None and not P.sealed_uptime_newer(up, self._last_uptime):
                 return None  # replayed or reordered
             self._last_uptime = up
-            return body
+            return body, True
         if ev == P.EV_ERROR and len(frame) == 4:
-            return frame
+            return frame, False
         if ev in P.SEALED_REPLIES:
-            if len(frame) < 2:
-                return None
-            return P.open_reply(self._cmac, frame, self._ctr_by_seq[frame[1]])
+            body = P.open_reply(self._cmac, frame, self._ctr_by_seq[frame[1]]) if len(frame) > 1 else None
+            return None if body is None else (body, True)
         if ev == P.EV_STATUS:
             return None  # a plain STATUS inside a session: not from the device
-        return frame
+        return frame, False

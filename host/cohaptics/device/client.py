@@ -535,12 +535,14 @@ class Device:
         now = self._now()
         self.stats["frames_rx"] += 1
         s = self._session
+        authentic = True
         if s is not None and s.active:
             opened = s.open_event(frame)
             if opened is None:
                 return self._unsealed(frame)
-            frame = opened
-        self._last_rx = now  # only authentic frames show the device is there
+            frame, authentic = opened
+        if authentic:  # in a session only sealed frames show the device is there
+            self._last_rx = now
         try:
             ev = P.decode_event(frame)
         except P.ProtocolError:

@@ -167,7 +167,10 @@ class EmulatedRecyGlide:
 
     def status(self) -> dict:
         """The status record the device would push now, decoded."""
-        return P.decode_event(bytes(self.device.status_frame(self.hal.now)))
+        frame = bytes(self.device.status_frame(self.hal.now))
+        if frame[0] == P.EV_SEALED_STATUS:
+            frame = frame[:P.SEALED_STATUS_LEN]  # our own device's view: no tag to check
+        return P.decode_event(frame)
 
     def reboot(self) -> None:
         """Power-cycle: RAM state (uploaded patterns not saved, setpoint,
