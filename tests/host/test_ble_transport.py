@@ -115,10 +115,10 @@ def test_missing_write_without_response_is_reported(peripherals):
 
 
 def test_protocol_major_from_the_caps_characteristic(peripherals):
-    peripherals[1].proto_major = 2
+    peripherals[1].proto_major = P.PROTO_MAJOR + 1
 
     async def go():
-        with pytest.raises(ProtocolMismatchError, match="speaks protocol 2.0"):
+        with pytest.raises(ProtocolMismatchError, match="speaks protocol %d.0" % (P.PROTO_MAJOR + 1)):
             await connect("ble:AA:BB:CC:DD:EE:02", **B)
         return peripherals[1].client
 

@@ -80,7 +80,7 @@ def test_nested_help_has_examples(argv):
 
 def test_info_text_and_json(dev):
     out = ok(cli("info", "-d", dev))
-    assert "firmware" in out and "protocol    1." in out and "link_timeout_ms" in out
+    assert "firmware" in out and ("protocol    %d." % P.PROTO_MAJOR) in out and "link_timeout_ms" in out
     data = json.loads(ok(cli("info", "-d", dev, "--json")))
     assert data["capabilities"]["protocol"].startswith("%d." % P.PROTO_MAJOR)
     assert set(data["config"]) == {r[1] for r in P.CONFIG_KEYS}
