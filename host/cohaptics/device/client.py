@@ -589,7 +589,9 @@ class Device:
         self.stats["bad_tags"] += 1
         p = self._pending.get(frame[1]) if len(frame) > 1 else None
         what = "event 0x%02x" % frame[0] if frame else "empty event"
-        log.warning("%s: %s without a valid session tag dropped", self.name, what)
+        n = self.stats["bad_tags"]
+        (log.warning if n == 1 or n % 100 == 0 else log.debug)(
+            "%s: %s without a valid session tag dropped (%d so far)", self.name, what, n)
         if p is not None:
             _reject(p.fut, AuthError(
                 "%s not confirmed: the reply from %s had no valid session tag (forged or altered on the "
