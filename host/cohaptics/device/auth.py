@@ -33,7 +33,11 @@ class HostSession:
         self._secret: Optional[bytes] = None
         self._cmac: Optional[P.Cmac] = None
         self.counter = 0
-        self._ctr_by_seq = [0] * 256  # counter each seq was last sealed with
+        # Counter each seq was last sealed with. A seq last used by a plain
+        # GET_CAPS / GET_STATUS keeps an older counter, which is harmless: a
+        # reply carries its opcode under the tag, and an old ACK or CONFIG
+        # cannot answer a CAPS or STATUS request.
+        self._ctr_by_seq = [0] * 256
         self._last_uptime: Optional[int] = None  # of the last sealed STATUS
 
     @property
