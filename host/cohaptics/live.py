@@ -23,6 +23,7 @@ from cohaptics.control.renderer import HapticRenderer, RenderConfig
 from cohaptics.errors import CohapticsError
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.calibration import RigidFit
+from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.mocap.sources import open_source
 from cohaptics.robot.base import RobotBackend
 from cohaptics.robot.sim import SimRobot
@@ -152,14 +153,17 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
 
 
 def open_tracker(spec: str, calibration: Optional[str] = None,
-                 sim_center: Optional[Sequence[float]] = None) -> HandTracker:
+                 sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
+                 insecure_unauthenticated: bool = False) -> HandTracker:
     """Open a pose source behind the guard, calibration and 1€ filter. A
-    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``."""
-    if spec.partition(":")[0] == "sim" and sim_center is not None:
+    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
+    ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
+    a UDP source binds loopback only, unless ``insecure_unauthenticated``."""
+    if spec.partition(":")[0] == "sim" and sim_center is not None and tracker_key is None:
         from cohaptics.mocap.sources import SimulatedHandSource
 
         source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center))
     else:
-        source = open_source(spec)
+        source = open_source(spec, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
     fit = RigidFit.load(calibration) if calibration else RigidFit.identity()
     return HandTracker(source, fit)

@@ -133,9 +133,13 @@ def test_udp_duplicates_reorders_and_restart(udp):
     assert src.stats.dropped_old == 3
     src2 = UdpPoseSource(0)
     try:
-        for seq in (5000, 1):  # far back: the sender restarted
+        for seq in (5000, 1, 2):  # far back: the sender restarted, or a second sender
             tx.sendto(encode_packet(seq, 0.0, (0, 0, 0)), src2.address)
-        assert pump(src2, 2).seq == 1 and src2.stats.restarts == 1
+        assert pump(src2, 3).seq == 5000 and src2.take_fault().code == "replay"
+        # Only RESYNC_AFTER packets that continue each other, and none of the
+        # old line in between, re-synchronise: a restarted bridge.
+        tx.sendto(encode_packet(3, 0.0, (0, 0, 0)), src2.address)
+        assert pump(src2, 4).seq == 3 and src2.stats.restarts == 1 and src2.take_fault() is None
     finally:
         src2.close()
 

@@ -8,12 +8,16 @@ import sys
 
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
-  cohaptics run --robot ur:192.168.1.10 --mocap udp:9870 --calibration calib.json --device ble:RecyGlide
+  cohaptics run --robot ur:192.168.1.10 --mocap udp:0.0.0.0:9870 --tracker hand --calibration calib.json --device ble:RecyGlide
   cohaptics run --robot sim --mocap replay:session.csv --device serial:/dev/ttyUSB0
 
 The loop runs at --rate Hz until --duration seconds pass or Ctrl-C; the robot
 is stopped on exit and on any error. A stale, missing, NaN or jumping hand
-sample puts the robot in a protective stop until fresh samples arrive.
+sample puts the robot in a protective stop until fresh samples arrive, and so
+does a pose packet with a bad MAC, from a second sender, with a counter that
+jumps, or a flood on the pose port. udp:PORT binds 127.0.0.1; to take poses
+from another machine, give the bridge a key ('cohaptics keys tracker new NAME')
+and pass --tracker NAME.
 """
 
 
@@ -22,11 +26,27 @@ def register(sub: "argparse._SubParsersAction") -> None:
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robot", default="sim", help="sim or ur:HOST (needs the 'ur' extra)")
     p.add_argument("--mocap", default="sim", help="udp:PORT, udp:HOST:PORT, replay:FILE, sim or sim:MODE")
+    p.add_argument("--tracker", metavar="NAME",
+                   help="accept only UDP poses signed with this tracker key ('cohaptics keys tracker new NAME'); "
+                        "needed to bind anything but 127.0.0.1")
+    p.add_argument("--insecure-unauthenticated-poses", action="store_true",
+                   help="DANGEROUS: accept unsigned (CHP1) UDP poses from the network; anyone who can reach "
+                        "the port can then move the robot")
     p.add_argument("--calibration", help="tracker->base calibration JSON from 'cohaptics calibrate'")
     p.add_argument("--device", default="emu:", help="haptic device: emu:, serial:PATH, ble:NAME, or 'none'")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
     p.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
     p.set_defaults(func=run)
+
+
+def _tracker_key(name):
+    """The key store's tracker key called ``name`` (None for None)."""
+    if name is None:
+        return None
+    from cohaptics.device.keystore import KeyStore
+    from cohaptics.mocap.pose_auth import TrackerKey
+
+    return TrackerKey(*KeyStore().tracker(name))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,7 +63,9 @@ async def _run(args: argparse.Namespace) -> int:
     try:
         points = default_goals(robot)
         # A simulated hand works beside the middle of the robot's path.
-        tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1])
+        tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1],
+                               tracker_key=_tracker_key(args.tracker),
+                               insecure_unauthenticated=args.insecure_unauthenticated_poses)
         if args.device != "none":
             device = await connect(args.device)
         goals = GoalCycler(points)

@@ -9,8 +9,9 @@ Typical use, once per control tick::
     else:
         use(est.position)  # base frame, metres, filtered
 
-HandTracker keeps the safety-relevant order in one place: every sample goes
-through the SampleGuard first (tracker clock, tracker frame), is then
+HandTracker keeps the safety-relevant order in one place: every sample, and
+every fault the source saw on its input (bad MAC, second sender, counter
+jump, flood), goes through the SampleGuard first (tracker clock, tracker frame), is then
 transformed to the base frame and filtered; any fault resets the filter so
 it never smooths across a gap or glitch. ``position`` is None whenever ok is
 False: there is no stale "last known" position to mistake for the hand.
@@ -25,6 +26,7 @@ import numpy as np
 from .calibration import CalibrationError, CalibrationWarning, RigidFit, fit_rigid
 from .guard import SampleGuard, Verdict
 from .one_euro import OneEuroFilter
+from .pose_auth import PoseSigner, TrackerKey
 from .sources import (
     PoseSample,
     PoseSource,
@@ -44,12 +46,14 @@ __all__ = [
     "HandTracker",
     "OneEuroFilter",
     "PoseSample",
+    "PoseSigner",
     "PoseSource",
     "PoseSourceError",
     "ReplaySource",
     "RigidFit",
     "SampleGuard",
     "SimulatedHandSource",
+    "TrackerKey",
     "UdpPoseSource",
     "Verdict",
     "decode_packet",
@@ -94,7 +98,8 @@ class HandTracker:
     def update(self, now: float) -> HandEstimate:
         """Read the newest sample and judge it at controller time ``now``."""
         raw = self.source.read()
-        v = self.guard.check(raw, now)
+        take_fault = getattr(self.source, "take_fault", None)  # duck-typed sources may lack it
+        v = self.guard.check(raw, now, take_fault() if take_fault is not None else None)
         self.verdict = v
         sample = None if raw is None else self.fit.transform_sample(raw)
         if not v.ok:

@@ -8,6 +8,11 @@ guard that says ok without a fresh, finite, plausible sample.
 
 Checks, in this order (the first that fails names the fault):
 
+source fault  the source saw its input attacked or broken this cycle (its
+              ``take_fault()``): malformed, bad_mac, other_sender,
+              second_sender, seq_jump, replay or flood (see SOURCE_FAULT_CODES
+              in sources.py). The code is the source's; the sample is not
+              looked at and does not become the reference.
 missing       no sample (``None``).
 nonfinite     NaN or inf in the position or orientation, or in t.
 future        ``t`` lies more than ``max_future`` ahead of ``now``: the sample
@@ -44,11 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sources import PoseSample
+from .sources import SOURCE_FAULT_CODES, PoseSample, SourceFault
 
 __all__ = ["SampleGuard", "Verdict", "FAULT_CODES"]
 
-FAULT_CODES = ("missing", "nonfinite", "future", "stale", "out_of_order", "jump", "recovering")
+FAULT_CODES = SOURCE_FAULT_CODES + ("missing", "nonfinite", "future", "stale", "out_of_order", "jump", "recovering")
 
 
 @dataclass(frozen=True)
@@ -109,8 +114,13 @@ class SampleGuard:
         self._last_fault = reason
         return Verdict(False, reason, code, age)
 
-    def check(self, sample: PoseSample | None, now: float) -> Verdict:
-        """Judge one sample at controller time ``now`` (same clock as sample.t)."""
+    def check(self, sample: PoseSample | None, now: float, source_fault: SourceFault | None = None) -> Verdict:
+        """Judge one sample at controller time ``now`` (same clock as sample.t).
+
+        source_fault: what the source's ``take_fault()`` returned this cycle.
+        """
+        if source_fault is not None:
+            return self._fault(source_fault.code, source_fault.reason)
         if sample is None:
             return self._fault("missing", "missing: no tracker sample")
         t = sample.t

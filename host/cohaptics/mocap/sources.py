@@ -10,9 +10,14 @@ away".
 Timestamps (``PoseSample.t``) are seconds on the consumer's clock (by default
 ``time.monotonic``), so the guard can compare them with "now".
 
-UDP packet format (version ``CHP1``)
-------------------------------------
-One pose per datagram, little-endian, no padding::
+UDP packet formats
+------------------
+``CHP2`` (authenticated: sender id, counter, HMAC tag; 69 bytes) is defined
+in :mod:`cohaptics.mocap.pose_auth`. It is required whenever the source binds
+anything but loopback, and whenever a tracker key is given.
+
+``CHP1`` (unauthenticated, loopback only unless the user opts out loudly):
+one pose per datagram, little-endian, no padding::
 
     offset size type      field
     0      4    bytes     magic b"CHP1"
@@ -23,14 +28,16 @@ One pose per datagram, little-endian, no padding::
     44     1    u8        tracker id (optional)
 
 A datagram is exactly 44 bytes (no tracker id) or 45 bytes (with tracker id).
-Any other size or a wrong magic is malformed: it is counted and dropped.
+Any other size or a wrong magic is malformed: it is counted and is a fault.
 A bridge that has lost tracking sends NaN in the position (or stops sending);
-it never repeats the last good pose as if it were new.
+it never repeats the last good pose as if it were new. How the receiver
+checks counters, senders and floods: see UdpPoseSource.
 """
 
 from __future__ import annotations
 
 import abc
+import ipaddress
 import math
 import socket
 import struct
@@ -41,8 +48,10 @@ from typing import Callable
 
 import numpy as np
 
-from cohaptics.errors import CohapticsError
 from cohaptics.mocap.csvtable import number, read_table
+
+from ._errors import PoseSourceError
+from .pose_auth import PoseAuthError, TrackerKey, decode_signed
 
 __all__ = [
     "PACKET_MAGIC",
@@ -52,6 +61,8 @@ __all__ = [
     "PoseSource",
     "PoseSourceError",
     "ReplaySource",
+    "SOURCE_FAULT_CODES",
+    "SourceFault",
     "SimulatedHandSource",
     "UdpPoseSource",
     "UdpStats",
@@ -68,13 +79,8 @@ _PACKET_ID = struct.Struct("<4sId3f4fB")
 PACKET_SIZE = _PACKET.size  # 44
 PACKET_SIZE_WITH_ID = _PACKET_ID.size  # 45
 
-# A sequence number this far behind the last one means the sender restarted,
-# not that the network reordered a packet.
-_REORDER_WINDOW = 64
-
-
-class PoseSourceError(CohapticsError, ValueError):
-    """A pose source could not be opened or its input is invalid."""
+# What UdpPoseSource.take_fault() may report; the guard stops the robot on each.
+SOURCE_FAULT_CODES = ("malformed", "bad_mac", "other_sender", "second_sender", "seq_jump", "replay", "flood")
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -119,6 +125,15 @@ class PoseSource(abc.ABC):
     @abc.abstractmethod
     def read(self) -> PoseSample | None:
         """Newest sample, without blocking; None if none has arrived yet."""
+
+    def take_fault(self) -> "SourceFault | None":
+        """The first fault seen on the input since the last call (and clear it), or None.
+
+        A fault means the input was attacked or broken; HandTracker hands it
+        to the guard, which stops the robot. Sources that cannot fault keep
+        this default.
+        """
+        return None
 
     def close(self) -> None:
         """Release resources; read() must not be called afterwards."""
@@ -167,65 +182,122 @@ def decode_packet(data: bytes) -> tuple[int, float, np.ndarray, np.ndarray, int 
     return fields[1], fields[2], pos, quat, tid
 
 
+@dataclass(frozen=True)
+class SourceFault:
+    """A fault the source saw on its input; the guard turns it into a protective stop.
+
+    code: one of SOURCE_FAULT_CODES. reason: one line for people.
+    """
+
+    code: str
+    reason: str
+
+
 @dataclass
 class UdpStats:
     """Counters of a UdpPoseSource (all datagrams, including dropped ones)."""
 
     received: int = 0
     accepted: int = 0
-    malformed: int = 0
-    dropped_old: int = 0  # duplicate or reordered sequence number
+    malformed: int = 0  # wrong size or magic (a CHP1 packet where CHP2 is required, too)
+    dropped_old: int = 0  # counter not newer than the last accepted one (duplicate, reorder, replay)
     other_id: int = 0  # valid packet from a tracker id we do not follow
-    restarts: int = 0  # sequence jumped back: sender restarted
+    restarts: int = 0  # the stream re-synchronised on a new sequence after RESYNC_AFTER packets
+    bad_mac: int = 0  # CHP2 tag did not verify
+    other_sender: int = 0  # CHP2 packet signed with another tracker key's id
+    second_sender: int = 0  # packet from another address than the locked sender
+    jumps: int = 0  # counter ahead of the stream by more than the window
+    stale_counter: int = 0  # CHP2 counter too far from this host's wall clock
+    floods: int = 0  # reads that hit MAX_PACKETS_PER_READ
     last_error: str | None = field(default=None)
 
 
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 class UdpPoseSource(PoseSource):
-    """Receives ``CHP1`` datagrams on a UDP port (see the module docstring).
+    """Receives ``CHP2`` (with ``key``) or ``CHP1`` datagrams on a UDP port.
 
-    host: address to bind. The default is loopback, so only a bridge on this
-    machine can inject hand positions; bind "0.0.0.0" (or one interface) on
-    purpose for a bridge on another machine. port 0 picks a free port (see
-    ``address``).
+    host: address to bind, loopback by default. Any other address accepts
+    poses from the network and needs ``key`` (a TrackerKey): it is refused
+    unless ``insecure_unauthenticated=True`` (the CLI's loudly named
+    ``--insecure-unauthenticated-poses``). With a key only valid CHP2 packets
+    of that key count; without one, only CHP1. port 0 picks a free port.
 
-    timestamps: "receive" (default) stamps each sample with ``clock()`` at the
-    moment read() takes it off the socket; this works across machines but does
-    not see latency inside the tracker or bridge, and read() must be called at
-    the control rate. "source" uses the sender's timestamp as is; only valid
-    when the sender stamps with the same clock (``time.monotonic`` on the same
-    host), and then the guard sees the true age including bridge latency.
+    timestamps: "receive" (default) stamps each sample with ``clock()`` when
+    read() takes it off the socket; "source" uses the sender's timestamp as
+    is (only valid when the sender stamps with this host's monotonic clock).
 
-    tracker_id: if set, packets from other ids (or without an id) are ignored.
-    Without it, send one tracker per port.
+    tracker_id: if set, packets of other ids are ignored (not a fault).
 
-    Duplicate and reordered packets (sequence number not newer than the last
-    accepted, within a window of 64) are dropped and counted; a larger jump
-    back is taken as a sender restart and accepted.
+    Every datagram is checked, in order: format and MAC, sender address,
+    counter. Anything but the next packet of the one sender is a fault
+    reported by :meth:`take_fault` (see SOURCE_FAULT_CODES), which the guard
+    turns into a protective stop; a faulty packet never becomes the newest
+    sample nor the reference of the counter check. The counter check: CHP1
+    sequence numbers must advance by 1..SEQ_WINDOW; CHP2 counters must advance
+    by at most the host time elapsed since the last accepted packet plus
+    COUNTER_SLACK_S, and lie within ``max_skew`` seconds of ``wall()``. After
+    RESYNC_AFTER consecutive faulty packets that continue each other and no
+    good packet in between (a restarted bridge), the stream re-synchronises;
+    a CHP2 stream only forwards, so a replay never re-synchronises it. The
+    first sender address is locked; another is accepted only after the locked
+    one has been silent for PEER_RELEASE_S (the guard has stopped the robot
+    for stale samples long before). read() takes at most MAX_PACKETS_PER_READ
+    datagrams; hitting the bound is a "flood" fault.
     """
 
-    MAX_PACKETS_PER_READ = 4096  # bound on the drain loop of one read()
+    MAX_PACKETS_PER_READ = 64  # 12x the 5 packets a 500 Hz bridge sends per 10 ms cycle
+    SEQ_WINDOW = 4  # CHP1: up to 3 lost packets in a row
+    COUNTER_SLACK_S = 0.05  # CHP2: read batching (one control period) plus scheduling jitter
+    RESYNC_AFTER = 3
+    PEER_RELEASE_S = 0.5
 
     def __init__(self, port: int, host: str = "127.0.0.1", *, timestamps: str = "receive",
-                 tracker_id: int | None = None, clock: Clock = time.monotonic) -> None:
+                 tracker_id: int | None = None, clock: Clock = time.monotonic, key: TrackerKey | None = None,
+                 insecure_unauthenticated: bool = False, max_skew: float = 2.0,
+                 wall: Clock = time.time) -> None:
         if timestamps not in ("receive", "source"):
             raise PoseSourceError("timestamps must be 'receive' or 'source', got %r" % (timestamps,))
         if not 0 <= int(port) <= 65535:
             raise PoseSourceError("UDP port must be 0..65535, got %r" % (port,))
-        self._clock = clock
+        if key is None and not insecure_unauthenticated and not _is_loopback(host):
+            raise PoseSourceError(
+                "refusing unauthenticated hand poses from the network on %s:%s: create a tracker key with "
+                "'cohaptics keys tracker new NAME' and pass --tracker NAME, or bind 127.0.0.1 "
+                "(--insecure-unauthenticated-poses accepts spoofable poses)" % (host, port))
+        self._clock, self._wall = clock, wall
         self._timestamps = timestamps
         self._tracker_id = tracker_id
+        self._key = key
+        self._max_skew_us = float(max_skew) * 1e6
         self._last_seq: int | None = None
+        self._last_t: float | None = None  # host time of the last accepted packet
+        self._cand: tuple[int, int] | None = None  # (counter, count) of a possible re-sync
+        self._peer: tuple | None = None
+        self._peer_t = -math.inf
+        self._fault: SourceFault | None = None
         self._latest: PoseSample | None = None
         self.stats = UdpStats()
+        self._sock: socket.socket | None = self._bind(host, int(port))
+
+    @staticmethod
+    def _bind(host: str, port: int) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.bind((host, int(port)))
+            sock.bind((host, port))
         except OSError as e:
             sock.close()
             raise PoseSourceError("cannot listen on UDP %s:%s (%s); pick another port or stop the other listener"
                                   % (host, port, e.strerror or e)) from None
         sock.setblocking(False)
-        self._sock: socket.socket | None = sock
+        return sock
 
     @property
     def address(self) -> tuple[str, int]:
@@ -234,36 +306,96 @@ class UdpPoseSource(PoseSource):
             raise PoseSourceError("UDP source is closed")
         return self._sock.getsockname()[:2]
 
-    def _is_new(self, seq: int) -> bool:
-        if self._last_seq is None:
-            return True
-        diff = (seq - self._last_seq) & 0xFFFFFFFF
-        if 0 < diff < 0x80000000:
-            return True
-        if diff == 0 or (0x100000000 - diff) <= _REORDER_WINDOW:
-            return False
-        self.stats.restarts += 1
-        return True
+    @property
+    def authenticated(self) -> bool:
+        """Whether only CHP2 packets under a tracker key are accepted."""
+        return self._key is not None
 
-    def _handle(self, data: bytes, now: float) -> None:
-        st = self.stats
-        st.received += 1
+    def take_fault(self) -> SourceFault | None:
+        f, self._fault = self._fault, None
+        return f
+
+    def _report(self, counter: str, code: str, reason: str) -> None:
+        setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        self.stats.last_error = reason
+        if self._fault is None:  # the first fault of a read names it
+            self._fault = SourceFault(code, reason)
+
+    def _decode(self, data: bytes):
+        """(counter, ts, pos, quat, tid) or None after reporting the fault."""
         try:
-            seq, ts, pos, quat, tid = decode_packet(data)
+            if self._key is not None:
+                return decode_signed(data, self._key)
+            return decode_packet(data)
+        except PoseAuthError as e:
+            counter = {"bad_mac": "bad_mac", "other_sender": "other_sender"}.get(e.code, "malformed")
+            self._report(counter, e.code, "%s: %s" % (e.code, e))
         except PoseSourceError as e:
-            st.malformed += 1
-            st.last_error = str(e)
+            self._report("malformed", "malformed", "malformed: %s" % e)
+        return None
+
+    def _peer_ok(self, addr: tuple, now: float) -> bool:
+        if self._peer is None or addr == self._peer or now - self._peer_t > self.PEER_RELEASE_S:
+            self._peer, self._peer_t = addr, now
+            return True
+        self._report("second_sender", "second_sender", "second_sender: pose packet from %s:%s while %s:%s is "
+                     "the tracker" % (addr[0], addr[1], self._peer[0], self._peer[1]))
+        return False
+
+    def _follows(self, prev: int, ctr: int, dt: float) -> bool:
+        """Whether ``ctr`` is the next packet after ``prev``, ``dt`` host seconds later."""
+        if self._key is None:
+            return 0 < (ctr - prev) & 0xFFFFFFFF <= self.SEQ_WINDOW
+        return prev < ctr <= prev + (dt + self.COUNTER_SLACK_S) * 1e6
+
+    def _in_line(self, ctr: int, now: float) -> bool:
+        """The counter check (see the class docstring); reports the fault if not."""
+        if self._key is not None and abs(ctr - self._wall() * 1e6) > self._max_skew_us:
+            self._report("stale_counter", "replay", "replay: pose counter is %.1f s off this host's clock "
+                         "(old recording, or the clocks differ by more than %.1f s)"
+                         % ((ctr - self._wall() * 1e6) / 1e6, self._max_skew_us / 1e6))
+            return False
+        if self._last_seq is None or self._follows(self._last_seq, ctr, now - self._last_t):
+            self._cand = None
+            return True
+        if self._key is None:
+            d = (ctr - self._last_seq) & 0xFFFFFFFF
+            behind = d == 0 or d >= 0x80000000
+        else:
+            behind = ctr <= self._last_seq
+        # A restarted bridge re-synchronises; a CHP2 stream never goes back (replay).
+        can_resync = not (behind and self._key is not None)
+        if can_resync and self._cand is not None and self._follows(self._cand[0], ctr, self.COUNTER_SLACK_S):
+            self._cand = (ctr, self._cand[1] + 1)
+        else:
+            self._cand = (ctr, 1) if can_resync else None
+        if self._cand is not None and self._cand[1] >= self.RESYNC_AFTER:
+            self.stats.restarts += 1
+            self._cand = None
+            return True
+        if behind:
+            self._report("dropped_old", "replay", "replay: pose counter %d is not newer than %d (duplicate, "
+                         "reordered or replayed packet)" % (ctr, self._last_seq))
+        else:
+            self._report("jumps", "seq_jump", "seq_jump: pose counter jumped from %d to %d (a second sender?)"
+                         % (self._last_seq, ctr))
+        return False
+
+    def _handle(self, data: bytes, addr: tuple, now: float) -> None:
+        self.stats.received += 1
+        fields = self._decode(data)
+        if fields is None or not self._peer_ok(addr, now):
             return
+        ctr, ts, pos, quat, tid = fields
+        if not self._in_line(ctr, now):
+            return
+        self._last_seq, self._last_t = ctr, now
         if self._tracker_id is not None and tid != self._tracker_id:
-            st.other_id += 1
+            self.stats.other_id += 1
             return
-        if not self._is_new(seq):
-            st.dropped_old += 1
-            return
-        self._last_seq = seq
-        st.accepted += 1
+        self.stats.accepted += 1
         t = ts if self._timestamps == "source" else now
-        self._latest = PoseSample(t, pos, quat, tid, ts, seq)
+        self._latest = PoseSample(t, pos, quat, tid, ts, ctr)
 
     def read(self) -> PoseSample | None:
         if self._sock is None:
@@ -271,13 +403,16 @@ class UdpPoseSource(PoseSource):
         now = self._clock()
         for _ in range(self.MAX_PACKETS_PER_READ):
             try:
-                data = self._sock.recv(2048)
+                data, addr = self._sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as e:  # e.g. ICMP errors on some platforms: not data
                 self.stats.last_error = str(e)
                 break
-            self._handle(data, now)
+            self._handle(data, addr, now)
+        else:  # more may be waiting: the newest sample is not known
+            self._report("floods", "flood", "flood: more than %d datagrams waited on the pose port in one cycle"
+                         % self.MAX_PACKETS_PER_READ)
         return self._latest
 
     def close(self) -> None:
@@ -481,23 +616,29 @@ class SimulatedHandSource(PoseSource):
 # ----------------------------------------------------------------------- factory
 
 
-def open_source(spec: str, *, clock: Clock = time.monotonic) -> PoseSource:
+def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | None = None,
+                insecure_unauthenticated: bool = False) -> PoseSource:
     """Open a pose source from a string.
 
     ``udp:PORT`` (binds 127.0.0.1), ``udp:HOST:PORT`` (binds HOST, e.g.
-    0.0.0.0 for a bridge on another machine), ``replay:FILE`` (CSV, see
-    ReplaySource), ``sim`` or ``sim:MODE`` with MODE circle, walk or static.
+    0.0.0.0 for a bridge on another machine: needs ``key``, see
+    UdpPoseSource), ``replay:FILE`` (CSV, see ReplaySource), ``sim`` or
+    ``sim:MODE`` with MODE circle, walk or static. ``key`` makes a UDP source
+    accept only CHP2 packets signed with it.
     """
     usage = "use udp:PORT, udp:HOST:PORT, replay:FILE, sim or sim:circle|walk|static"
     kind, _, rest = spec.partition(":")
     kind = kind.strip().lower()
+    if kind != "udp" and key is not None:
+        raise PoseSourceError("a tracker key applies to udp: sources only, not %r" % spec)
     if kind == "udp":
         host, _, port = rest.rpartition(":")
         try:
             port_n = int(port)
         except ValueError:
             raise PoseSourceError("bad mocap source %r: UDP port must be a number; %s" % (spec, usage)) from None
-        return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock)
+        return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock, key=key,
+                             insecure_unauthenticated=insecure_unauthenticated)
     if kind == "replay":
         if not rest:
             raise PoseSourceError("bad mocap source %r: missing file name; %s" % (spec, usage))
