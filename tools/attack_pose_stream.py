@@ -81,18 +81,19 @@ def honest_bridge(port, hand, key_bytes, shared_ctr, src_port, stop_at):
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
-def _forged(auth: bool, ctr: int, far) -> bytes:
-    """A far-away hand without the key: CHP1, or CHP2 with a random tag."""
+def _forged(sender_id: bytes, ctr: int, far) -> bytes:
+    """A far-away hand without the key: CHP1, or CHP2 (the real sender id, seen
+    on the wire) with a random tag."""
     from cohaptics.mocap.sources import encode_packet
 
-    if not auth:
+    if not sender_id:
         return encode_packet(ctr & 0xFFFFFFFF, time.monotonic(), far)
     api = _auth_api()
-    body = api.encode_body(b"\0\0\0\0", ctr, time.monotonic(), far)
+    body = api.encode_body(sender_id, ctr, time.monotonic(), far)
     return body + os.urandom(api.TAG_LEN)
 
 
-def attacker(kind, port, far, auth, shared_ctr, src_port, start_at, stop_at, sent):
+def attacker(kind, port, far, sender_id, shared_ctr, src_port, start_at, stop_at, sent):
     """One attack from ``start_at`` to ``stop_at`` (see the module docstring)."""
     rng = random.Random(1)
     s = _sender_socket(src_port.value if kind == "spoof" else 0)
@@ -100,8 +101,8 @@ def attacker(kind, port, far, auth, shared_ctr, src_port, start_at, stop_at, sen
         time.sleep(0.001)
     n = 0
     while time.monotonic() < stop_at:
-        ctr = shared_ctr.value + 8 if kind == "spoof" else rng.getrandbits(63 if auth else 32)
-        pkt = _forged(auth, ctr, far)
+        ctr = shared_ctr.value + 8 if kind == "spoof" else rng.getrandbits(63 if sender_id else 32)
+        pkt = _forged(sender_id, ctr, far)
         try:
             s.sendto(pkt, ("127.0.0.1", port))
             n += 1
@@ -141,7 +142,7 @@ def run_attack(kind: str, seconds: float, auth: bool) -> dict:
     bridge.start()
     while src.value == 0:
         time.sleep(0.001)
-    evil = ctx.Process(target=attacker, args=(kind, port, far, auth, ctr, src, start_at, stop_at, sent))
+    evil = ctx.Process(target=attacker, args=(kind, port, far, key.id if key else b"", ctr, src, start_at, stop_at, sent))
     evil.start()
     rec = {"normal": 0, "cycles_in_attack": 0, "path": 0.0, "last_tcp": None, "times": []}
 

@@ -1,11 +1,16 @@
 #!/usr/bin/env python3
-"""Send simulated hand poses as CHP1 UDP packets, for manual tests of `--mocap udp:PORT`.
+"""Send simulated hand poses over UDP, for tests of `cohaptics run --mocap udp:...`.
 
-The hand moves on a horizontal circle; packets follow the format documented
-in cohaptics/mocap/sources.py (44 bytes, 45 with --tracker-id), stamped with
-time.monotonic() so `timestamps="source"` also works on the same machine.
+With --key-file (a tracker key from `cohaptics keys tracker new NAME --out
+FILE`) every packet is signed: format CHP2, cohaptics/mocap/pose_auth.py,
+69 bytes. Without it the packets are unauthenticated CHP1
+(cohaptics/mocap/sources.py, 44 bytes, 45 with --tracker-id), which the
+receiver takes on loopback only. The hand moves on a horizontal circle;
+packets are stamped with time.monotonic() so `timestamps="source"` also works
+on the same machine.
 
     python tools/udp_pose_sender.py --port 7700 --duration 10
+    python tools/udp_pose_sender.py --host 10.0.0.5 --port 9870 --key-file hand.key
     python tools/udp_pose_sender.py --port 7700 --nan-every 500   # tracking-loss drill
 
 Sends to 127.0.0.1 unless --host is given. Stops after --duration seconds
@@ -20,6 +25,8 @@ import socket
 import sys
 import time
 
+from cohaptics.errors import CohapticsError
+from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
 from cohaptics.mocap.sources import encode_packet
 
 
@@ -34,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--radius", type=float, default=0.15, help="circle radius in metres (default %(default)s)")
     p.add_argument("--circle-period", type=float, default=4.0, help="seconds per lap (default %(default)s)")
     p.add_argument("--tracker-id", type=int, default=None, help="append this tracker id (0..255)")
+    p.add_argument("--key-file", metavar="FILE",
+                   help="tracker key file: sign every packet (CHP2); see 'cohaptics keys tracker new'")
     p.add_argument("--nan-every", type=int, default=0, metavar="N",
                    help="send a NaN position (tracking lost) every N packets (default: never)")
     args = p.parse_args(argv)
@@ -42,6 +51,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracker_id is not None and not 0 <= args.tracker_id <= 255:
         p.error("--tracker-id must be 0..255")
 
+    signer = None
+    if args.key_file:
+        try:
+            signer = PoseSigner(TrackerKey.load(args.key_file))
+        except CohapticsError as e:
+            p.error(str(e))
     period = 1.0 / args.rate
     cx, cy, cz = args.center
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -60,7 +75,11 @@ def main(argv: list[str] | None = None) -> int:
             # Yaw follows the tangent so the orientation field is exercised too.
             yaw = a + math.pi / 2
             quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-            sock.sendto(encode_packet(seq, now, pos, quat, args.tracker_id), (args.host, args.port))
+            if signer is not None:
+                pkt = signer.packet(now, pos, quat, args.tracker_id or 0)
+            else:
+                pkt = encode_packet(seq, now, pos, quat, args.tracker_id)
+            sock.sendto(pkt, (args.host, args.port))
             seq += 1
             next_t += period
             delay = next_t - time.monotonic()
@@ -72,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         sock.close()
-    print("sent %d packets to %s:%d" % (seq, args.host, args.port), file=sys.stderr)
+    print("sent %d %s packets to %s:%d" % (seq, "CHP2" if signer else "CHP1", args.host, args.port), file=sys.stderr)
     return 0
 
 
