@@ -323,3 +323,18 @@ def test_run_live_protective_stops_under_chp2_spoofing_mid_run():
         tracker.close()
     assert "protective_stop" not in branches[5:40]
     assert set(attacked) == {"protective_stop"} and moved == 0.0
+
+
+def test_udp_pose_sender_tool_signs_with_a_key_file(tmp_path):
+    from pathlib import Path
+
+    keyfile = tmp_path / "hand.key"
+    keyfile.write_text(KEY.key_file())
+    tool = Path(__file__).resolve().parents[2] / "tools" / "udp_pose_sender.py"
+    with UdpPoseSource(0, key=KEY) as src:
+        proc = subprocess.run([sys.executable, str(tool), "--port", str(src.address[1]), "--key-file", str(keyfile),
+                               "--rate", "200", "--duration", "0.2"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0 and "CHP2" in proc.stderr, proc.stderr
+        faults = drain(src, 10)
+        # A 200 Hz sender read in one burst: the bound of one read is not reached, nothing is a fault.
+        assert faults == [] and src.stats.accepted == src.stats.received and src.stats.bad_mac == 0
