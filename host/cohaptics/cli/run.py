@@ -49,6 +49,17 @@ def _tracker_key(name):
     return TrackerKey(*KeyStore().tracker(name))
 
 
+def _print_pose_stream(tracker) -> None:
+    """What the UDP pose source saw: faults stopped the robot, so show them."""
+    st = getattr(tracker.source, "stats", None)
+    if st is None:
+        return
+    faults = ", ".join("%s %d" % (k, getattr(st, k)) for k in (
+        "bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed", "floods")
+        if getattr(st, k))
+    print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
+
+
 def run(args: argparse.Namespace) -> int:
     return asyncio.run(_run(args))
 
@@ -57,6 +68,9 @@ async def _run(args: argparse.Namespace) -> int:
     from cohaptics.device.connect import connect
     from cohaptics.live import GoalCycler, default_goals, open_robot, open_tracker, run_live
 
+    if args.insecure_unauthenticated_poses:
+        print("WARNING: --insecure-unauthenticated-poses: anyone who can reach the pose port can steer the robot",
+              file=sys.stderr)
     robot = open_robot(args.robot)
     tracker = None
     device = None
@@ -80,6 +94,7 @@ async def _run(args: argparse.Namespace) -> int:
             stats = None
         if stats is not None:
             print(stats.summary())
+            _print_pose_stream(tracker)
         return 0
     finally:
         robot.close()

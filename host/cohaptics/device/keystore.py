@@ -161,6 +161,11 @@ class KeyStore:
             finally:
                 os.close(fd)
             os.replace(tmp, self.path)  # replaces a symlink itself, never its target
+            dfd = os.open(self.path.parent, os.O_RDONLY | os.O_DIRECTORY)
+            try:
+                os.fsync(dfd)  # the rename survives a power cut
+            finally:
+                os.close(dfd)
         except BaseException:
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
