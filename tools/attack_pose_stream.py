@@ -33,7 +33,6 @@ import multiprocessing as mp
 import os
 import random
 import socket
-import struct
 import sys
 import time
 
@@ -142,7 +141,8 @@ def run_attack(kind: str, seconds: float, auth: bool) -> dict:
     bridge.start()
     while src.value == 0:
         time.sleep(0.001)
-    evil = ctx.Process(target=attacker, args=(kind, port, far, key.id if key else b"", ctr, src, start_at, stop_at, sent))
+    sender_id = key.id if key else b""  # public: it is on the wire
+    evil = ctx.Process(target=attacker, args=(kind, port, far, sender_id, ctr, src, start_at, stop_at, sent))
     evil.start()
     rec = {"normal": 0, "cycles_in_attack": 0, "path": 0.0, "last_tcp": None, "times": []}
 

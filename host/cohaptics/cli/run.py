@@ -8,7 +8,8 @@ import sys
 
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
-  cohaptics run --robot ur:192.168.1.10 --mocap udp:0.0.0.0:9870 --tracker hand --calibration calib.json --device ble:RecyGlide
+  cohaptics run --robot ur:192.168.1.10 --mocap udp:0.0.0.0:9870 --tracker hand --calibration calib.json \
+      --device ble:RecyGlide
   cohaptics run --robot sim --mocap replay:session.csv --device serial:/dev/ttyUSB0
 
 The loop runs at --rate Hz until --duration seconds pass or Ctrl-C; the robot
