@@ -89,6 +89,18 @@ def test_chp2_layout_and_tag_follow_the_documented_definition():
         assert e.value.code == ("malformed" if i < 4 else "other_sender" if i < 8 else "bad_mac")
 
 
+# A fixed CHP2 vector: any change to the wire format or the tag must be deliberate.
+GOLDEN = ("434850320a1b2c3d008098281765060000000000000029400000003f000080be0000803f0000803f"
+          "0000000000000000000000000310f13cb8be34ea818e0eb7afb050aaf6")
+
+
+def test_chp2_golden_vector():
+    pkt = encode_signed(KEY, 1_800_000_000_000_000, 12.5, (0.5, -0.25, 1.0), (1, 0, 0, 0), tracker_id=3)
+    assert pkt.hex() == GOLDEN
+    ctr, ts, pos, quat, tid = decode_signed(bytes.fromhex(GOLDEN), KEY)
+    assert (ctr, ts, tid, list(pos), list(quat)) == (1_800_000_000_000_000, 12.5, 3, [0.5, -0.25, 1.0], [1, 0, 0, 0])
+
+
 def test_signer_counter_is_strictly_increasing_and_wall_clock_based():
     signer = PoseSigner(KEY, wall=lambda: WALL)
     a = decode_signed(signer.packet(0.0, (0, 0, 0)), KEY)[0]

@@ -6,24 +6,12 @@ per tracker bridge, kept in the key store's ``trackers`` namespace; see
 ``cohaptics keys tracker new``). Threat model: protocol/PROTOCOL.md,
 Security, "Pose stream".
 
-Packet format (version ``CHP2``), one pose per datagram, little-endian::
-
-    offset size type      field
-    0      4    bytes     magic b"CHP2"
-    4      4    bytes     sender id: the tracker key's id
-    8      8    u64       counter: strictly increasing per key; the sender's
-                          wall clock in microseconds since the Unix epoch,
-                          bumped by 1 when two packets share a microsecond
-    16     8    f64       timestamp, seconds, sender's monotonic clock
-    24     12   3 x f32   position x, y, z in metres, tracker frame
-    36     16   4 x f32   orientation quaternion w, x, y, z
-    52     1    u8        tracker id
-    53     16   bytes     tag = HMAC-SHA256(key, b"CHP2-pose" . bytes 0..52)[0:16]
-
-A datagram is exactly 69 bytes. The counter is wall-clock based so that a
-restarted bridge continues above its old values without any state, and so
-that the receiver can refuse a recording replayed after the receiver itself
-restarted (the counter must be within ``max_skew`` of its own wall clock).
+The packet format (``CHP2``, 69 bytes) is documented beside ``CHP1`` in the
+docstring of :mod:`cohaptics.mocap.sources`; this module is its code. The
+counter is wall-clock based so that a restarted bridge continues above its
+old values without any state, and so that the receiver can refuse a
+recording replayed after the receiver itself restarted (the counter must be
+within ``max_skew`` of its own wall clock).
 """
 
 from __future__ import annotations

@@ -12,9 +12,25 @@ Timestamps (``PoseSample.t``) are seconds on the consumer's clock (by default
 
 UDP packet formats
 ------------------
-``CHP2`` (authenticated: sender id, counter, HMAC tag; 69 bytes) is defined
-in :mod:`cohaptics.mocap.pose_auth`. It is required whenever the source binds
-anything but loopback, and whenever a tracker key is given.
+``CHP2`` (authenticated; code in :mod:`cohaptics.mocap.pose_auth`) is
+required whenever the source binds anything but loopback, and whenever a
+tracker key is given. One pose per datagram, little-endian, exactly 69 bytes::
+
+    offset size type      field
+    0      4    bytes     magic b"CHP2"
+    4      4    bytes     sender id: the tracker key's id
+    8      8    u64       counter: strictly increasing per key; the sender's
+                          wall clock in microseconds since the Unix epoch,
+                          bumped by 1 when two packets share a microsecond
+    16     8    f64       timestamp, seconds, sender's monotonic clock
+    24     12   3 x f32   position x, y, z in metres, tracker frame
+    36     16   4 x f32   orientation quaternion w, x, y, z
+    52     1    u8        tracker id
+    53     16   bytes     tag = HMAC-SHA256(key, b"CHP2-pose" . bytes 0..52)[0:16]
+
+The key is the tracker bridge's 32-byte secret from the key store
+(``cohaptics keys tracker new NAME``). Threat model: protocol/PROTOCOL.md,
+Security, "Pose stream".
 
 ``CHP1`` (unauthenticated, loopback only unless the user opts out loudly):
 one pose per datagram, little-endian, no padding::
@@ -267,6 +283,8 @@ class UdpPoseSource(PoseSource):
             raise PoseSourceError("timestamps must be 'receive' or 'source', got %r" % (timestamps,))
         if not 0 <= int(port) <= 65535:
             raise PoseSourceError("UDP port must be 0..65535, got %r" % (port,))
+        if not max_skew > 0:
+            raise PoseSourceError("max_skew must be > 0 s, got %r" % (max_skew,))
         if key is None and not insecure_unauthenticated and not _is_loopback(host):
             raise PoseSourceError(
                 "refusing unauthenticated hand poses from the network on %s:%s: create a tracker key with "
