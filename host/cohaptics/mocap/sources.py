@@ -257,9 +257,11 @@ class UdpPoseSource(PoseSource):
     reported by :meth:`take_fault` (see SOURCE_FAULT_CODES), which the guard
     turns into a protective stop; a faulty packet never becomes the newest
     sample nor the reference of the counter check. The counter check: CHP1
-    sequence numbers must advance by 1..SEQ_WINDOW; CHP2 counters must advance
-    by at most the host time elapsed since the last accepted packet plus
-    COUNTER_SLACK_S, and lie within ``max_skew`` seconds of ``wall()``. After
+    sequence numbers must advance by 1..SEQ_WINDOW; a CHP2 counter must
+    increase, lie within ``max_skew`` seconds of ``wall()``, and may not run
+    ahead of the host clock by more than COUNTER_SLACK_S beyond the least
+    delayed packet so far (so a sender pause, or packets queued while the
+    host was busy, are fine, and a jump ahead is not). After
     RESYNC_AFTER consecutive faulty packets that continue each other and no
     good packet in between (a restarted bridge), the stream re-synchronises;
     a CHP2 stream only forwards, so a replay never re-synchronises it. The
@@ -271,7 +273,7 @@ class UdpPoseSource(PoseSource):
 
     MAX_PACKETS_PER_READ = 64  # 12x the 5 packets a 500 Hz bridge sends per 10 ms cycle
     SEQ_WINDOW = 4  # CHP1: up to 3 lost packets in a row
-    COUNTER_SLACK_S = 0.05  # CHP2: read batching (one control period) plus scheduling jitter
+    COUNTER_SLACK_S = 0.05  # CHP2: jitter of the sender's stamping and of loopback/LAN delivery
     RESYNC_AFTER = 3
     PEER_RELEASE_S = 0.5
 
@@ -296,8 +298,11 @@ class UdpPoseSource(PoseSource):
         self._key = key
         self._max_skew_us = float(max_skew) * 1e6
         self._last_seq: int | None = None
-        self._last_t: float | None = None  # host time of the last accepted packet
-        self._cand: tuple[int, int] | None = None  # (counter, count) of a possible re-sync
+        # CHP2: the largest "counter time - host read time" seen, i.e. the sender's
+        # clock offset as shown by its least delayed packet. Queued packets only
+        # lower that difference; a counter that jumps ahead raises it.
+        self._lead = 0.0
+        self._cand: tuple[int, int, float] | None = None  # (counter, count, lead) of a possible re-sync
         self._peer: tuple | None = None
         self._peer_t = -math.inf
         self._fault: SourceFault | None = None
@@ -360,11 +365,12 @@ class UdpPoseSource(PoseSource):
                      "the tracker" % (addr[0], addr[1], self._peer[0], self._peer[1]))
         return False
 
-    def _follows(self, prev: int, ctr: int, dt: float) -> bool:
-        """Whether ``ctr`` is the next packet after ``prev``, ``dt`` host seconds later."""
+    def _follows(self, prev: int, lead: float, ctr: int, now: float) -> bool:
+        """Whether ``ctr``, read at host time ``now``, continues a line whose last
+        counter is ``prev`` (and, CHP2, whose lead is ``lead``)."""
         if self._key is None:
             return 0 < (ctr - prev) & 0xFFFFFFFF <= self.SEQ_WINDOW
-        return prev < ctr <= prev + (dt + self.COUNTER_SLACK_S) * 1e6
+        return prev < ctr and ctr / 1e6 - now <= lead + self.COUNTER_SLACK_S
 
     def _in_line(self, ctr: int, now: float) -> bool:
         """The counter check (see the class docstring); reports the fault if not."""
@@ -373,8 +379,10 @@ class UdpPoseSource(PoseSource):
                          "(old recording, or the clocks differ by more than %.1f s)"
                          % ((ctr - self._wall() * 1e6) / 1e6, self._max_skew_us / 1e6))
             return False
-        if self._last_seq is None or self._follows(self._last_seq, ctr, now - self._last_t):
+        lead = ctr / 1e6 - now
+        if self._last_seq is None or self._follows(self._last_seq, self._lead, ctr, now):
             self._cand = None
+            self._lead = lead if self._last_seq is None else max(self._lead, lead)
             return True
         if self._key is None:
             d = (ctr - self._last_seq) & 0xFFFFFFFF
@@ -383,12 +391,14 @@ class UdpPoseSource(PoseSource):
             behind = ctr <= self._last_seq
         # A restarted bridge re-synchronises; a CHP2 stream never goes back (replay).
         can_resync = not (behind and self._key is not None)
-        if can_resync and self._cand is not None and self._follows(self._cand[0], ctr, self.COUNTER_SLACK_S):
-            self._cand = (ctr, self._cand[1] + 1)
+        c = self._cand
+        if can_resync and c is not None and self._follows(c[0], c[2], ctr, now):
+            self._cand = (ctr, c[1] + 1, max(c[2], lead))
         else:
-            self._cand = (ctr, 1) if can_resync else None
+            self._cand = (ctr, 1, lead) if can_resync else None
         if self._cand is not None and self._cand[1] >= self.RESYNC_AFTER:
             self.stats.restarts += 1
+            self._lead = self._cand[2]
             self._cand = None
             return True
         if behind:
@@ -407,7 +417,7 @@ class UdpPoseSource(PoseSource):
         ctr, ts, pos, quat, tid = fields
         if not self._in_line(ctr, now):
             return
-        self._last_seq, self._last_t = ctr, now
+        self._last_seq = ctr
         if self._tracker_id is not None and tid != self._tracker_id:
             self.stats.other_id += 1
             return
