@@ -7,11 +7,22 @@ controller, applies its output to the robot back-end, and posts the rendered
 setpoint to the haptic device (latest value wins). Deadline misses are
 counted, not hidden. Any error, and Ctrl-C, stops the robot before the loop
 returns.
+
+The worker must feel the robot coming, so every cycle also asks the device
+whether its cues are confirmed (:meth:`cohaptics.device.Device.cue_health`:
+link and authenticated session up, fresh status, not in the safe state, no
+rejected setpoints). While they are not, the declared ``haptics_lost``
+policy holds the robot: ``slow`` (default) scales the controller's joint
+speeds to ``slow_fraction``, ``stop`` is a protective stop, and
+``ignore-unsafe`` drives on as if nothing happened (for bench tests only).
+It lasts until the device confirms cues again, and is counted in
+:class:`LiveStats`.
 """
 
 from __future__ import annotations
 
 import asyncio
+import enum
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -27,11 +38,39 @@ from cohaptics.mocap.sources import open_source
 from cohaptics.robot.base import RobotBackend
 from cohaptics.robot.sim import SimRobot
 
-__all__ = ["LiveStats", "open_robot", "GoalCycler", "run_live"]
+__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "GoalCycler", "run_live"]
+
+SLOW_FRACTION = 0.25  # default share of the controller's speed while haptics are lost
 
 
 class LiveError(CohapticsError):
     pass
+
+
+class HapticsLostPolicy(str, enum.Enum):
+    """What the robot does while the worker is not being cued."""
+
+    SLOW = "slow"
+    STOP = "stop"
+    IGNORE = "ignore-unsafe"
+
+    @classmethod
+    def parse(cls, value: "str | HapticsLostPolicy") -> "HapticsLostPolicy":
+        try:
+            return cls(value)
+        except ValueError:
+            raise LiveError("bad haptics-lost policy %r: use %s" % (value, ", ".join(p.value for p in cls))) from None
+
+
+def _cue_health(device: Any) -> Any:
+    """The device's cue health; a device object that cannot tell is not
+    assumed to cue (None means: no device, nothing to cue)."""
+    if device is None:
+        return None
+    fn = getattr(device, "cue_health", None)
+    if fn is None:
+        return "device cannot report its cue health"
+    return fn()
 
 
 @dataclass
@@ -46,15 +85,27 @@ class LiveStats:
     last_reason: Optional[str] = None
     min_distance_m: float = float("inf")
     stopped_cleanly: bool = False
+    haptics_policy: str = HapticsLostPolicy.SLOW.value
+    haptics_lost_events: int = 0  # times cues went from confirmed to lost
+    haptics_lost_cycles: int = 0  # cycles run under the policy
+    haptics_lost_s: float = 0.0  # total time under the policy
+    haptics_lost_reason: Optional[str] = None  # the last reason
 
     def summary(self) -> str:
         shares = ", ".join("%s %d" % kv for kv in sorted(self.branches.items()))
         d = "%.3f m" % self.min_distance_m if np.isfinite(self.min_distance_m) else "no valid hand sample"
         return ("%d cycles, %d deadline misses (worst %.1f ms late), branches: %s; min hand distance %s; "
-                "protective stops %d%s; robot stopped %s"
+                "protective stops %d%s; %s; robot stopped %s"
                 % (self.cycles, self.deadline_misses, self.worst_late_ms, shares or "none", d,
                    self.protective_stops, " (last: %s)" % self.last_reason if self.last_reason else "",
-                   "cleanly" if self.stopped_cleanly else "NOT confirmed"))
+                   self.haptics_summary(), "cleanly" if self.stopped_cleanly else "NOT confirmed"))
+
+    def haptics_summary(self) -> str:
+        if not self.haptics_lost_events and not self.haptics_lost_cycles:
+            return "haptics confirmed throughout"
+        return ("haptics lost %d time(s), %.2f s in all (%d cycles, policy %s; last: %s)"
+                % (self.haptics_lost_events, self.haptics_lost_s, self.haptics_lost_cycles,
+                   self.haptics_policy, self.haptics_lost_reason))
 
 
 def open_robot(spec: str) -> RobotBackend:
@@ -91,24 +142,67 @@ def default_goals(robot: RobotBackend) -> List[np.ndarray]:
     return [p + np.array([0.0, 0.2, 0.0]), p + np.array([0.0, -0.2, 0.0])]
 
 
+class _HapticsGuard:
+    """Applies the haptics-lost policy to one controller output per cycle
+    and keeps the books in LiveStats."""
+
+    def __init__(self, policy: HapticsLostPolicy, fraction: float, stats: LiveStats,
+                 on_change: Callable[[bool, str], None] | None) -> None:
+        if not 0.0 <= fraction <= 1.0:
+            raise LiveError("slow fraction must be 0..1, got %r" % (fraction,))
+        self.policy, self.fraction, self.stats, self.on_change = policy, fraction, stats, on_change
+        self.lost = False
+        stats.haptics_policy = policy.value
+
+    def step(self, health: Any, qd: np.ndarray, stop: bool, period: float) -> tuple:
+        """(qd, stop) to hand to the robot, given the cue health."""
+        lost = health is not None and getattr(health, "cued", False) is not True
+        if lost != self.lost:
+            self.lost = lost
+            if lost:
+                self.stats.haptics_lost_events += 1
+                self.stats.haptics_lost_reason = str(health)
+            if self.on_change is not None:
+                self.on_change(lost, str(health))
+        if not lost:
+            return qd, stop
+        self.stats.haptics_lost_cycles += 1
+        self.stats.haptics_lost_s += period
+        if self.policy is HapticsLostPolicy.STOP:
+            return qd, True
+        if self.policy is HapticsLostPolicy.SLOW:
+            return qd * self.fraction, stop
+        return qd, stop
+
+
 async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, goals: GoalCycler,
                    config: APFConfig | None = None, render: RenderConfig | None = None,
                    rate_hz: float = 100.0, duration: float | None = None,
                    clock: Callable[[], float] = time.monotonic,
-                   on_cycle: Callable[[Any], None] | None = None) -> LiveStats:
-    """Run the loop until ``duration`` seconds have passed (None: until
-    cancelled). ``device`` is a connected :class:`cohaptics.device.Device`
-    (or None to drive the robot without haptics)."""
+                   on_cycle: Callable[[Any], None] | None = None,
+                   haptics_lost: "str | HapticsLostPolicy" = HapticsLostPolicy.SLOW,
+                   slow_fraction: float = SLOW_FRACTION,
+                   on_haptics: Callable[[bool, str], None] | None = None,
+                   stop: asyncio.Event | None = None) -> LiveStats:
+    """Run the loop until ``duration`` seconds have passed or ``stop`` is set
+    (neither: until cancelled). ``device`` is a connected
+    :class:`cohaptics.device.Device` (or None to drive the robot without
+    haptics). ``haptics_lost`` / ``slow_fraction``: the policy while cues are
+    not confirmed (module docstring); ``on_haptics(lost, reason)`` is called
+    when that changes."""
+    if not rate_hz > 0:
+        raise LiveError("rate must be > 0 Hz, got %r" % (rate_hz,))
     cfg = config or APFConfig()
     ctrl = APFController(cfg, robot.kinematics)
     renderer = HapticRenderer(render or RenderConfig.from_apf(cfg))
     stats = LiveStats()
+    guard = _HapticsGuard(HapticsLostPolicy.parse(haptics_lost), slow_fraction, stats, on_haptics)
     period = 1.0 / rate_hz
     sim = isinstance(robot, SimRobot)
     t0 = clock()
     next_t = t0
     try:
-        while duration is None or clock() - t0 < duration:
+        while (duration is None or clock() - t0 < duration) and not (stop is not None and stop.is_set()):
             now = clock()
             late = now - next_t
             if late > period:
@@ -118,8 +212,9 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
             state = robot.read_state()
             hand = tracker.update(now)
             out = ctrl.step(state, hand, goals.goal(state.tcp_position), period)
-            robot.apply(out.qd, period, free_drive=out.free_drive, stop=out.protective_stop)
-            if sim and (out.free_drive or out.protective_stop):
+            qd, halt = guard.step(_cue_health(device), out.qd, out.protective_stop, period)
+            robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
+            if sim and (out.free_drive or halt):
                 robot.advance(period)
             if device is not None:
                 device.set_setpoint(renderer.render_output(out))

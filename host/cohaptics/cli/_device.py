@@ -19,6 +19,21 @@ def add_device_options(p: argparse.ArgumentParser) -> None:
                    help=DEVICE_HELP)
     p.add_argument("--timeout", type=float, default=2.0, metavar="S",
                    help="seconds to wait for each reply (default: %(default)s)")
+    add_identity_options(p)
+
+
+def add_identity_options(p: argparse.ArgumentParser) -> None:
+    """--require-auth / --allow-open: which devices may be driven at all
+    (PROTOCOL.md, Security: device identity)."""
+    p.add_argument("--require-auth", action="store_true",
+                   help="refuse a device that does not require authentication (an impostor or a bench "
+                        "board); pin its id with DEVICE#ID, e.g. ble:RecyGlide#c0ffee01")
+    p.add_argument("--allow-open", action="store_true",
+                   help="accept an open (unauthenticated) bench board although the key store holds keys")
+
+
+def identity_kwargs(args: argparse.Namespace) -> dict:
+    return dict(require_auth=getattr(args, "require_auth", False), allow_open=getattr(args, "allow_open", False))
 
 
 async def open_device(args: argparse.Namespace, **kwargs: Any) -> Any:
@@ -27,6 +42,8 @@ async def open_device(args: argparse.Namespace, **kwargs: Any) -> Any:
     from cohaptics.device import connect
 
     kwargs.setdefault("reconnect", False)
+    for k, v in identity_kwargs(args).items():
+        kwargs.setdefault(k, v)
     return await connect(args.device, timeout=args.timeout, **kwargs)
 
 

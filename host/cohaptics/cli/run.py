@@ -6,6 +6,8 @@ import argparse
 import asyncio
 import sys
 
+from ._device import add_identity_options, identity_kwargs
+
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
   cohaptics run --robot ur:192.168.1.10 --mocap udp:9870 --calibration calib.json --device ble:RecyGlide
@@ -14,6 +16,12 @@ EPILOG = """examples:
 The loop runs at --rate Hz until --duration seconds pass or Ctrl-C; the robot
 is stopped on exit and on any error. A stale, missing, NaN or jumping hand
 sample puts the robot in a protective stop until fresh samples arrive.
+
+While the haptic device does not confirm it is cueing the worker (link or
+authenticated session lost, no status, safe state, setpoints rejected) the
+robot follows --haptics-lost: slow (default: joint speeds scaled to
+--slow-fraction), stop (protective stop) or ignore-unsafe (drive on; bench
+only). Changes are shown as they happen and totalled in the summary.
 """
 
 
@@ -26,7 +34,25 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--device", default="emu:", help="haptic device: emu:, serial:PATH, ble:NAME, or 'none'")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
     p.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
+    p.add_argument("--haptics-lost", default="slow", choices=("slow", "stop", "ignore-unsafe"),
+                   help="robot policy while the device does not confirm cues (default: slow)")
+    p.add_argument("--slow-fraction", type=float, default=0.25, metavar="F",
+                   help="share of the controller's speed under --haptics-lost slow, 0..1 (default 0.25)")
+    add_identity_options(p)
     p.set_defaults(func=run)
+
+
+def _haptics_line(args: argparse.Namespace):
+    """The live status line for haptics changes."""
+    action = {"slow": "robot slowed to %d %%" % round(args.slow_fraction * 100), "stop": "robot stopped",
+              "ignore-unsafe": "robot NOT slowed (ignore-unsafe)"}[args.haptics_lost]
+
+    def show(lost: bool, reason: str) -> None:
+        if lost:
+            print("haptics LOST (%s): %s until the device confirms cues" % (reason, action), file=sys.stderr)
+        else:
+            print("haptics confirmed again: robot back to normal", file=sys.stderr)
+    return show
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,13 +71,18 @@ async def _run(args: argparse.Namespace) -> int:
         # A simulated hand works beside the middle of the robot's path.
         tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1])
         if args.device != "none":
-            device = await connect(args.device)
+            device = await connect(args.device, **identity_kwargs(args))
         goals = GoalCycler(points)
         print("running: robot %s, mocap %s, device %s at %.0f Hz%s" % (
             args.robot, args.mocap, args.device, args.rate,
             " for %.1f s" % args.duration if args.duration else " (Ctrl-C to stop)"), file=sys.stderr)
+        if args.haptics_lost == "ignore-unsafe":
+            print("WARNING: --haptics-lost ignore-unsafe: the robot keeps full speed while the worker "
+                  "is not being cued", file=sys.stderr)
         task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals,
-                                              rate_hz=args.rate, duration=args.duration))
+                                              rate_hz=args.rate, duration=args.duration,
+                                              haptics_lost=args.haptics_lost, slow_fraction=args.slow_fraction,
+                                              on_haptics=_haptics_line(args)))
         try:
             stats = await task
         except asyncio.CancelledError:

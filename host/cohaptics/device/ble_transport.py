@@ -12,7 +12,10 @@ characteristic (notify) and a capabilities characteristic (read).
 * frames never exceed 20 bytes, the payload of the default 23-byte ATT MTU;
   the negotiated MTU is checked anyway (:attr:`BleTransport.mtu`);
 * a link drop reported by bleak's ``disconnected_callback`` goes to the
-  Device, which reconnects by address.
+  Device, which reconnects by address;
+* found by name, a device the Device refuses for its identity (open while
+  the host holds keys, or an id without a key) is passed over
+  (:meth:`BleTransport.pass_over`) and the next advertiser is tried.
 
 ``client_backend`` / ``scanner_backend`` are passed to bleak's
 ``BleakClient(backend=...)`` / ``BleakScanner(backend=...)``, so the same
@@ -130,6 +133,8 @@ class BleTransport(Transport):
         self.scanner_backend = scanner_backend if scanner_backend is not None else env_scanner
         self.scan_timeout = scan_timeout
         self.client: Any = None
+        self._by_name = address is None
+        self._passed: set = set()  # addresses refused for their identity
         self._mtu = P.MAX_FRAME + ATT_HEADER
 
     @property
@@ -179,15 +184,25 @@ class BleTransport(Transport):
             await _quiet_disconnect(client)
             raise _connect_error(target, e) from None
 
+    def pass_over(self) -> bool:
+        """Never pick the device just opened again; look for another with
+        the name. False when the target is an address (nothing else to try)."""
+        if not self._by_name or self.address is None:
+            return False
+        self._passed.add(self.address.lower())
+        self.address = None
+        return True
+
     async def _find(self, timeout: float) -> Any:
         """First advertiser of our service matching the address or name."""
         from bleak import BleakScanner
 
         address = self.address.lower() if self.address else None
         name = self.name
+        passed = self._passed
 
         def match(dev: Any, adv: Any) -> bool:
-            if not advertises_service(adv):
+            if not advertises_service(adv) or dev.address.lower() in passed:
                 return False
             if address is not None:
                 return dev.address.lower() == address

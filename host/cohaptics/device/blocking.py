@@ -28,6 +28,7 @@ from typing import Any, Callable, Dict, Iterator, Optional, Union
 
 from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
 from .client import Device, VibSpec, _setpoint_units
+from .cue_health import CueHealth
 from .status import Capabilities, Status
 
 __all__ = ["BlockingDevice", "connect_blocking"]
@@ -115,6 +116,13 @@ class BlockingDevice:
     @property
     def stats(self) -> Dict[str, int]:
         return dict(self._dev.stats)
+
+    def cue_health(self) -> CueHealth:
+        """Whether the worker is being cued now (:meth:`Device.cue_health`)."""
+        return self._run(self._cue_health(), self._limit(None))
+
+    async def _cue_health(self) -> CueHealth:
+        return self._dev.cue_health()
 
     # --- streaming -------------------------------------------------------------------------------
     def set_setpoint(self, position_mm: Any, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:

@@ -26,7 +26,15 @@ What the client does for you:
 * notices a dead link (no frame back for ``dead_after`` s), reconnects with
   exponential back-off and re-applies what you changed through
   :meth:`Device.set_config` and :meth:`Device.define_pattern`; it does the same
-  when the device reboots under you (its uptime goes backwards).
+  when the device reboots under you (its uptime goes backwards);
+* notices a lost authenticated session while the link stays up (the device
+  rebooted, another host started a handshake, or the session counter nears
+  2^24) and authenticates again with back-off, then re-applies the same state;
+* refuses a device that may be an impostor: an open device when you asked for
+  authentication (``require_auth``), pinned an id (``device_id``), gave a key
+  or hold keys in the key store (unless ``allow_open``), and a device whose
+  challenge names another id than the one asked for or met before;
+* tells you whether the worker is being cued: :meth:`Device.cue_health`.
 
 All methods must be called from the event loop the device was opened in;
 for plain threads use :class:`cohaptics.device.BlockingDevice`.
@@ -50,21 +58,45 @@ from cohaptics.errors import (
     ProtocolMismatchError,
 )
 from .auth import AuthError, HostSession
+from .cue_health import CueHealth, judge_cues
 from .keystore import KeyStore
 from .status import OP_NAMES, Capabilities, Status
 from .transport import Transport
 
-__all__ = ["Device", "DeviceArgumentError", "VibSpec", "config_key"]
+__all__ = ["Device", "DeviceArgumentError", "IdentityError", "VibSpec", "config_key"]
 
 log = logging.getLogger("cohaptics.device")
 
 VibSpec = Union[int, str, None]
 _SLOT_BY_NAME = {v: k for k, v in P.SLOT_NAMES.items()}
 _END = object()
+# Renew the session this many frames before its counter runs out (2^24 - 1):
+# ~80 s of streaming at 100 Hz, so the handshake has time to succeed.
+REKEY_MARGIN = 8192
+_SESSION_GONE = (P.ERR_NOT_AUTHENTICATED, P.ERR_AUTH_FAILED)
 
 
 class DeviceArgumentError(CohapticsError, ValueError):
     """An argument the protocol cannot carry (caught before anything is sent)."""
+
+
+class IdentityError(AuthError):
+    """The device is not the one asked for: open when authentication is
+    expected, another id than pinned or met before, or an id without a key."""
+
+
+def _device_id(value: Union[bytes, str, None]) -> Optional[bytes]:
+    if value is None or isinstance(value, bytes):
+        if value is not None and len(value) != P.DEVICE_ID_LEN:
+            raise DeviceArgumentError("device_id must be %d bytes, got %d" % (P.DEVICE_ID_LEN, len(value)))
+        return value
+    try:
+        raw = bytes.fromhex(value)
+    except ValueError:
+        raw = b""
+    if len(raw) != P.DEVICE_ID_LEN:
+        raise DeviceArgumentError("device id must be %d hex digits, got %r" % (2 * P.DEVICE_ID_LEN, value))
+    return raw
 
 
 def config_key(name_or_key: Union[str, int]) -> int:
@@ -146,13 +178,19 @@ class Device:
         key: the device's 32-byte secret for an authenticated device; by
             default it is looked up in ``keystore`` by the device's id.
         keystore: where provisioned secrets live (default: the user's).
+        require_auth: refuse a device that does not require authentication.
+        device_id: the id (4 bytes or 8 hex digits) the device must present
+            in its challenge; an open device is refused.
+        allow_open: accept an open (bench) device although the key store
+            holds keys. Without it, holding keys means expecting them used.
     """
 
     def __init__(self, transport: Transport, *, timeout: float = 1.0, connect_timeout: float = 5.0,
                  rate_hz: float = 100.0, reconnect: bool = True, backoff: Tuple[float, float] = (0.1, 5.0),
                  max_attempts: Optional[int] = None, heartbeat: bool = True,
                  dead_after: Optional[float] = None, key: Optional[bytes] = None,
-                 keystore: Optional[KeyStore] = None) -> None:
+                 keystore: Optional[KeyStore] = None, require_auth: bool = False,
+                 device_id: Union[bytes, str, None] = None, allow_open: bool = False) -> None:
         if rate_hz <= 0:
             raise DeviceArgumentError("rate_hz must be > 0, got %r" % (rate_hz,))
         self.transport = transport
@@ -166,13 +204,19 @@ class Device:
         self._dead_after = dead_after
         self.key = key
         self.keystore = keystore
+        self.require_auth = bool(require_auth)
+        self.device_id = _device_id(device_id)
+        self.allow_open = bool(allow_open)
+        self._identity: Optional[bytes] = None  # the id of the first session: later ones must match
         self._session: Optional[HostSession] = None
+        self._last_reject: Optional[float] = None  # host time of the last rejected setpoint
         self.caps: Optional[Capabilities] = None
         self.status: Optional[Status] = None
         self.link_timeout_ms = 500
         self.status_period_ms = 100
         self.stats: Dict[str, int] = dict(frames_rx=0, bad_events=0, unmatched=0, setpoints_sent=0,
-                                          device_errors=0, reconnects=0, reboots=0, heartbeats=0)
+                                          device_errors=0, reconnects=0, reboots=0, heartbeats=0,
+                                          setpoints_rejected=0, session_losses=0, reauths=0)
         self._seq = 0
         self._pending: Dict[int, _Pending] = {}
         self._loop: Optional[asyncio.AbstractEventLoop] = None
@@ -196,6 +240,7 @@ class Device:
         self._tasks: List["asyncio.Task[Any]"] = []
         self._reconnect_task: Optional["asyncio.Task[Any]"] = None
         self._restore_task: Optional["asyncio.Task[Any]"] = None
+        self._reauth_task: Optional["asyncio.Task[Any]"] = None
 
     # --- connection ------------------------------------------------------------------------
     @property
@@ -264,7 +309,7 @@ class Device:
             return
         self._closed = True
         self._up = False
-        for t in self._tasks + [self._reconnect_task, self._restore_task]:
+        for t in self._tasks + [self._reconnect_task, self._restore_task, self._reauth_task]:
             if t is not None and t is not asyncio.current_task():
                 t.cancel()
         self._fail_pending(DeviceDisconnectedError("%s: device closed" % self.name))
@@ -296,14 +341,7 @@ class Device:
                         self.name, caps.protocol, P.PROTO_MAJOR,
                         "update the SDK (pip install -U cohaptics)" if newer
                         else "update the firmware (cohaptics flash)"))
-            self.caps = caps
-            self._session = None
-            if caps.flags & P.CAP_AUTH_REQUIRED:
-                await self._authenticate()
-            if restore:
-                await self._restore()
-            self.link_timeout_ms = await self._request(P.OP_GET_CONFIG, P.CFG_LINK_TIMEOUT_MS, link=False)
-            self.status_period_ms = await self._request(P.OP_GET_CONFIG, P.CFG_STATUS_PERIOD_MS, link=False)
+            await self._start_session(caps, restore)
         except BaseException:
             await tr.close()
             raise
@@ -339,19 +377,63 @@ class Device:
             except DeviceTimeoutError:
                 continue
 
+    async def _start_session(self, caps: Capabilities, restore: bool) -> None:
+        """Check the device's identity, authenticate if it asks, re-apply
+        state and read the timing keys: on connect, reconnect and re-auth."""
+        self._check_open(caps)
+        self.caps = caps
+        self._session = None
+        if caps.flags & P.CAP_AUTH_REQUIRED:
+            await self._authenticate()
+        self._last_reject = None
+        if restore:
+            await self._restore()
+        self.link_timeout_ms = await self._request(P.OP_GET_CONFIG, P.CFG_LINK_TIMEOUT_MS, link=False)
+        self.status_period_ms = await self._request(P.OP_GET_CONFIG, P.CFG_STATUS_PERIOD_MS, link=False)
+
+    def _check_open(self, caps: Capabilities) -> None:
+        """Refuse an open device where an authenticated one is expected
+        (PROTOCOL.md, Security: device identity)."""
+        if caps.flags & P.CAP_AUTH_REQUIRED:
+            return
+        if self.require_auth:
+            why = "authentication is required (require_auth / --require-auth)"
+        elif self.device_id is not None:
+            why = "device id %s was asked for" % self.device_id.hex()
+        elif self._identity is not None:
+            why = "it authenticated as device %s before" % self._identity.hex()
+        elif self.key is not None:
+            why = "a key was given for it"
+        elif self.allow_open or self.emulator is not None:
+            return  # a bench board, or the emulator in this process
+        else:
+            store = self.keystore or KeyStore()
+            if not store.ids():
+                return
+            why = "the key store %s holds device keys" % store.path
+        raise IdentityError("%s does not require authentication but %s: refusing a possible impostor "
+                            "(for an open bench board pass --allow-open / allow_open=True)" % (self.name, why))
+
+    def _check_identity(self, dev_id: bytes) -> None:
+        want = self.device_id or self._identity
+        if want is not None and dev_id != want:
+            raise IdentityError("%s presents device id %s but %s was expected: refusing a possible impostor "
+                                "(check the connection string's #id)" % (self.name, dev_id.hex(), want.hex()))
+
     async def _authenticate(self) -> None:
         """Challenge-response with the device's secret (PROTOCOL.md, Security)."""
         session = HostSession()
         challenge = await self._exchange(P.OP_AUTH_HELLO, session.hello, link=False)
         dev_id = challenge["device_id"]
+        self._check_identity(dev_id)
         secret = self.key
         if secret is None:
             store = self.keystore or KeyStore()
             secret = store.get(dev_id)
             if secret is None:
-                raise AuthError("%s (device id %s) requires authentication but %s has no key for it: "
-                                "provision it with 'cohaptics flash' or copy its key into that file"
-                                % (self.name, dev_id.hex(), store.path))
+                raise IdentityError("%s (device id %s) requires authentication but %s has no key for it: "
+                                    "provision it with 'cohaptics flash' or copy its key into that file"
+                                    % (self.name, dev_id.hex(), store.path))
         try:
             ok = await self._exchange(P.OP_AUTH_PROVE, lambda seq: session.prove(seq, challenge, secret), link=False)
         except DeviceRejectedError as e:
@@ -361,12 +443,108 @@ class Device:
             raise
         session.accept(ok)
         self._session = session
+        self._identity = dev_id
 
     def _seal(self, frame: bytes) -> bytes:
         s = self._session
         if s is None or (len(frame) == 2 and frame[0] in P.UNAUTHENTICATED_OPS):
             return frame
-        return s.seal(frame)
+        sealed = s.seal(frame)
+        if s.counter >= P.CTR_MAX - REKEY_MARGIN:
+            self._session_lost("session counter at %d of %d" % (s.counter, P.CTR_MAX), fail_pending=False)
+        return sealed
+
+    def _jump_session_counter(self, counter: int) -> None:
+        """Test hook: move the live session's counter (the device accepts
+        gaps), so counter exhaustion can be reached without 2^24 frames."""
+        assert self._session is not None and self._session.active
+        self._session.counter = int(counter)
+
+    # --- session loss and re-authentication --------------------------------------------------
+    def _note_error(self, ev: dict) -> None:
+        """Every error event, before it is matched: a rejected setpoint
+        means no cue; 'not authenticated' for our sealed frame means the
+        device has lost our session."""
+        op = ev["op"]
+        if op == P.OP_SETPOINT:
+            self._last_reject = self._now()
+            self.stats["setpoints_rejected"] += 1
+        if ev["code"] in _SESSION_GONE and self._session is not None and not P.OP_AUTH_FIRST <= op <= P.OP_AUTH_LAST:
+            self._session_lost("the device answered %s to a sealed frame" % P.ERROR_NAMES.get(ev["code"], ev["code"]))
+
+    def _session_lost(self, reason: str, fail_pending: bool = True) -> None:
+        """The link is up but our session is gone (or about to be): stop
+        sending, authenticate again, re-apply state; the device counts as not
+        connected meanwhile, so :meth:`cue_health` says so."""
+        if not self._up or self._closed:
+            return
+        self._up = False
+        assert self._settled is not None and self._loop is not None
+        self._settled.clear()
+        self.stats["session_losses"] += 1
+        log.warning("%s: authenticated session lost (%s): authenticating again", self.name, reason)
+        if fail_pending:
+            self._fail_pending(DeviceDisconnectedError("session with %s lost (%s): authenticating again"
+                                                       % (self.name, reason)))
+        self._emit_conn("session-lost", reason)
+        if not self.reconnect:
+            self._fail(AuthError("authenticated session with %s lost (%s); reconnect=False, so it is not "
+                                 "renewed: open the device again" % (self.name, reason)))
+            return
+        self._reauth_task = self._loop.create_task(self._reauth_loop(reason))
+
+    async def _reauth_loop(self, reason: str) -> None:
+        """Handshake again on the open link, with back-off; a link that no
+        longer answers goes to the reconnect path, an impostor fails."""
+        delay, longest = self.backoff
+        attempts = 0
+        while not self._closed:
+            try:
+                rec = await self._request(P.OP_GET_CAPS, link=False)
+                await self._start_session(Capabilities.from_record(rec), restore=True)
+            except (DeviceTimeoutError, DeviceDisconnectedError) as e:
+                log.warning("%s: no answer while re-authenticating (%s): reconnecting", self.name, e)
+                self._emit_conn("lost", str(e))
+                await self._reconnect_loop(str(e))
+                return
+            except IdentityError as e:
+                self._fail(e)
+                return
+            except CohapticsError as e:  # locked out by a failed handshake, a busy device
+                reason = str(e)
+            else:
+                self._uptime_ref = None
+                self.stats["reauths"] += 1
+                self._up = True
+                assert self._settled is not None
+                self._settled.set()
+                log.info("%s: authenticated again", self.name)
+                self._emit_conn("reauthenticated", "after %d attempt(s)" % (attempts + 1))
+                return
+            attempts += 1
+            if self.max_attempts is not None and attempts >= self.max_attempts:
+                self._fail(AuthError("lost the session with %s and could not authenticate again after %d "
+                                     "attempts: %s" % (self.name, attempts, reason)))
+                return
+            await asyncio.sleep(delay)
+            delay = min(longest, delay * 2)
+
+    def cue_health(self) -> CueHealth:
+        """Whether the worker is being cued now: link and session up, a
+        recent status from an authenticated device that is not in its safe
+        state, and no recent setpoint rejection (see :mod:`.cue_health`)."""
+        st = self.status
+        now = self._now()
+        session = self._session
+        return judge_cues(
+            connected=self._up and self._failed is None and not self._closed,
+            needs_session=bool(self.caps is not None and self.caps.auth_required),
+            in_session=session is not None and session.active,
+            status_flags=st.flags if st is not None else None,
+            status_state=st.state_code if st is not None else None,
+            status_age_s=now - st.received if st is not None else None,
+            status_period_s=self.status_period_ms / 1000.0,
+            reject_age_s=now - self._last_reject if self._last_reject is not None else None)
 
     def _on_disconnect(self, reason: str) -> None:
         if not self._closed:
@@ -374,6 +552,9 @@ class Device:
 
     def _link_lost(self, reason: str) -> None:
         if not self._up:
+            if self._reauth_task is not None and not self._reauth_task.done():
+                # Mid re-authentication: fail its request so it reconnects now.
+                self._fail_pending(DeviceDisconnectedError("link to %s lost (%s)" % (self.name, reason)))
             return
         self._up = False
         assert self._settled is not None
@@ -540,6 +721,7 @@ class Device:
                 _resolve(p.fut, st)
             self._on_status(st)
         elif kind == "error":
+            self._note_error(ev)
             code = ev["code"]
             if p is not None and ev["op"] == p.op:
                 _reject(p.fut, DeviceRejectedError(
@@ -569,6 +751,9 @@ class Device:
 
     def _on_status(self, st: Status) -> None:
         self.status = st
+        if self._up and self._session is not None and not st.flags & P.FLAG_AUTHENTICATED:
+            # Rebooted, or another host's handshake dropped our session.
+            self._session_lost("the device reports no authenticated session")
         if not self._up:
             return self._publish(st)
         ref = self._uptime_ref

@@ -17,24 +17,35 @@
                                (``bumble:RecyGlide@usb:0``)
 ``bumble:virtual``             the event loop's in-process virtual BLE link (tests)
 =============================  ==================================================
+
+Any of them may end in ``#ID`` (8 hex digits, ``ble:RecyGlide#c0ffee01``): the
+device must then present that id in its authentication challenge, and an
+open device is refused (PROTOCOL.md, Security: device identity).
+
+``ble:NAME`` prefers devices this host holds keys for: a device that turns
+out to be open while keys are held, or to present an id without a key, is
+passed over and the next advertiser of that name is tried.
 """
 
 from __future__ import annotations
 
+import logging
 import re
-from dataclasses import dataclass
-from typing import Any, Optional
+from dataclasses import dataclass, replace
+from typing import Any, List, Optional
 
 import cohaptics_protocol as P
 
-from cohaptics.errors import CohapticsError
-from .client import Device
+from cohaptics.errors import CohapticsError, DeviceNotFoundError
+from .client import Device, IdentityError
 from .transport import Transport
 
 __all__ = ["Target", "parse_target", "make_transport", "connect", "BadTargetError"]
 
 _MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")
 _UUID = re.compile(r"^[0-9A-Fa-f]{8}-([0-9A-Fa-f]{4}-){3}[0-9A-Fa-f]{12}$")
+_DEVICE_ID = re.compile(r"^[0-9A-Fa-f]{%d}$" % (2 * P.DEVICE_ID_LEN))
+log = logging.getLogger("cohaptics.device")
 EXAMPLES = "emu:, emu:micropython, serial:/dev/ttyUSB0, ble:RecyGlide, ble:AA:BB:CC:DD:EE:FF, bumble:usb:0"
 
 
@@ -50,17 +61,25 @@ class Target:
     value: str = ""  # emu: "", "virtual", "micropython"; serial: path; ble: name or address
     baudrate: Optional[int] = None
     is_address: bool = False
+    device_id: Optional[str] = None  # 8 hex digits the device must present (``#ID``)
 
     def __str__(self) -> str:
+        pin = "#" + self.device_id if self.device_id else ""
         if self.kind == "serial" and self.baudrate:
-            return "serial:%s@%d" % (self.value, self.baudrate)
-        return "%s:%s" % (self.kind, self.value)
+            return "serial:%s@%d%s" % (self.value, self.baudrate, pin)
+        return "%s:%s%s" % (self.kind, self.value, pin)
 
 
 def parse_target(text: str) -> Target:
     """Parse a connection string; BadTargetError (one line) if it is not one."""
     if not isinstance(text, str) or ":" not in text:
         raise BadTargetError("bad device %r: expected one of %s" % (text, EXAMPLES))
+    if "#" in text:
+        body, _, pin = text.rpartition("#")
+        if not _DEVICE_ID.match(pin):
+            raise BadTargetError("bad device %r: after # give the device id, %d hex digits (e.g. %s#c0ffee01)"
+                                 % (text, 2 * P.DEVICE_ID_LEN, body))
+        return replace(parse_target(body), device_id=pin.lower())
     kind, _, rest = text.partition(":")
     kind = kind.strip().lower()
     rest = rest.strip()
@@ -142,7 +161,8 @@ async def connect(target: str = "ble:" + P.DEVICE_NAME, **kwargs: Any) -> Device
         **kwargs: transport options (``emulator``, ``ble_backend``,
             ``scanner_backend``, ``scan_timeout``) and :class:`Device` options
             (``timeout``, ``connect_timeout``, ``rate_hz``, ``reconnect``,
-            ``backoff``, ``heartbeat``...).
+            ``backoff``, ``heartbeat``, ``require_auth``, ``device_id``,
+            ``allow_open``...).
 
     Raises:
         BadTargetError, DeviceNotFoundError, DeviceTimeoutError,
@@ -159,11 +179,33 @@ async def connect(target: str = "ble:" + P.DEVICE_NAME, **kwargs: Any) -> Device
     transport = make_transport(t, **topts)
     if t.kind in ("ble", "bumble"):
         kwargs.setdefault("connect_timeout", 20.0)
+    if t.device_id is not None:
+        kwargs.setdefault("device_id", t.device_id)
     dev = Device(transport, **kwargs)
-    try:
-        await dev.open()
-    except BaseException:
-        await transport.close()
-        await transport.release()
-        raise
-    return dev
+    skipped: List[str] = []
+    while True:
+        try:
+            await dev.open()
+            return dev
+        except IdentityError as e:
+            # ble:NAME: pass over a device we may not drive, try the next one.
+            if t.kind == "ble" and not t.is_address and transport.pass_over():  # type: ignore[attr-defined]
+                log.warning("%s", e)
+                skipped.append(str(e))
+                continue
+            await _give_up(transport)
+            raise
+        except DeviceNotFoundError:
+            await _give_up(transport)
+            if skipped:
+                raise IdentityError("no RecyGlide named %r that this host may drive: %s"
+                                    % (t.value, "; ".join(skipped))) from None
+            raise
+        except BaseException:
+            await _give_up(transport)
+            raise
+
+
+async def _give_up(transport: Transport) -> None:
+    await transport.close()
+    await transport.release()

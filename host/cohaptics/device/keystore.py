@@ -17,7 +17,7 @@ import json
 import os
 import secrets
 from pathlib import Path
-from typing import Dict, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import cohaptics_protocol as P
 
@@ -77,6 +77,10 @@ class KeyStore:
         """The secret of ``device_id``, or None if this host has none."""
         entry = self._read().get(bytes(device_id).hex())
         return bytes.fromhex(entry["key"]) if entry else None
+
+    def ids(self) -> List[bytes]:
+        """The device ids this host holds keys for."""
+        return [bytes.fromhex(k) for k in self._read()]
 
     def put(self, device_id: bytes, secret: bytes, label: str = "") -> None:
         """Record (or replace) a device's secret; the file stays mode 0600."""
