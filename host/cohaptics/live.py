@@ -87,7 +87,7 @@ class LiveStats:
     stopped_cleanly: bool = False
     haptics_policy: str = HapticsLostPolicy.SLOW.value
     haptics_lost_events: int = 0  # times cues went from confirmed to lost
-    haptics_lost_cycles: int = 0  # cycles run under the policy
+    haptics_lost_cycles: int = 0  # cycles run under the policy (also before the first confirmation)
     haptics_lost_s: float = 0.0  # total time under the policy
     haptics_lost_reason: Optional[str] = None  # the last reason
 
@@ -101,11 +101,14 @@ class LiveStats:
                    self.haptics_summary(), "cleanly" if self.stopped_cleanly else "NOT confirmed"))
 
     def haptics_summary(self) -> str:
-        if not self.haptics_lost_events and not self.haptics_lost_cycles:
-            return "haptics confirmed throughout"
-        return ("haptics lost %d time(s), %.2f s in all (%d cycles, policy %s; last: %s)"
-                % (self.haptics_lost_events, self.haptics_lost_s, self.haptics_lost_cycles,
-                   self.haptics_policy, self.haptics_lost_reason))
+        if not self.haptics_lost_events:
+            if not self.haptics_lost_cycles:
+                return "haptics confirmed throughout"
+            return ("haptics not lost (%d cycles under policy %s before the device first confirmed cues)"
+                    % (self.haptics_lost_cycles, self.haptics_policy))
+        return ("haptics LOST %d time(s), %.2f s under policy %s in all (%d cycles; last: %s)"
+                % (self.haptics_lost_events, self.haptics_lost_s, self.haptics_policy,
+                   self.haptics_lost_cycles, self.haptics_lost_reason))
 
 
 def open_robot(spec: str) -> RobotBackend:
@@ -152,6 +155,7 @@ class _HapticsGuard:
             raise LiveError("slow fraction must be 0..1, got %r" % (fraction,))
         self.policy, self.fraction, self.stats, self.on_change = policy, fraction, stats, on_change
         self.lost = False
+        self.confirmed = False  # until the device first confirms, the policy holds but no loss is counted
         stats.haptics_policy = policy.value
 
     def step(self, health: Any, qd: np.ndarray, stop: bool, period: float) -> tuple:
@@ -159,11 +163,12 @@ class _HapticsGuard:
         lost = health is not None and getattr(health, "cued", False) is not True
         if lost != self.lost:
             self.lost = lost
-            if lost:
+            if lost and self.confirmed:
                 self.stats.haptics_lost_events += 1
                 self.stats.haptics_lost_reason = str(health)
-            if self.on_change is not None:
+            if self.on_change is not None and self.confirmed:
                 self.on_change(lost, str(health))
+        self.confirmed = self.confirmed or not lost
         if not lost:
             return qd, stop
         self.stats.haptics_lost_cycles += 1

@@ -118,7 +118,7 @@ def check_policy(stats: LiveStats, cycles, policy):
     lost = [c for c in cycles if not c[0]]
     assert lost, "the loss was never seen"
     assert stats.haptics_lost_events >= 1 and stats.haptics_lost_cycles >= len(lost) - 1
-    assert stats.haptics_lost_s > 0 and "haptics lost" in stats.summary()
+    assert stats.haptics_lost_s > 0 and "haptics LOST" in stats.summary()
     for cued, cmd, ctrl_speed in lost:
         if policy == "stop":
             assert cmd == ("stop", 0.0)
@@ -222,3 +222,22 @@ def test_cue_health_rule():
         assert judge_cues(**dict(ok, **change)) is want, change
     assert judge_cues(**dict(ok, reject_age_s=5.0)) is CueHealth.OK
     assert judge_cues(**dict(ok, needs_session=False, in_session=False, status_flags=0)) is CueHealth.OK
+
+
+def test_simulator_counts_steps_without_cues():
+    # The in-process firmware on the virtual clock: a link that drops every
+    # setpoint for 2 s lets the device's watchdog trip (safe state). The
+    # simulator judges cues with the same rule and counts those steps.
+    from cohaptics.sim.runner import InProcessDevice, run_exp3
+    from cohaptics.sim.scenarios import Exp3Scenario
+
+    class Cut(InProcessDevice):
+        def send(self, frame):
+            if not 3000 <= self._ms < 5000:
+                super().send(frame)
+
+    healthy = run_exp3("with", 0, Exp3Scenario(objects=1))
+    cut = run_exp3("with", 0, Exp3Scenario(objects=1), device=Cut())
+    assert healthy.haptics_lost_steps == 0
+    # 2 s cut, of which the first link_timeout_ms (500 ms) the device still holds.
+    assert 100 <= cut.haptics_lost_steps <= 200

@@ -38,6 +38,7 @@ import numpy as np
 
 import cohaptics_protocol as P
 from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
+from cohaptics.device.cue_health import CueHealth, judge_cues
 from cohaptics.device.emulator import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
@@ -99,6 +100,10 @@ class DeviceLink:
     def rendered(self) -> Percept:
         raise NotImplementedError
 
+    def cue_health(self) -> CueHealth:
+        """Whether the worker is being cued (the SDK's rule, cue_health.py)."""
+        raise NotImplementedError
+
     def close(self) -> None:
         pass
 
@@ -116,6 +121,8 @@ class InProcessDevice(DeviceLink):
         self.errors: list[dict] = []
         self._r = None  # last Rendered record and its Percept (rendered())
         self._pc = Percept()
+        self._ms = 0  # virtual time, and when a setpoint was last refused
+        self._reject_ms: int | None = None
 
     def send(self, frame: bytes) -> None:
         self.frames += 1
@@ -124,9 +131,19 @@ class InProcessDevice(DeviceLink):
             ev = P.decode_event(reply)
             if ev.get("event") == "error":
                 self.errors.append(ev)
+                self._reject_ms = self._ms
 
     def advance(self, ms: int) -> None:
+        self._ms += int(ms)
         self.emu.advance(ms)
+
+    def cue_health(self) -> CueHealth:
+        # In-process and in step: the device's own state is the fresh status.
+        d = self.emu.device
+        return judge_cues(connected=True, needs_session=d.auth is not None, in_session=bool(d.auth and d.auth.session),
+                          status_flags=d.flags, status_state=d.state, status_age_s=0.0,
+                          status_period_s=DT, reject_age_s=None if self._reject_ms is None
+                          else (self._ms - self._reject_ms) / 1000.0)
 
     def rendered(self) -> Percept:
         r = self.emu.rendered()
@@ -181,6 +198,9 @@ class MicroPythonDevice(DeviceLink):
             return Percept()
         return Percept(float(st.position_mm), float(st.depth_mm), float(st.m1), float(st.m2))
 
+    def cue_health(self) -> CueHealth:
+        return self.dev.cue_health()
+
     def close(self) -> None:
         self.dev.close()
 
@@ -231,6 +251,7 @@ class RunTrace:
     frames_sent: int = 0
     device_errors: int = 0
     info: dict = field(default_factory=dict)
+    haptics_lost_steps: int = 0  # steps in which the device did not confirm cues
 
     @property
     def n(self) -> int:
@@ -381,6 +402,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     # The loop runs ~10^4 times per run: look the per-step callables up once.
     read_state, ctrl_step, render = robot.read_state, ctrl.step, renderer.render_output
     send, apply, advance, rendered = device.send, robot.apply, device.advance, device.rendered
+    cue_health = getattr(device, "cue_health", None)
+    lost_steps = 0
     # Tracker noise comes in blocks of NOISE_BLOCK steps: one (NOISE_BLOCK, 3)
     # draw gives exactly the values of as many draws of 3 (the generator
     # fills row by row), at a fraction of the per-call cost. rng_tracker is
@@ -420,6 +443,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
         advance(TICK_MS)
         pc = rendered()
+        if cue_health is not None and cue_health() is not CueHealth.OK:
+            lost_steps += 1  # counted, not acted on: the experiments model the cell as published
         add_row((t, out.d_ro, _BRANCH_CODE[out.branch], via.label if tracking else 0,
                  sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
         add_tcp(x.tolist())
@@ -437,7 +462,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
-                      device_errors=len(getattr(device, "errors", ())), info=info)
+                      device_errors=len(getattr(device, "errors", ())), info=info,
+                      haptics_lost_steps=lost_steps)
     if progress is not None:
         progress.finish_run(trace.sim_s)
     return trace
