@@ -38,3 +38,10 @@ def run_micropython(script, timeout=120, heap="8M"):
 @pytest.fixture
 def mp():
     return run_micropython
+
+
+@pytest.fixture(autouse=True)
+def _private_key_store(tmp_path_factory, monkeypatch):
+    """Never read the user's key store: holding keys there makes the SDK
+    refuse open boards (PROTOCOL.md, device identity), so tests start empty."""
+    monkeypatch.setenv("COHAPTICS_KEYS", str(tmp_path_factory.mktemp("keys") / "keys.json"))

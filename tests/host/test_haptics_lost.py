@@ -135,8 +135,10 @@ def test_device_reboot_is_noticed_and_the_session_renewed(board):
         asyncio.get_running_loop().run_in_executor(None, lambda: (emu.restart(), restarted.append(1)))
 
     stats, dstats, cycles, events, done = live_run(emu, store, reboot, policy="stop")
-    assert done and restarted and dstats["reauths"] >= 1, (events, dstats)
-    assert "session-lost" in events and "reauthenticated" in events
+    # Usually the unauthenticated status after the boot is seen first (re-auth
+    # on the open port); a boot slower than dead_after goes the reconnect way.
+    assert done and restarted and dstats["reauths"] + dstats["reconnects"] >= 1, (events, dstats)
+    assert ("session-lost" in events and "reauthenticated" in events) or "reconnected" in events
     check_policy(stats, cycles, "stop")
     assert cycles[-1][0] and cycles[-1][1][0] == "speedj"  # moving again once cues are back
 

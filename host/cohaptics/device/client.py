@@ -512,6 +512,7 @@ class Device:
                 return
             except CohapticsError as e:  # locked out by a failed handshake, a busy device
                 reason = str(e)
+                log.warning("%s: authenticating again failed (%s): retrying in %.2f s", self.name, reason, delay)
             else:
                 self._uptime_ref = None
                 self.stats["reauths"] += 1
