@@ -333,15 +333,7 @@ class Device:
             raise DeviceTimeoutError("could not open %s within %.1f s" % (self.name, self.connect_timeout)) from None
         try:
             self._last_rx = self._last_tx = self._now()
-            caps = await self._handshake()
-            if caps.proto_major != P.PROTO_MAJOR:
-                newer = caps.proto_major > P.PROTO_MAJOR
-                raise ProtocolMismatchError(
-                    "%s speaks protocol %s but this SDK speaks %d.x: %s" % (
-                        self.name, caps.protocol, P.PROTO_MAJOR,
-                        "update the SDK (pip install -U cohaptics)" if newer
-                        else "update the firmware (cohaptics flash)"))
-            await self._start_session(caps, restore)
+            await self._start_session(await self._handshake(), restore)
         except BaseException:
             await tr.close()
             raise
@@ -380,6 +372,13 @@ class Device:
     async def _start_session(self, caps: Capabilities, restore: bool) -> None:
         """Check the device's identity, authenticate if it asks, re-apply
         state and read the timing keys: on connect, reconnect and re-auth."""
+        if caps.proto_major != P.PROTO_MAJOR:
+            newer = caps.proto_major > P.PROTO_MAJOR
+            raise ProtocolMismatchError(
+                "%s speaks protocol %s but this SDK speaks %d.x: %s" % (
+                    self.name, caps.protocol, P.PROTO_MAJOR,
+                    "update the SDK (pip install -U cohaptics)" if newer
+                    else "update the firmware (cohaptics flash)"))
         self._check_open(caps)
         self.caps = caps
         self._session = None
@@ -507,7 +506,7 @@ class Device:
                 self._emit_conn("lost", str(e))
                 await self._reconnect_loop(str(e))
                 return
-            except IdentityError as e:
+            except (IdentityError, ProtocolMismatchError) as e:
                 self._fail(e)
                 return
             except CohapticsError as e:  # locked out by a failed handshake, a busy device

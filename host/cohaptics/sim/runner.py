@@ -100,9 +100,10 @@ class DeviceLink:
     def rendered(self) -> Percept:
         raise NotImplementedError
 
-    def cue_health(self) -> CueHealth:
-        """Whether the worker is being cued (the SDK's rule, cue_health.py)."""
-        raise NotImplementedError
+    def cue_health(self) -> CueHealth | None:
+        """Whether the worker is being cued (the SDK's rule, cue_health.py);
+        None: this link cannot tell (its steps are not counted)."""
+        return None
 
     def close(self) -> None:
         pass
@@ -443,7 +444,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
         advance(TICK_MS)
         pc = rendered()
-        if cue_health is not None and cue_health() is not CueHealth.OK:
+        if cue_health is not None and cue_health() not in (CueHealth.OK, None):
             lost_steps += 1  # counted, not acted on: the experiments model the cell as published
         add_row((t, out.d_ro, _BRANCH_CODE[out.branch], via.label if tracking else 0,
                  sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
