@@ -62,6 +62,13 @@ class HapticsLostPolicy(str, enum.Enum):
             raise LiveError("bad haptics-lost policy %r: use %s" % (value, ", ".join(p.value for p in cls))) from None
 
 
+def check_slow_fraction(fraction: float) -> float:
+    """The share of speed kept under the slow policy: 0..1 (LiveError otherwise)."""
+    if not 0.0 <= fraction <= 1.0:
+        raise LiveError("slow fraction must be 0..1, got %r" % (fraction,))
+    return float(fraction)
+
+
 def _cue_health(device: Any) -> Any:
     """The device's cue health; a device object that cannot tell is not
     assumed to cue (None means: no device, nothing to cue)."""
@@ -151,9 +158,7 @@ class _HapticsGuard:
 
     def __init__(self, policy: HapticsLostPolicy, fraction: float, stats: LiveStats,
                  on_change: Callable[[bool, str], None] | None) -> None:
-        if not 0.0 <= fraction <= 1.0:
-            raise LiveError("slow fraction must be 0..1, got %r" % (fraction,))
-        self.policy, self.fraction, self.stats, self.on_change = policy, fraction, stats, on_change
+        self.policy, self.fraction, self.stats, self.on_change = policy, check_slow_fraction(fraction), stats, on_change
         self.lost = False
         self.confirmed = False  # until the device first confirms, the policy holds but no loss is counted
         stats.haptics_policy = policy.value

@@ -243,3 +243,19 @@ def test_simulator_counts_steps_without_cues():
     assert healthy.haptics_lost_steps == 0
     # 2 s cut, of which the first link_timeout_ms (500 ms) the device still holds.
     assert 100 <= cut.haptics_lost_steps <= 200
+
+
+def test_cli_policy_flags_reach_the_summary_and_bad_values_are_one_line():
+    import subprocess
+    import sys
+
+    ok = subprocess.run([sys.executable, "-m", "cohaptics", "run", "--device", "emu:", "--duration", "0.5",
+                         "--haptics-lost", "stop"], capture_output=True, text=True, timeout=60)
+    assert ok.returncode == 0 and "policy stop" in ok.stdout, ok.stderr
+    loud = subprocess.run([sys.executable, "-m", "cohaptics", "run", "--device", "emu:", "--duration", "0.2",
+                           "--haptics-lost", "ignore-unsafe"], capture_output=True, text=True, timeout=60)
+    assert loud.returncode == 0 and "WARNING" in loud.stderr and "ignore-unsafe" in loud.stdout
+    bad = subprocess.run([sys.executable, "-m", "cohaptics", "run", "--device", "emu:", "--duration", "0.2",
+                          "--slow-fraction", "1.5"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "slow fraction" in bad.stderr
+    assert "Traceback" not in bad.stderr

@@ -61,8 +61,9 @@ def run(args: argparse.Namespace) -> int:
 
 async def _run(args: argparse.Namespace) -> int:
     from cohaptics.device.connect import connect
-    from cohaptics.live import GoalCycler, default_goals, open_robot, open_tracker, run_live
+    from cohaptics.live import GoalCycler, check_slow_fraction, default_goals, open_robot, open_tracker, run_live
 
+    check_slow_fraction(args.slow_fraction)  # before anything is opened
     robot = open_robot(args.robot)
     tracker = None
     device = None
