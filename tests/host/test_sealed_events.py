@@ -196,12 +196,14 @@ def test_injected_bad_tags_end_the_session_and_the_sdk_authenticates_again(store
             await relay.inner.send(P.encode_command(P.OP_VIBRATE, i, 100, 100, 0) + os.urandom(P.AUTH_SUFFIX), False)
         assert emu.device.state == P.STATE_SAFE and emu.status()["flags"] & P.FLAG_AUTHENTICATED == 0
         for _ in range(200):  # 10 s at most
-            if "reconnected" in events:
+            if "reconnected" in events or "reauthenticated" in events:
                 break
             if not relay.inner.is_open:
                 emu.advance(50)  # the emulator's clock stops with its transport; a board's does not
             await asyncio.sleep(0.05)
-        assert events[:2] == ["lost", "reconnected"], events
+        # Renewed in place (the device answers NOT_AUTHENTICATED) or through
+        # the dead-link path: either way a fresh handshake, never silence.
+        assert events[:2] in (["lost", "reconnected"], ["session-lost", "reauthenticated"]), events
         await dev.vibrate(30, 30)  # a new session works
         await dev.close()
         return emu.device.auth.failures

@@ -6,6 +6,8 @@ import argparse
 import asyncio
 import sys
 
+from ._device import add_identity_options, identity_kwargs
+
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
   cohaptics run --robot ur:192.168.1.10 --mocap udp:0.0.0.0:9870 --tracker hand --calibration calib.json \
@@ -19,6 +21,12 @@ does a pose packet with a bad MAC, from a second sender, with a counter that
 jumps, or a flood on the pose port. udp:PORT binds 127.0.0.1; to take poses
 from another machine, give the bridge a key ('cohaptics keys tracker new NAME')
 and pass --tracker NAME.
+
+While the haptic device does not confirm it is cueing the worker (link or
+authenticated session lost, no status, safe state, setpoints rejected) the
+robot follows --haptics-lost: slow (default: joint speeds scaled to
+--slow-fraction), stop (protective stop) or ignore-unsafe (drive on; bench
+only). Changes are shown as they happen and totalled in the summary.
 """
 
 
@@ -37,6 +45,11 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--device", default="emu:", help="haptic device: emu:, serial:PATH, ble:NAME, or 'none'")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
     p.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
+    p.add_argument("--haptics-lost", default="slow", choices=("slow", "stop", "ignore-unsafe"),
+                   help="robot policy while the device does not confirm cues (default: slow)")
+    p.add_argument("--slow-fraction", type=float, default=0.25, metavar="F",
+                   help="share of the controller's speed under --haptics-lost slow, 0..1 (default 0.25)")
+    add_identity_options(p)
     p.set_defaults(func=run)
 
 
@@ -61,14 +74,28 @@ def _print_pose_stream(tracker) -> None:
     print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
 
 
+def _haptics_line(args: argparse.Namespace):
+    """The live status line for haptics changes."""
+    action = {"slow": "robot slowed to %d %%" % round(args.slow_fraction * 100), "stop": "robot stopped",
+              "ignore-unsafe": "robot NOT slowed (ignore-unsafe)"}[args.haptics_lost]
+
+    def show(lost: bool, reason: str) -> None:
+        if lost:
+            print("haptics LOST (%s): %s until the device confirms cues" % (reason, action), file=sys.stderr)
+        else:
+            print("haptics confirmed again: robot back to normal", file=sys.stderr)
+    return show
+
+
 def run(args: argparse.Namespace) -> int:
     return asyncio.run(_run(args))
 
 
 async def _run(args: argparse.Namespace) -> int:
     from cohaptics.device.connect import connect
-    from cohaptics.live import GoalCycler, default_goals, open_robot, open_tracker, run_live
+    from cohaptics.live import GoalCycler, check_slow_fraction, default_goals, open_robot, open_tracker, run_live
 
+    check_slow_fraction(args.slow_fraction)  # before anything is opened
     if args.insecure_unauthenticated_poses:
         print("WARNING: --insecure-unauthenticated-poses: anyone who can reach the pose port can steer the robot",
               file=sys.stderr)
@@ -82,13 +109,18 @@ async def _run(args: argparse.Namespace) -> int:
                                tracker_key=_tracker_key(args.tracker),
                                insecure_unauthenticated=args.insecure_unauthenticated_poses)
         if args.device != "none":
-            device = await connect(args.device)
+            device = await connect(args.device, **identity_kwargs(args))
         goals = GoalCycler(points)
         print("running: robot %s, mocap %s, device %s at %.0f Hz%s" % (
             args.robot, args.mocap, args.device, args.rate,
             " for %.1f s" % args.duration if args.duration else " (Ctrl-C to stop)"), file=sys.stderr)
+        if args.haptics_lost == "ignore-unsafe":
+            print("WARNING: --haptics-lost ignore-unsafe: the robot keeps full speed while the worker "
+                  "is not being cued", file=sys.stderr)
         task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals,
-                                              rate_hz=args.rate, duration=args.duration))
+                                              rate_hz=args.rate, duration=args.duration,
+                                              haptics_lost=args.haptics_lost, slow_fraction=args.slow_fraction,
+                                              on_haptics=_haptics_line(args)))
         try:
             stats = await task
         except asyncio.CancelledError:

@@ -178,6 +178,10 @@ class KeyStore:
         entry = self._read()["devices"].get(bytes(device_id).hex())
         return bytes.fromhex(entry["key"]) if entry else None
 
+    def ids(self) -> List[bytes]:
+        """The device ids this host holds keys for."""
+        return [bytes.fromhex(k) for k in self._read()["devices"]]
+
     def put(self, device_id: bytes, secret: bytes, label: str = "") -> None:
         """Record (or replace) a device's secret; the file stays mode 0600."""
         if len(device_id) != P.DEVICE_ID_LEN or len(secret) != P.SECRET_LEN:
