@@ -256,3 +256,128 @@ def test_harness_catches_a_broken_device(monkeypatch, breakage, kind):
     s = F.run(11, 3000, known=KNOWN)
     assert s["kinds"].get(kind), s["kinds"]
     assert any(r["steps"] for r in s["records"])  # findings come with their inputs
+
+
+# --- the authenticated device (tests/mp/fuzz_auth.py) -------------------------------------------
+from recyglide import auth as auth_mod  # noqa: E402
+
+AUTH_SEED = 20261218
+AUTH_FRAMES = 4000
+AUTH_KEYS = SUMMARY_KEYS + ("auth",)
+MP_AUTH_RUN = ("import json, fuzz_driver as F\n"
+               "for m in ('auth', 'legit'):\n"
+               "    print(json.dumps(F.run(%d, %d, known=%r, epoch_len=%d, mode=m)))")
+# every branch of the session model the auth run must reach
+AUTH_REACHED = ("sealed_ok", "not_authenticated", "auth_failed", "replay", "bad_state", "rate_limited",
+                "too_short", "too_long", "unknown_opcode", "read_only", "challenges", "logins", "proofs_wrong",
+                "session_drops_hello", "login_waits")
+
+
+def _auth_runs(seed, frames, epoch_len):
+    out = run_micropython(MP_AUTH_RUN % (seed, frames, KNOWN, epoch_len), timeout=300)
+    return [json.loads(line) for line in out.strip().splitlines()[-2:]]
+
+
+def test_auth_fuzzer_under_micropython():
+    auth, legit = _auth_runs(AUTH_SEED, AUTH_FRAMES, 2000)
+    for s in (auth, legit):
+        assert s["frames"] >= AUTH_FRAMES
+        assert_clean(s)
+    a = auth["auth"]
+    assert all(a[k] for k in AUTH_REACHED), {k: a[k] for k in AUTH_REACHED}
+    assert auth["uploads_committed"] > 0 and all(auth["state_ticks"])
+    g = legit["auth"]
+    assert g["legit_applied"] > 0.9 * g["legit_sent"] and g["session_drops_hello"] > 0
+    # a legitimate setpoint was refused only after the attacker ended the session
+    # (a hello, or bad tags if the device ends sessions on them) or a power cycle
+    assert g["legit_refused"] <= g["session_drops_hello"] + g["session_ends_device"] + legit["reboots"] + 1
+    assert legit["state_ticks"][P.STATE_SAFE] > 0  # locked out by the attacker: safe, not stuck active
+
+
+def test_auth_fuzzer_is_identical_on_both_interpreters():
+    seed, n = 99, 1500
+    mp = _auth_runs(seed, n, 750)
+    for m, got in zip(("auth", "legit"), mp):
+        py = F.run(seed, n, known=KNOWN, epoch_len=750, mode=m)
+        assert {k: got[k] for k in AUTH_KEYS} == {k: py[k] for k in AUTH_KEYS}, m
+
+
+def _verify_accepts_any_tag(monkeypatch):
+    orig = auth_mod.Auth.verify
+
+    def verify(self, buf, n):
+        err = orig(self, buf, n)
+        return 0 if err == P.ERR_AUTH_FAILED else err
+
+    monkeypatch.setattr(auth_mod.Auth, "verify", verify)
+
+
+def _replay_accepted(monkeypatch):
+    orig = auth_mod.Auth.verify
+    monkeypatch.setattr(auth_mod.Auth, "verify", lambda self, buf, n: 0 if orig(self, buf, n) == P.ERR_REPLAY else
+                        orig(self, buf, n))
+
+
+def _hello_keeps_session(monkeypatch):
+    orig = auth_mod.Auth.hello
+
+    def hello(self, seq, nonce, now):
+        cmac, last = self.cmac, self.last_ctr
+        err, reply = orig(self, seq, nonce, now)
+        self.cmac, self.last_ctr = cmac, last
+        return err, reply
+
+    monkeypatch.setattr(auth_mod.Auth, "hello", hello)
+
+
+def _any_proof(monkeypatch):
+    orig = auth_mod.Auth.prove
+
+    def prove(self, seq, proof, now):
+        t = self.transcript
+        return orig(self, seq, P.host_proof(self.secret, t) if t is not None else proof, now)
+
+    monkeypatch.setattr(auth_mod.Auth, "prove", prove)
+
+
+def _no_lockout(monkeypatch):
+    orig = auth_mod.Auth.hello
+
+    def hello(self, seq, nonce, now):
+        self.locked_at = None
+        return orig(self, seq, nonce, now)
+
+    monkeypatch.setattr(auth_mod.Auth, "hello", hello)
+
+
+def _status_keeps_watchdog_quiet(monkeypatch):
+    orig = Device._command
+
+    def command(self, buf, n):
+        r = orig(self, buf, n)
+        if n == 2 and buf[0] == P.OP_GET_STATUS:
+            self.last_rx = self.hal.ticks_ms()
+        return r
+
+    monkeypatch.setattr(Device, "_command", command)
+
+
+def _open_when_provisioned(monkeypatch):
+    monkeypatch.setattr(auth_mod, "load_secret", lambda fs: None)
+
+
+@pytest.mark.parametrize("breakage, mode, kind", [
+    (_verify_accepts_any_tag, "auth", "unauth_state_change"),
+    (_verify_accepts_any_tag, "legit", "auth_reply"),
+    (_replay_accepted, "auth", "auth_reply"),
+    (_hello_keeps_session, "legit", "authenticated_flag_without_session"),
+    (_any_proof, "auth", "auth_reply"),
+    (_no_lockout, "auth", "hello_during_lockout"),
+    (_status_keeps_watchdog_quiet, "legit", "unauth_state_change"),
+    (_open_when_provisioned, "auth", "auth_not_required"),
+], ids=lambda x: getattr(x, "__name__", x))
+def test_auth_harness_catches_a_broken_device(monkeypatch, breakage, mode, kind):
+    breakage(monkeypatch)
+    s = F.run(11, 3000, known=KNOWN, mode=mode)
+    assert s["kinds"].get(kind), s["kinds"]
+    assert any(r["steps"] and r.get("auth") for r in s["records"])

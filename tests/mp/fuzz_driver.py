@@ -330,7 +330,7 @@ class Harness:
     """One emulated device (EmuHal + MemFS + Device + SerialLink) with the
     invariant checks. Feed it frames, envelope bytes and ticks."""
 
-    def __init__(self, known=(), start_ms=START_MS, fs=None):
+    def __init__(self, known=(), start_ms=START_MS, fs=None, history=HISTORY):
         self.known = tuple(known)
         self.hal = EmuHal(start_ms=start_ms, trace_capacity=4)
         self.fs = MemFS() if fs is None else fs
@@ -353,7 +353,7 @@ class Harness:
         self.state_ticks = [0, 0, 0]
         self.replies = [0, 0, 0, 0, 0, 0]  # none, status, error, ack, config, caps
         self.digest = 0x811C9DC5
-        self.hist = [None] * HISTORY
+        self.hist = [None] * history
         self.hpos = 0
         self.exp = array("i", [0, 0])
         self.tag = None  # (seed, epoch) for records, set by the fuzzer
@@ -363,11 +363,11 @@ class Harness:
     # device life cycle -------------------------------------------------------------
     def _boot(self):
         try:
-            self.dev = Device(self.hal, self.fs)
+            self.dev = self._make_device()
         except Exception as e:
             self._crash("boot_raised", e)
-            self.fs = MemFS()
-            self.dev = Device(self.hal, self.fs)
+            self.fs = self._fresh_fs()
+            self.dev = self._make_device()
         self.rx = MemRx()
         self.tx = MemTx()
         self.link = SerialLink(self.dev, self.rx, self.tx)
@@ -383,6 +383,12 @@ class Harness:
         self.rb_refill = self.hal.ticks_ms()
         self._check_outputs(0)
 
+    def _make_device(self):
+        return Device(self.hal, self.fs)
+
+    def _fresh_fs(self):
+        return MemFS()
+
     def reboot(self):
         """Power cycle: a new Device on the same filesystem. What the last
         ACKed SAVE_CONFIG stored must come back."""
@@ -396,16 +402,25 @@ class Harness:
                 self.flag("persist_mismatch", "flags %d" % d.flags)
 
     # findings ---------------------------------------------------------------------
-    def _hist(self, kind, data, dt):
-        self.hist[self.hpos % HISTORY] = [kind, data, dt]
+    def _hist(self, kind, data, dt, extra=None):
+        self.hist[self.hpos % len(self.hist)] = [kind, data, dt] if extra is None else [kind, data, dt, extra]
         self.hpos += 1
+
+    def _step(self, step, kind, data, dt, extra=None):
+        # step None: record [kind, data, dt(, extra)]; a list: record it
+        # instead (a replayable higher-level step); False: record nothing.
+        if step is None:
+            self._hist(kind, data, dt, extra)
+        elif step:
+            self._hist(step[0], step[1], step[2], step[3] if len(step) > 3 else None)
 
     def history(self):
         out = []
-        for k in range(self.hpos - HISTORY, self.hpos):
+        hl = len(self.hist)
+        for k in range(self.hpos - hl, self.hpos):
             if k >= 0:
-                e = self.hist[k % HISTORY]
-                out.append([e[0], bytes(e[1]).hex(), e[2]])
+                e = self.hist[k % hl]
+                out.append([e[0], bytes(e[1]).hex(), e[2]] + e[3:])
         return out
 
     def _record(self, cls, kind, detail):
@@ -439,16 +454,20 @@ class Harness:
                 d.seq, d.position, d.depth, d.slot, d.last_rx, d.servos, d.flags,
                 dict(d.cfg) if op == P.OP_SET_CONFIG else None)
 
+    def _snap(self, op):
+        # What after() compares against (the auth harness adds to it).
+        return self._fp(op)
+
     # direct frames ------------------------------------------------------------------
-    def feed(self, f, dt=10, extra=None):
+    def feed(self, f, dt=10, extra=None, step=None):
         """Hand frame f to Device.handle (optionally with junk after n bytes
         in the buffer), check the reply, then tick after dt ms. Returns the
-        reply (bytes) or None."""
-        self._hist("f", f, dt)
+        reply (bytes) or None. step: the history entry if not ["f", f, dt]."""
+        self._step(step, "f", f, dt)
         n = len(f)
         buf = f if extra is None else f + extra
         op = f[0] if n else 0
-        fp = self._fp(op)
+        fp = self._snap(op)
         self.frames += 1
         try:
             reply = self.dev.handle(buf, n)
@@ -684,12 +703,12 @@ class Harness:
         self.digest = ((self.digest ^ h) * 16777619) & MASK32
 
     # serial link ----------------------------------------------------------------------
-    def feed_bytes(self, data, dt=10, service=False):
+    def feed_bytes(self, data, dt=10, service=False, step=None):
         """Feed a byte stream through SerialLink (by its byte handler, or by
         service() reading the in-memory rx), one delimited envelope at a
         time, each checked against cohaptics_protocol.unwrap; tick after
         each envelope."""
-        self._hist("e", data, dt)
+        self._step(step, "e", data, dt, "service" if service else None)
         start = 0
         n = len(data)
         while start < n:
@@ -729,7 +748,7 @@ class Harness:
         d = self.dev
         link = self.link
         op = outcome[0] if isinstance(outcome, bytearray) and len(outcome) else 0
-        fp = self._fp(op)
+        fp = self._snap(op)
         ee = d.envelope_errors
         self.tx.buf = bytearray()
         repl = 0
@@ -772,7 +791,7 @@ class Harness:
             self.bad_envelopes += 1
             if replies or d.envelope_errors != (ee + 1 if ee < 0xFFFF else ee):
                 self.flag("bad_envelope_not_counted", bytes(seg).hex())
-            if self._fp(op) != fp:
+            if self._snap(op) != fp:
                 self.flag("bad_envelope_changed_state", bytes(seg).hex())
             return
         if d.envelope_errors != ee:
@@ -793,9 +812,8 @@ class Harness:
         depth = rng.below(P.DEPTH_MAX + 1)
         vib = rng.pick((P.VIB_OFF, P.VIB_KEEP, 1, 2, 3, 4, 5, 6, 7))
         f = bytearray(P.encode_setpoint(seq, pos, depth, vib))
-        self._hist("f", f, 0)
         try:
-            r = d.handle(f, len(f))
+            r = self._probe_send(f)
         except Exception as e:
             self._crash("probe_raised", e)
             return
@@ -827,9 +845,8 @@ class Harness:
         slot = 1 + rng.below(P.BUILTIN_SLOTS)
         seq2 = (seq + 1) & 0xFF
         f = bytearray(P.encode_command(P.OP_PLAY, seq2, slot, rng.below(P.SCALE_MAX + 1), rng.below(256)))
-        self._hist("f", f, 0)
         try:
-            r = d.handle(f, len(f))
+            r = self._probe_send(f)
         except Exception as e:
             self._crash("probe_raised", e)
             return
@@ -840,9 +857,8 @@ class Harness:
         self.tick(10)
         seq3 = (seq + 2) & 0xFF
         f = bytearray(P.encode_command(P.OP_GET_STATUS, seq3))
-        self._hist("f", f, 0)
         try:
-            r = d.handle(f, len(f))
+            r = self._probe_send(f)
             ev = P.decode_event(bytes(r))
         except Exception as e:
             self.flag("probe_status", repr(e))
@@ -850,6 +866,10 @@ class Harness:
         if (ev["event"] != "status" or ev["seq"] != seq3 or ev["state"] != P.STATE_ACTIVE
                 or ev["position"] != pos or ev["depth"] != depth or ev["slot"] != slot):
             self.flag("probe_status", bytes(r).hex())
+
+    def _probe_send(self, f):
+        self._hist("f", f, 0)
+        return self.dev.handle(f, len(f))
 
     def summary(self):
         return {
@@ -946,7 +966,10 @@ class Fuzzer:
         f = set_config_raw(self._seq(), key, v)
         if rng.below(4) == 0:
             f = mutate(rng, f, self.corpus)
-        self.h.feed(f, self._dt())
+        self._send(f, self._dt())
+
+    def _send(self, f, dt):
+        return self.h.feed(f, dt)
 
     def upload_step(self):
         rng = self.rng
@@ -1068,18 +1091,35 @@ class Fuzzer:
         self.h.feed_bytes(data, self._dt(), service)
 
 
+MODES = ("open", "auth", "legit")
+
+
+def _fuzzer(mode, seed, known, probe_every, config_period, reboot_period):
+    if mode == "open":
+        return Fuzzer(seed, known, probe_every, config_period, reboot_period)
+    import fuzz_auth  # the auth-required device (tests/mp/fuzz_auth.py)
+
+    return fuzz_auth.AuthFuzzer(seed, known, mode == "legit", probe_every, config_period, reboot_period)
+
+
 def run(seed, frames, known=(), epoch_len=25000, first_epoch=0, probe_every=100,
-        config_period=2500, reboot_period=10000, progress=None):
+        config_period=2500, reboot_period=10000, progress=None, mode="open"):
     """Fuzz `frames` frames in epochs of epoch_len (each a fresh device and
     PRNG stream mix32(seed, epoch), so any epoch replays on its own).
-    Returns the merged summary dict (see Harness.summary) + elapsed_us."""
+    mode: "open" (no secret), "auth" (provisioned device; the fuzzer holds
+    the secret and mixes its sealed frames with forgeries and handshakes) or
+    "legit" (a legitimate host streams sealed setpoints, an attacker without
+    the secret interleaves its frames). Returns the merged summary dict (see
+    Harness.summary) + elapsed_us."""
+    if mode not in MODES:
+        raise ValueError("mode must be one of %r" % (MODES,))
     total = None
     e = first_epoch
     done = 0
     t0 = now_us()
     while done < frames:
         n = epoch_len if frames - done > epoch_len else frames - done
-        fz = Fuzzer(mix32(seed, e), known, probe_every, config_period, reboot_period)
+        fz = _fuzzer(mode, mix32(seed, e), known, probe_every, config_period, reboot_period)
         fz.h.tag = (seed, e)
         fz.run(n)
         s = fz.h.summary()
@@ -1090,6 +1130,7 @@ def run(seed, frames, known=(), epoch_len=25000, first_epoch=0, probe_every=100,
             progress(done, total)
     total["elapsed_us"] = elapsed_us(t0)
     total["seed"] = seed
+    total["mode"] = mode
     total["epochs"] = e - first_epoch
     return total
 
@@ -1148,7 +1189,12 @@ def baseline(seed, n=20000):
 def run_vector(vec, known=(), probe_seed=1):
     """Replay one regression vector (steps [kind, hex, dt]: "f" frame, "e"
     serial bytes, "t" tick, "r" reboot) on a fresh device, then a probe.
-    Returns the summary."""
+    Returns the summary. A vector with "auth" runs on the provisioned
+    device (fuzz_auth.run_vector)."""
+    if vec.get("auth"):
+        import fuzz_auth
+
+        return fuzz_auth.run_vector(vec, known, probe_seed)
     h = Harness(known, start_ms=vec.get("start_ms", START_MS))
     for step in vec["steps"]:
         kind = step[0]
