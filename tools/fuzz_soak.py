@@ -1,13 +1,18 @@
 """Soak-fuzz the RecyGlide frame handler under the MicroPython unix port.
 
 Runs tests/mp/fuzz_driver.py in parallel MicroPython processes (different
-seeds), at least --frames frames in total, and prints frames, invariant
+seeds), at least --frames frames per mode, and prints frames, invariant
 violations, crashes, frames/s and the ratio to a bare codec decode measured
-in the same process. Crashing or violating inputs are shrunk (CPython
+in the same process. Modes: "open" (no secret), "auth" (a provisioned,
+auth-required device; the fuzzer holds the secret and mixes sealed frames
+with forgeries and handshakes) and "legit" (a legitimate host streams
+sealed setpoints while an attacker without the secret interleaves frames);
+see tests/mp/fuzz_auth.py. Crashing or violating inputs are shrunk (CPython
 replay) and appended to tests/data/fuzz_regressions.json. Exit status 1 if
 any were found.
 
     python tools/fuzz_soak.py [--frames 1000000] [--procs 2] [--seed 1] [--no-save]
+                              [--auth | --all | --mode open,auth,legit]
 """
 
 from __future__ import annotations
@@ -32,11 +37,12 @@ import fuzz_driver as F
 SEED = %d
 FRAMES = %d
 KNOWN = %r
+MODE = %r
 b = F.baseline(SEED, 20000)
 def progress(done, s):
-    sys.stderr.write("  [seed %%d] %%d frames, %%d violations, %%d crashes\n"
-                     %% (SEED, done, s["violations"], s["crashes"]))
-s = F.run(SEED, FRAMES, known=KNOWN, progress=progress)
+    sys.stderr.write("  [%%s seed %%d] %%d frames, %%d violations, %%d crashes\n"
+                     %% (MODE, SEED, done, s["violations"], s["crashes"]))
+s = F.run(SEED, FRAMES, known=KNOWN, progress=progress, mode=MODE)
 b2 = F.baseline(SEED, 20000)
 s["baseline"] = b2 if b2["fps"] > b["fps"] else b  # the less disturbed of before/after
 print(json.dumps(s))
@@ -113,21 +119,21 @@ def _driver():
     return fuzz_driver
 
 
-def _fails(steps: list, kind: str, known: tuple[str, ...]) -> bool:
+def _fails(steps: list, kind: str, known: tuple[str, ...], auth: bool = False) -> bool:
     F = _driver()
-    s = F.run_vector({"steps": steps}, known)
+    s = F.run_vector({"steps": steps, "auth": auth}, known)
     return bool(s["kinds"].get(kind))
 
 
-def shrink(steps: list, kind: str, known: tuple[str, ...]) -> tuple[list, bool]:
+def shrink(steps: list, kind: str, known: tuple[str, ...], auth: bool = False) -> tuple[list, bool]:
     """Drop steps one at a time while the finding still reproduces.
     Returns (steps, reproduces standalone)."""
-    if not _fails(steps, kind, known):
+    if not _fails(steps, kind, known, auth):
         return steps, False
     i = 0
     while i < len(steps):
         trial = steps[:i] + steps[i + 1:]
-        if trial and _fails(trial, kind, known):
+        if trial and _fails(trial, kind, known, auth):
             steps = trial
         else:
             i += 1
@@ -145,7 +151,8 @@ def record_findings(results: list[dict], known: tuple[str, ...], limit: int = 20
                 break
             if ":" in r["kind"] and r["kind"].split(":", 1)[1] in open_bugs:
                 continue  # an open bug that already has its vector (--strict runs)
-            steps, standalone = shrink(r["steps"], r["kind"], known)
+            auth = bool(r.get("auth"))
+            steps, standalone = shrink(r["steps"], r["kind"], known, auth)
             key = (r["kind"], json.dumps(steps))
             if key in have:
                 continue
@@ -158,6 +165,8 @@ def record_findings(results: list[dict], known: tuple[str, ...], limit: int = 20
                              "index": r["index"], "reproduces_standalone": standalone},
                 "steps": steps,
             }
+            if auth:
+                vec["auth"] = True
             data["vectors"].append(vec)
             added.append(vec)
     if added:
@@ -166,28 +175,30 @@ def record_findings(results: list[dict], known: tuple[str, ...], limit: int = 20
 
 
 # --- the soak run ------------------------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=1_000_000, help="total frames into Device.handle")
-    ap.add_argument("--procs", type=int, default=2, help="MicroPython processes (one seed each)")
-    ap.add_argument("--seed", type=int, default=1, help="seed of process 0; process i uses seed + 7919 i")
-    ap.add_argument("--heap", default="16M", help="MicroPython heap size")
-    ap.add_argument("--no-save", action="store_true", help="do not write findings to the regression file")
-    ap.add_argument("--strict", action="store_true",
-                    help="count the known bugs of the regression file as violations (e.g. to check a fix)")
-    args = ap.parse_args(argv)
+MODES = ("open", "auth", "legit")
+AUTH_COUNTS = ("sealed_ok", "not_authenticated", "auth_failed", "replay", "bad_state", "rate_limited",
+               "challenges", "logins", "proofs_wrong", "session_drops_hello", "session_ends_device",
+               "login_waits", "legit_sent", "legit_applied", "legit_refused")
 
-    known = () if args.strict else known_bugs(load_regressions())
+
+def _modes(text: str) -> tuple[str, ...]:
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in MODES]
+    if bad or not modes:
+        raise argparse.ArgumentTypeError("unknown mode %s: use a comma list of %s" % (",".join(bad), ",".join(MODES)))
+    return modes
+
+
+def run_mode(mode: str, args: argparse.Namespace, known: tuple[str, ...]) -> tuple[list[dict], float, float] | None:
+    """One mode in args.procs parallel MicroPython processes: (results, wall s, CPU s) or None on a crash."""
     per = -(-args.frames // args.procs)
     seeds = [args.seed + 7919 * i for i in range(args.procs)]
-    print("fuzz soak: %d frames in %d MicroPython processes (seeds %s), %d each"
-          % (per * args.procs, args.procs, seeds, per))
-    if known:
-        print("tolerated known bugs (counted apart): %s" % ", ".join(known))
+    print("fuzz soak [%s]: %d frames in %d MicroPython processes (seeds %s), %d each"
+          % (mode, per * args.procs, args.procs, seeds, per))
     exe = micropython_exe()
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
-    procs = [subprocess.Popen([exe, "-X", "heapsize=" + args.heap, "-c", SCRIPT % (s, per, known)],
+    procs = [subprocess.Popen([exe, "-X", "heapsize=" + args.heap, "-c", SCRIPT % (s, per, known, mode)],
                               stdout=subprocess.PIPE, text=True, env=mp_env(), cwd=str(ROOT)) for s in seeds]
     results = []
     failed = False
@@ -201,10 +212,10 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - t0
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
-    if failed:
-        return 2
+    return None if failed else (results, wall, cpu)
 
-    print()
+
+def print_table(results: list[dict], wall: float, cpu: float) -> dict[str, int]:
     print("%-7s %9s %7s %6s %6s %10s %7s %8s %7s %9s %11s %7s" % (
         "seed", "frames", "envs", "probes", "violat", "known", "crashes", "rebuilds", "seconds", "frames/s",
         "decode f/s", "ratio"))
@@ -226,20 +237,27 @@ def main(argv: list[str] | None = None) -> int:
           " total frames/s is over wall time)")
     print("CPU time of the MicroPython processes: %.1f s = %.0f frames per CPU-second"
           % (cpu, tot["frames"] / cpu if cpu else 0))
+    return tot
+
+
+def print_details(results: list[dict]) -> None:
     known_tot: dict[str, int] = {}
     kinds: dict[str, int] = {}
+    auth: dict[str, int] = {}
     states = [0, 0, 0]
     for r in results:
-        for k, v in r["known_hits"].items():
-            known_tot[k] = known_tot.get(k, 0) + v
-        for k, v in r["kinds"].items():
-            kinds[k] = kinds.get(k, 0) + v
+        for src, dst in ((r["known_hits"], known_tot), (r["kinds"], kinds), (r.get("auth", {}), auth)):
+            for k, v in src.items():
+                dst[k] = dst.get(k, 0) + v
         states = [a + b for a, b in zip(states, r["state_ticks"])]
     print("ticks per state idle/active/safe: %s; uploads %d (%d committed clean); saves %d; reboots %d;"
           " REPL requests %d"
           % ("/".join(str(x) for x in states), sum(r["uploads"] for r in results),
              sum(r["uploads_committed"] for r in results), sum(r["saves"] for r in results),
              sum(r["reboots"] for r in results), sum(r["repl_requests"] for r in results)))
+    if auth:
+        print("auth: %s" % ", ".join("%s %d" % (k, auth.get(k, 0)) for k in AUTH_COUNTS
+                                     if k in auth and (auth[k] or not k.startswith("legit"))))
     if known_tot:
         print("known-bug hits: %s" % ", ".join("%s %d" % kv for kv in sorted(known_tot.items())))
     if kinds:
@@ -248,9 +266,43 @@ def main(argv: list[str] | None = None) -> int:
             for rec in r["records"][:5]:
                 print("  %s %s (seed %s epoch %s frame %d): %s" % (rec["class"], rec["kind"], rec.get("seed"),
                                                                    rec.get("epoch"), rec["index"], rec["detail"][:160]))
-    if tot["violations"] or tot["crashes"]:
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=1_000_000, help="frames into Device.handle, per mode")
+    ap.add_argument("--procs", type=int, default=2, help="MicroPython processes per mode (one seed each)")
+    ap.add_argument("--seed", type=int, default=1, help="seed of process 0; process i uses seed + 7919 i")
+    ap.add_argument("--heap", default="16M", help="MicroPython heap size")
+    ap.add_argument("--mode", type=_modes, default=("open",), help="comma list of %s (default open)" % ",".join(MODES))
+    ap.add_argument("--auth", action="store_const", dest="mode", const=("auth", "legit"),
+                    help="fuzz the auth-required device: --mode auth,legit")
+    ap.add_argument("--all", action="store_const", dest="mode", const=MODES, help="every mode: --mode " + ",".join(MODES))
+    ap.add_argument("--no-save", action="store_true", help="do not write findings to the regression file")
+    ap.add_argument("--strict", action="store_true",
+                    help="count the known bugs of the regression file as violations (e.g. to check a fix)")
+    args = ap.parse_args(argv)
+    if args.frames < 1 or args.procs < 1:
+        ap.error("--frames and --procs must be at least 1")
+
+    known = () if args.strict else known_bugs(load_regressions())
+    if known:
+        print("tolerated known bugs (counted apart): %s" % ", ".join(known))
+    found = []
+    for mode in args.mode:
+        got = run_mode(mode, args, known)
+        if got is None:
+            return 2
+        results, wall, cpu = got
+        print()
+        tot = print_table(results, wall, cpu)
+        print_details(results)
+        print()
+        if tot["violations"] or tot["crashes"]:
+            found.extend(results)
+    if found:
         if not args.no_save:
-            added = record_findings(results, known)
+            added = record_findings(found, known)
             print("saved %d new regression vector(s) to %s" % (len(added), REGRESSIONS.relative_to(ROOT)))
         return 1
     return 0
