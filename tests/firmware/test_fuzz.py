@@ -314,8 +314,12 @@ def _verify_accepts_any_tag(monkeypatch):
 
 def _replay_accepted(monkeypatch):
     orig = auth_mod.Auth.verify
-    monkeypatch.setattr(auth_mod.Auth, "verify", lambda self, buf, n: 0 if orig(self, buf, n) == P.ERR_REPLAY else
-                        orig(self, buf, n))
+
+    def verify(self, buf, n):
+        err = orig(self, buf, n)
+        return 0 if err == P.ERR_REPLAY else err
+
+    monkeypatch.setattr(auth_mod.Auth, "verify", verify)
 
 
 def _hello_keeps_session(monkeypatch):

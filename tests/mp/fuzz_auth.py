@@ -103,11 +103,19 @@ class AuthHarness(F.Harness):
         self.outcome = None  # what the last frame did: "ok", "ended", "refused"
         self.host_nonce = bytes(P.HOST_NONCE_LEN)
         self.last_prove = None  # the host's last AUTH_PROVE, for replays
+        self.login_step = None  # ["a", host nonce, 0, device nonce] of the host's session
+        self.nonces = []  # device nonces a replayed vector dictates
+        self.hctx = [None] * AUTH_HISTORY  # (login_step, m_last) before each history step
         F.Harness.__init__(self, known, start_ms, provisioned_fs(), AUTH_HISTORY)
 
     # device life cycle ------------------------------------------------------------
     def _make_device(self):
-        return Device(self.hal, self.fs, secret=A.load_secret(self.fs), rng=self.dev_rng.bytes)
+        return Device(self.hal, self.fs, secret=A.load_secret(self.fs), rng=self._dev_nonce)
+
+    def _dev_nonce(self, n):
+        if self.nonces:
+            return self.nonces.pop(0)
+        return self.dev_rng.bytes(n)
 
     def _fresh_fs(self):
         return provisioned_fs()
@@ -127,15 +135,30 @@ class AuthHarness(F.Harness):
         if not flags & P.CAP_AUTH_REQUIRED:
             self.flag("auth_not_required", "caps flags %d" % flags)
 
+    # findings: history that replays the session keys ----------------------------------
+    def _hist(self, kind, data, dt, extra=None):
+        self.hctx[self.hpos % AUTH_HISTORY] = (self.login_step, self.m_last if self.m_cmac is not None else 0)
+        F.Harness._hist(self, kind, data, dt, extra)
+
+    def history(self):
+        """The window of steps, led by the login of the session it began in
+        (with its device nonce, so a replay derives the same session key)
+        and a heartbeat at the counter the device had accepted by then."""
+        out = F.Harness.history(self)
+        k0 = self.hpos - AUTH_HISTORY
+        ctx = self.hctx[k0 % AUTH_HISTORY] if k0 >= 0 else None
+        if ctx is not None and ctx[0] is not None and out and out[0][0] != "a":
+            lead = [list(ctx[0])]
+            if ctx[1] > 0:
+                lead.append(["s", P.encode_command(P.OP_HEARTBEAT, 0).hex(), 0, ctx[1]])
+            out = lead + out
+        return out
+
     def _record(self, cls, kind, detail):
         n = len(self.records)
         F.Harness._record(self, cls, kind, detail)
         if len(self.records) > n:
-            r = self.records[-1]
-            r["auth"] = True
-            steps = r["steps"]
-            if self.hcmac is not None and not any(s[0] == "a" for s in steps):
-                steps.insert(0, ["a", self.host_nonce.hex(), 0])  # the session the window began in
+            self.records[-1]["auth"] = True
 
     # snapshots ------------------------------------------------------------------------
     def _snap(self, op):
@@ -360,6 +383,7 @@ class AuthHarness(F.Harness):
         if nonce is None:
             nonce = bytes(self.host_rng.bytes(P.HOST_NONCE_LEN))
         self._hist("a", nonce, dt)
+        entry = self.hist[(self.hpos - 1) % AUTH_HISTORY]
         self.host_nonce = nonce
         self.hcmac = None
         wait = 100
@@ -377,6 +401,8 @@ class AuthHarness(F.Harness):
             self._tick(wait)
             waited += wait
             wait = wait * 2 if wait < 5000 else 10000
+        entry.append(ev["nonce"].hex())  # a replay makes the device draw this nonce again
+        self.login_step = ["a", nonce.hex(), 0, ev["nonce"].hex()]
         t = P.auth_transcript(ev["device_id"], ev["nonce"], nonce)
         self.last_prove = bytearray(P.encode_auth_prove((seq + 1) & 0xFF, P.host_proof(SECRET, t)))
         r = self.feed(self.last_prove, dt, step=False)
@@ -692,6 +718,8 @@ def run_vector(vec, known=(), probe_seed=1):
         data = bytearray(bytes.fromhex(step[1]))
         dt = step[2]
         if kind == "a":
+            if len(step) > 3:
+                h.nonces.append(bytes.fromhex(step[3]))
             h.login(dt, bytes(data))
         elif kind == "s" or kind == "se":
             h.send_sealed(data, dt, step[3] if len(step) > 3 else None, kind == "se")
