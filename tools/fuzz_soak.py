@@ -277,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mode", type=_modes, default=("open",), help="comma list of %s (default open)" % ",".join(MODES))
     ap.add_argument("--auth", action="store_const", dest="mode", const=("auth", "legit"),
                     help="fuzz the auth-required device: --mode auth,legit")
-    ap.add_argument("--all", action="store_const", dest="mode", const=MODES, help="every mode: --mode " + ",".join(MODES))
+    ap.add_argument("--all", action="store_const", dest="mode", const=MODES,
+                    help="every mode: --mode " + ",".join(MODES))
     ap.add_argument("--no-save", action="store_true", help="do not write findings to the regression file")
     ap.add_argument("--strict", action="store_true",
                     help="count the known bugs of the regression file as violations (e.g. to check a fix)")

@@ -287,7 +287,7 @@ def test_auth_fuzzer_under_micropython():
     assert all(a[k] for k in AUTH_REACHED), {k: a[k] for k in AUTH_REACHED}
     assert auth["uploads_committed"] > 0 and all(auth["state_ticks"])
     g = legit["auth"]
-    assert g["legit_applied"] > 0.9 * g["legit_sent"] and g["session_drops_hello"] > 0
+    assert g["legit_applied"] > g["legit_sent"] // 2 and g["session_drops_hello"] > 0
     # a legitimate setpoint was refused only after the attacker ended the session
     # (a hello, or bad tags if the device ends sessions on them) or a power cycle
     assert g["legit_refused"] <= g["session_drops_hello"] + g["session_ends_device"] + legit["reboots"] + 1

@@ -56,8 +56,8 @@ _ACT_NAMES = ("state", "target0", "target1", "pulse0", "pulse1", "hal_servo0", "
               "hal_motor1", "mix", "out", "playing_slot", "playing", "scale", "loops", "seg", "seg_pos",
               "passes_left", "direct_on", "direct", "direct_timed", "direct_until", "position", "depth",
               "slot", "last_rx", "flags")
-_REST_NAMES = ("bank_gen", "bank_pending", "cfg", "servo_table", "heavy_tokens", "heavy_refill",
-               "flash_writes", "timeout", "status_period", "thresholds")
+_REST_NAMES = ("bank_gen", "bank_pending", "bank_patterns", "bank_staging", "cfg", "servo_table", "heavy_tokens",
+               "heavy_refill", "flash_writes", "timeout", "status_period", "thresholds")
 
 
 def provisioned_fs():
@@ -174,7 +174,9 @@ class AuthHarness(F.Harness):
                hal.motor_pct[0], hal.motor_pct[1], bytes(d.mix), bytes(d.out), pl.playing_slot, pl.active,
                pl.scale, pl._loops_arg, pl._i, pl._pos, pl._left, d.direct_on, bytes(d.direct), d.direct_timed,
                d.direct_until, d.position, d.depth, d.slot, d.last_rx, d.flags & ~P.FLAG_AUTHENTICATED)
-        rest = (bytes(d.bank.gen), d.bank.pending(), dict(d.cfg), d.servos, d.heavy_tokens, d.last_refill,
+        b = d.bank
+        rest = (bytes(b.gen), b.pending(), bytes(b.dur) + bytes(b.ints) + bytes(b.n) + bytes(b.loops),
+                bytes(b._st_dur) + bytes(b._st_ints), dict(d.cfg), d.servos, d.heavy_tokens, d.last_refill,
                 self.fs.steps, d.timeout, d.status_period, (d.thr1, d.thr2))
         return (act, rest, d.seq)
 
@@ -260,15 +262,17 @@ class AuthHarness(F.Harness):
         self.outcome = "ended"
 
     def _sealed(self, buf, n, ev, r, snap):
+        c = n - P.AUTH_SUFFIX
+        ctr = buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16)
         if _is_error(ev) and ev["code"] in _AUTH_CODES:
-            if ev["code"] == P.ERR_NOT_AUTHENTICATED and self._end_explained():
+            code = ev["code"]
+            if code == P.ERR_NOT_AUTHENTICATED and (self._end_explained() or ctr == P.CTR_MAX):
                 self._device_ended()
-            else:
+            elif not (code == P.ERR_REPLAY and ctr == P.CTR_MAX):  # the spec's last counter: either reading
                 self.flag("sealed_refused", "%s -> %s" % (bytes(buf[:n]).hex(), r.hex()))
             self._unchanged(snap[1], buf, n, False, True)
             return
-        c = n - P.AUTH_SUFFIX
-        self.m_last = buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16)
+        self.m_last = ctr
         self.au["sealed_ok"] += 1
         self.outcome = "ok"
         F.Harness.after(self, buf, c, r, snap[0])  # the open device's checks on the inner frame
@@ -277,14 +281,15 @@ class AuthHarness(F.Harness):
 
     def _refused(self, buf, n, ev, want, afp, had):
         got = ev["code"] if _is_error(ev) else -1
+        if want == P.ERR_AUTH_FAILED or want == P.ERR_REPLAY:
+            self.bad_tags += 1  # the device may end the session on these, and back off
+            self.ever_failed = True
         if got == P.ERR_NOT_AUTHENTICATED and got != want and self._end_explained():
             self._device_ended()
         elif got != want:
             self.flag("auth_reply", "%s -> %s want code %d" % (bytes(buf[:n]).hex(), reply_hex(ev), want))
         else:
             self.au[_CODE_NAMES[want]] += 1
-        if want == P.ERR_AUTH_FAILED or want == P.ERR_REPLAY:
-            self.bad_tags += 1
         self._echo(buf, n, ev)
         self._unchanged(afp, buf, n, False, had)
 
