@@ -24,9 +24,11 @@
 # after bad tags or at counter exhaustion (the host then re-authenticates,
 # waiting out RATE_LIMITED with back-off).
 #
-# History steps beyond fuzz_driver's: ["a", host nonce hex, dt] the host
-# authenticates; ["s", inner frame hex, dt, counter] the host seals and
-# sends; ["se", ...] the same through the serial link.
+# History steps beyond fuzz_driver's: ["a", host nonce hex, dt, device
+# nonce hex] the host authenticates (a replay makes the device draw that
+# nonce, so the session key is the same); ["s", inner frame hex, dt,
+# counter] the host seals and sends; ["se", ...] the same through the
+# serial link; ["l", "", dt] the link drops (Device.link_reset).
 
 import json
 
@@ -50,7 +52,7 @@ _CODE_NAMES = {
 _COUNTERS = ("sealed_ok", "not_authenticated", "auth_failed", "replay", "bad_state", "rate_limited",
              "too_short", "too_long", "unknown_opcode", "read_only", "hellos", "challenges", "logins",
              "proofs_wrong", "session_drops_hello", "session_ends_device", "went_safe", "login_waits",
-             "legit_sent", "legit_applied", "legit_refused")
+             "link_resets", "legit_sent", "legit_applied", "legit_refused")
 # names of the fields of AuthHarness._afp, for findings
 _ACT_NAMES = ("state", "target0", "target1", "pulse0", "pulse1", "hal_servo0", "hal_servo1", "hal_motor0",
               "hal_motor1", "mix", "out", "playing_slot", "playing", "scale", "loops", "seg", "seg_pos",
@@ -373,6 +375,21 @@ class AuthHarness(F.Harness):
         if not self.dev.flags & P.FLAG_AUTHENTICATED:
             self.flag("authenticated_flag_missing", bytes(buf).hex())
 
+    def link_reset(self, dt=0):
+        """The link drops (BLE disconnect, a new central): the session ends
+        and nothing else changes."""
+        self._hist("l", b"", dt)
+        afp = self._afp()
+        had = self.m_cmac is not None
+        self.dev.link_reset()
+        self.m_cmac = None
+        self.m_tr = None
+        self.au["link_resets"] += 1
+        if self.dev.flags & P.FLAG_AUTHENTICATED:
+            self.flag("authenticated_flag_after_link_reset", "")
+        self._unchanged(afp, b"", 0, False, had)
+        self._tick(dt)
+
     # ticks: the watchdog ------------------------------------------------------------------
     def _tick(self, dt):
         F.Harness._tick(self, dt)
@@ -544,6 +561,8 @@ class AuthFuzzer(F.Fuzzer):
             h.login(self._dt())  # a hello mid-session from the host itself
         elif r < 340:
             self.sealed_upload()
+        elif r < 342:
+            h.link_reset(self._dt())
         else:
             self.attack(r < 400)
 
@@ -736,5 +755,7 @@ def run_vector(vec, known=(), probe_seed=1):
             h.tick(dt)
         elif kind == "r":
             h.reboot()
+        elif kind == "l":
+            h.link_reset(dt)
     h.probe(F.Rng(probe_seed))
     return h.summary()
