@@ -22,6 +22,10 @@
 #   cohaptics_protocol.unwrap says. Every probe_every frames a known-good
 #   SETPOINT, PLAY and GET_STATUS must be obeyed.
 #
+# run(mode="auth" | "legit") drives a provisioned, auth-required device
+# instead: tests/mp/fuzz_auth.py (AuthHarness adds a session model and
+# runs every check above on the inner frame of each validly sealed frame).
+#
 # Bugs this fuzzer found are named in KNOWN_BUGS (all fixed; their repros
 # are regression vectors). Passing ids in `known` tolerates a bug's exact
 # signature while a fix is in progress: hits count as known_hits instead.
