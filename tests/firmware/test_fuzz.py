@@ -1,7 +1,9 @@
 """Fuzzing the frame handler: hypothesis-generated frames and envelopes in
 CPython, the deterministic mutation fuzzer (tests/mp/fuzz_driver.py) under
 the MicroPython unix port, the regression vectors, and proof that the
-harness's checks fail on a broken device.
+harness's checks fail on a broken device; the same for a provisioned,
+auth-required device (tests/mp/fuzz_auth.py: forged, replayed and unsealed
+frames and handshake junk, alone and against a legitimate host).
 
 Open firmware bugs are the vectors with "known_bug" in
 tests/data/fuzz_regressions.json: they are strict xfails here, and the
