@@ -318,8 +318,13 @@ class Device:
         elif op == P.OP_GET_CAPS:
             reply = P.encode_caps(seq, self.caps)
         elif op == P.OP_GET_STATUS:
+            # The reply echoes the request's seq; an unauthenticated request
+            # must not become the "last accepted" seq of later statuses.
+            keep = self.seq
             self.seq = seq
             reply = bytes(self.status_frame(now))
+            if not self.trusted:
+                self.seq = keep
         # HEARTBEAT needs nothing beyond refreshing the link watchdog below.
         if err:
             return self._error(buf, n, err)

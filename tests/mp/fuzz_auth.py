@@ -191,7 +191,7 @@ class AuthHarness(F.Harness):
                 self.au["went_safe"] += 1  # a session ended: the conservative move
             else:
                 self.flag("unauth_state_change", self._diff(buf, n, afp[0], now[0], _ACT_NAMES))
-        if not read_only and now[2] != afp[2]:
+        if now[2] != afp[2]:  # read-only requests too: seq is "last accepted"
             self.flag("unauth_seq_change", bytes(buf[:n]).hex())
 
     def _went_safe(self, b):
