@@ -22,6 +22,18 @@ SUBCOMMANDS = (
 )
 
 
+def version_line() -> str:
+    """``cohaptics 0.1.0 (protocol 1.2, bundled firmware 0.2.0)``: the SDK, the
+    protocol it speaks and the firmware `cohaptics flash` would deploy."""
+    import cohaptics_protocol as P
+    from recyglide.device import FW_VERSION
+
+    import cohaptics
+
+    return "cohaptics %s (protocol %d.%d, bundled firmware %s)" % (
+        cohaptics.__version__, P.PROTO_MAJOR, P.PROTO_MINOR, ".".join(str(v) for v in FW_VERSION))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cohaptics",
@@ -29,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="Run 'cohaptics COMMAND --help' for examples.",
     )
+    parser.add_argument("--version", action="version", version=version_line())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         try:

@@ -53,6 +53,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    _require_extras(args)
     if getattr(args, "ble", None):
         return run_ble(args)
     from cohaptics.device.pty_emulator import PtyEmulator
@@ -89,6 +90,18 @@ def run(args: argparse.Namespace) -> int:
         return 0
     finally:
         emu.close()
+
+
+def _require_extras(args: argparse.Namespace) -> None:
+    """One-line error naming the missing extra, before anything starts."""
+    from cohaptics.extras import BLE, require
+
+    if getattr(args, "ble", None):
+        require("bumble", BLE, "cohaptics emulate --ble")
+    if args.micropython:
+        from cohaptics.device.mp_port import find_micropython
+
+        find_micropython()
 
 
 def run_ble(args: argparse.Namespace) -> int:

@@ -81,16 +81,28 @@ def register(sub: "argparse._SubParsersAction") -> None:
 
 
 def firmware_sources() -> tuple[str, List[str], str, str]:
-    """(recyglide package dir, its board files, protocol module path, main.py path)."""
+    """(recyglide package dir, its board files, protocol module path, main.py path).
+
+    All four come from the installed package: ``recyglide`` and
+    ``cohaptics_protocol`` are importable modules, main.py is the
+    ``cohaptics.firmware`` package's (``firmware/main.py`` in a source tree,
+    ``cohaptics/firmware/main.py`` in a wheel)."""
+    from importlib.util import find_spec
+
     from cohaptics.device.pty_emulator import firmware_paths
 
     fw_root, proto_dir = firmware_paths()
     pkg = os.path.join(fw_root, "recyglide")
     files = sorted(f for f in os.listdir(pkg) if f.endswith(".py") and f not in EMULATOR_ONLY)
-    main_py = os.path.join(fw_root, "main.py")
-    if not os.path.exists(main_py):
-        raise CohapticsError("firmware main.py not found next to %s: reinstall cohaptics from the source tree" % pkg)
-    return pkg, files, os.path.join(proto_dir, "cohaptics_protocol.py"), main_py
+    spec = find_spec("cohaptics.firmware")
+    places = list(spec.submodule_search_locations or ()) if spec else []
+    for place in places:
+        main_py = os.path.join(place, "main.py")
+        if os.path.isfile(main_py):
+            return pkg, files, os.path.join(proto_dir, "cohaptics_protocol.py"), main_py
+    raise CohapticsError("the firmware's main.py is missing from this cohaptics install (looked in %s): "
+                         "the package is incomplete; reinstall it (pip install --force-reinstall cohaptics)"
+                         % (", ".join(places) or "cohaptics/firmware"))
 
 
 def cleanup_code(serial_link: bool, auth: bool = True) -> str:

@@ -115,6 +115,9 @@ def make_transport(target: Target, **options: Any) -> Transport:
 
         return SerialTransport(target.value, target.baudrate or DEFAULT_BAUD)
     if target.kind == "bumble":
+        from cohaptics.extras import BLE, require
+
+        require("bumble", BLE, "the bumble: transport")  # one line naming the extra, not a traceback at open
         from .bumble_transport import BumbleTransport
 
         return BumbleTransport.from_target(target.value, link=options.get("bumble_link"),
