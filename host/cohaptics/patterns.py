@@ -774,13 +774,29 @@ def _examples_dir() -> Any:
 
 
 def example_names() -> list[str]:
-    """Names of the example patterns in cohaptics/data/patterns/."""
-    return sorted(p.name[:-5] for p in _examples_dir().iterdir() if p.name.endswith(".json"))
+    """Names of the example patterns in cohaptics/data/patterns/: a CoHaptics
+    JSON example by its stem (``heartbeat``), an AHAP example by its file
+    name (``alert.ahap``)."""
+    names = []
+    for p in _examples_dir().iterdir():
+        if p.name.endswith(".json"):
+            names.append(p.name[:-5])
+        elif p.name.endswith(".ahap"):
+            names.append(p.name)
+    return sorted(names)
 
 
 def load_example(name: str) -> Pattern:
-    """Load an example pattern by name (see example_names())."""
+    """Load an example pattern by name (see example_names()). An AHAP
+    example's description is its ``Metadata.Description``."""
     if name not in example_names():
         raise PatternFileError("no example pattern %r (examples: %s)" % (name, ", ".join(example_names())))
-    with resources.as_file(_examples_dir() / (name + ".json")) as p:
-        return load_pattern(p)
+    is_ahap = name.endswith(".ahap")
+    with resources.as_file(_examples_dir() / (name if is_ahap else name + ".json")) as p:
+        pat = load_pattern(p)
+        if is_ahap:
+            meta = _read_json(p).get("Metadata")
+            desc = meta.get("Description") if isinstance(meta, dict) else None
+            if isinstance(desc, str):
+                pat.description = desc
+    return pat

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import sys
 import time
 from typing import Any, Optional
@@ -25,7 +26,8 @@ EPILOG = """examples:
   cohaptics pattern play double-pulse --scale 60 --loops 3 -d ble:RecyGlide
   cohaptics pattern play heartbeat -d emu:                # an example pattern
   cohaptics pattern play mine.json --slot 9 --loops 0 --duration 10
-  cohaptics pattern play alert.ahap -d serial:/dev/pts/3  # Apple AHAP import
+  cohaptics pattern play alert.ahap -d serial:/dev/pts/3  # a shipped Apple AHAP example
+  cohaptics pattern play mine.ahap -d emu:                 # your own AHAP file
   cohaptics pattern watch -d serial:/dev/pts/3            # live view only
   cohaptics pattern stop -d serial:/dev/ttyUSB0
 
@@ -44,7 +46,8 @@ def register(sub: "argparse._SubParsersAction") -> None:
     pl = acts.add_parser("play", help="play a built-in, example or file pattern and watch it", epilog=EPILOG,
                          formatter_class=fmt)
     add_device_options(pl)
-    pl.add_argument("pattern", help="built-in name (%s), slot number, example name or a .json/.ahap file"
+    pl.add_argument("pattern", help="built-in name (%s), slot number, example name (see 'pattern list', e.g. "
+                    "heartbeat, alert.ahap) or a .json/.ahap file (an existing file wins over an example)"
                     % ", ".join(P.SLOT_NAMES[s] for s in sorted(P.SLOT_NAMES)))
     pl.add_argument("--scale", type=int, default=100, metavar="PCT",
                     help="intensity scale 0..%d %%%% (default: 100)" % P.SCALE_MAX)
@@ -88,10 +91,10 @@ def _list() -> int:
     print("built-in slots (play by name or number):")
     for slot in sorted(P.SLOT_NAMES):
         print("  %2d  %s" % (slot, P.SLOT_NAMES[slot]))
-    print("example patterns (uploaded into a user slot when played):")
+    print("example patterns shipped with cohaptics (uploaded into a user slot when played):")
     for name in example_names():
         pat = load_example(name)
-        print("  %-12s %2d segments, %5d ms, loops %d  %s" % (name, len(pat.segments), pat.duration_ms,
+        print("  %-16s %2d segments, %5d ms, loops %d  %s" % (name, len(pat.segments), pat.duration_ms,
                                                                pat.loops, pat.description))
     return 0
 
@@ -116,7 +119,7 @@ def _resolve(text: str) -> Optional[Any]:
     if text in P.SLOT_NAMES.values() or text.isdigit() or text.startswith("user-"):
         slot_number(text)  # range check
         return None
-    if text in example_names():
+    if text in example_names() and not os.path.isfile(text):  # the user's own file of that name wins
         return load_example(text)
     return load_pattern(text)
 
