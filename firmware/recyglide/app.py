@@ -49,7 +49,7 @@ def main():
     fs = config.FileSystem()
     # A provisioned secret.key (cohaptics flash) makes authentication mandatory.
     device = Device(hal, fs, secret=auth.load_secret(fs))
-    links = []
+    links = []  # type: list  # BLE and serial links (for the firmware type-check)
     try:
         from recyglide.link_ble import BleLink
 
