@@ -793,7 +793,7 @@ def load_example(name: str) -> Pattern:
         raise PatternFileError("no example pattern %r (examples: %s)" % (name, ", ".join(example_names())))
     is_ahap = name.endswith(".ahap")
     with resources.as_file(_examples_dir() / (name if is_ahap else name + ".json")) as p:
-        pat = load_pattern(p)
+        pat = load_pattern(p, name=name if is_ahap else None)
         if is_ahap:
             meta = _read_json(p).get("Metadata")
             desc = meta.get("Description") if isinstance(meta, dict) else None

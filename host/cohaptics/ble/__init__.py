@@ -13,7 +13,7 @@
 * the SDK's ``bumble:`` transport is :mod:`cohaptics.device.bumble_transport`.
 
 Tested with bumble ``0.0.236`` (:data:`cohaptics.ble.radio.BUMBLE_VERSION`)
-and bleak 3.1; bumble is the ``ble-dongle`` / ``test`` extra.
+and bleak 3.1; bumble is the ``ble`` extra (also in ``test``).
 """
 
 from .radio import BUMBLE_VERSION, VIRTUAL, open_device, close_device, virtual_link
