@@ -23,12 +23,11 @@ SUBCOMMANDS = (
 
 
 def version_line() -> str:
-    """``cohaptics 0.1.0 (protocol 1.2, bundled firmware 0.2.0)``: the SDK, the
-    protocol it speaks and the firmware `cohaptics flash` would deploy."""
+    """E.g. ``cohaptics 0.1.0 (protocol 1.0, bundled firmware 0.2.0)``: the SDK,
+    the protocol it speaks and the firmware `cohaptics flash` would deploy."""
+    import cohaptics
     import cohaptics_protocol as P
     from recyglide.device import FW_VERSION
-
-    import cohaptics
 
     return "cohaptics %s (protocol %d.%d, bundled firmware %s)" % (
         cohaptics.__version__, P.PROTO_MAJOR, P.PROTO_MINOR, ".".join(str(v) for v in FW_VERSION))
