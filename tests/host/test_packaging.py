@@ -72,6 +72,7 @@ def _cli(wheel_venv, *args):
     return _run([str(bin_dir / "cohaptics"), *args], work, env, timeout=60)
 
 
+@pytest.mark.slowish
 def test_wheel_installs_the_cli_with_everything_it_needs(wheel_venv):
     bin_dir, env, work, site = wheel_venv
     out = _run([str(bin_dir / "python"), "-c", "import cohaptics, recyglide, cohaptics_protocol as P; "
