@@ -154,6 +154,13 @@ def test_ble_commands_without_bumble_name_the_ble_extra(argv, tmp_path):
     assert line.startswith("cohaptics %s: error:" % argv[0])
 
 
+def test_bumble_bleak_backend_without_bumble_names_the_ble_extra(tmp_path):
+    # README's way to use the ble: transport over a dongle; without bumble the backend cannot load.
+    code = ("import os\nos.environ['COHAPTICS_BLE_BACKEND'] = 'cohaptics.ble.bleak_bumble_backend'\n"
+            + CLI % (["scan", "--timeout", "0.1"],))
+    _one_line(_without("bumble", code, tmp_path), "cannot be imported", "pip install 'cohaptics[ble]'")
+
+
 @pytest.mark.parametrize("argv", [["emulate", "--micropython"], ["emulate", "--ble", "--micropython"],
                                   ["info", "-d", "emu:micropython"]])
 def test_micropython_port_missing_names_the_emu_mp_extra(argv, monkeypatch, capsys):

@@ -71,7 +71,11 @@ def _env_backends() -> tuple:
     try:
         m = importlib.import_module(mod)
     except ImportError as e:
-        raise CohapticsError("%s=%s cannot be imported: %s" % (BLE_BACKEND_ENV, mod, e)) from None
+        from cohaptics.extras import extra_hint_for
+
+        hint = extra_hint_for(e)  # e.g. the bumble backend without the ble extra
+        raise CohapticsError("%s=%s cannot be imported: %s%s" % (BLE_BACKEND_ENV, mod, e,
+                                                                 ": " + hint if hint else "")) from None
     return getattr(m, "CLIENT_BACKEND", None), getattr(m, "SCANNER_BACKEND", None)
 
 
