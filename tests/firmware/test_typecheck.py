@@ -10,10 +10,12 @@ ESP32 port does not have fails here. Excluded: ``hal_emu.py`` and
 EMULATOR_ONLY; no board file imports them).
 
 Error codes switched off, and why (nothing else is):
-* ``union-attr`` everywhere: the firmware keeps optional members (the auth
-  state, the serial stream) guarded at run time, which mypy cannot follow;
-  this is no question of the port's API.
-* ``arg-type``, ``call-arg``, ``assignment`` in ``recyglide.link_ble``:
+* ``union-attr``, ``var-annotated``, ``assignment`` everywhere: the firmware
+  is unannotated MicroPython code; it keeps optional members (the auth
+  state, the serial stream) guarded at run time, and mypy would type a
+  variable from its first assignment (``x = None``, ``x = []``). None of
+  that is a question of the port's API, which is what this check is for.
+* ``arg-type``, ``call-arg`` in ``recyglide.link_ble``:
   ``bluetooth.pyi`` of these stubs types connection/value handles as
   memoryview and gives ``gatts_notify`` no ``conn_handle`` (both wrong
   against the MicroPython docs). A missing ``bluetooth`` function or
@@ -47,14 +49,14 @@ ignore_errors = True
 
 [mypy-recyglide.*,main,cohaptics_protocol]
 ignore_errors = False
-disable_error_code = union-attr
+disable_error_code = union-attr, var-annotated, assignment
 
 [mypy-recyglide.link_ble]
-disable_error_code = union-attr, arg-type, call-arg, assignment
+disable_error_code = union-attr, var-annotated, assignment, arg-type, call-arg
 
 [mypy-cohaptics_protocol]
 # its CPython branch (no-op `micropython` stand-in, AES on `cryptography`) never runs on a board
-disable_error_code = union-attr, no-redef
+disable_error_code = union-attr, var-annotated, assignment, no-redef
 
 [mypy-cryptography.*]
 ignore_missing_imports = True

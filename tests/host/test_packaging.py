@@ -17,7 +17,6 @@ import shutil
 import subprocess
 import sys
 import sysconfig
-import tomllib
 from pathlib import Path
 
 import pytest
@@ -27,6 +26,11 @@ from cohaptics.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 SOURCES = ("pyproject.toml", "README.md", "host", "firmware", "protocol")  # what the build may read
+
+
+def _pyproject():
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
 def _run(cmd, cwd, env=None, timeout=180):
@@ -99,7 +103,7 @@ def test_wheel_installs_the_cli_with_everything_it_needs(wheel_venv):
 
 
 def test_every_package_directory_is_in_the_wheel():
-    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    cfg = _pyproject()["tool"]["setuptools"]
     listed = set(cfg["packages"])
     found = {"cohaptics" + ("." + ".".join(p.relative_to(ROOT / "host" / "cohaptics").parts)
                             if p != ROOT / "host" / "cohaptics" else "")
@@ -112,7 +116,7 @@ def test_every_package_directory_is_in_the_wheel():
 def test_extras_hints_read_the_pins_from_the_installed_metadata():
     from cohaptics import extras
 
-    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    cfg = _pyproject()["project"]["optional-dependencies"]
     for extra in (extras.BLE, extras.EMU_MP):
         assert extras.pins(extra) == cfg[extra]
         assert extras.install_hint(extra) == "pip install 'cohaptics[%s]'  (%s)" % (extra, ", ".join(cfg[extra]))
@@ -187,7 +191,7 @@ def test_version_names_sdk_protocol_and_bundled_firmware(capsys):
 
 
 def test_version_is_defined_once():
-    cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    cfg = _pyproject()
     assert "version" not in cfg["project"] and "version" in cfg["project"]["dynamic"]
     assert cfg["tool"]["setuptools"]["dynamic"]["version"] == {"attr": "cohaptics.__version__"}
 
