@@ -12,7 +12,7 @@
   bumble, so the SDK's bleak transport runs end to end without an OS stack.
 * the SDK's ``bumble:`` transport is :mod:`cohaptics.device.bumble_transport`.
 
-Tested with bumble ``0.0.236`` (:data:`cohaptics.ble.radio.BUMBLE_VERSION`)
+Tested with the bumble the ``ble`` extra pins (:data:`cohaptics.ble.radio.BUMBLE_VERSION`)
 and bleak 3.1; bumble is the ``ble`` extra (also in ``test``).
 """
 

@@ -49,7 +49,18 @@ __all__ = [
     "Seen", "scan",
 ]
 
-BUMBLE_VERSION = "0.0.236"  # the version the BLE tests are run with (pyproject pins it)
+
+def _pinned_bumble() -> str:
+    from cohaptics.extras import BLE, pins
+
+    for req in pins(BLE):
+        name, _, version = req.partition("==")
+        if name.strip() == "bumble":
+            return version.strip()
+    return ""
+
+
+BUMBLE_VERSION = _pinned_bumble()  # the ble extra's pin (pyproject.toml): the version the BLE tests run with
 VIRTUAL = "virtual"
 
 AD_FLAGS = 0x01
