@@ -27,7 +27,7 @@ from cohaptics.mocap.sources import open_source
 from cohaptics.robot.base import RobotBackend
 from cohaptics.robot.sim import SimRobot
 
-__all__ = ["LiveStats", "open_robot", "GoalCycler", "run_live"]
+__all__ = ["LiveStats", "open_robot", "GoalCycler", "run_live", "ControllerClock"]
 
 
 class LiveError(CohapticsError):
@@ -55,6 +55,25 @@ class LiveStats:
                 % (self.cycles, self.deadline_misses, self.worst_late_ms, shares or "none", d,
                    self.protective_stops, " (last: %s)" % self.last_reason if self.last_reason else "",
                    "cleanly" if self.stopped_cleanly else "NOT confirmed"))
+
+
+class ControllerClock:
+    """One clock for the loop and its in-process sources. The loop calls
+    :meth:`tick` (a fresh ``time.monotonic()``); a source calls the clock
+    itself and gets the loop's latest reading. So a simulated or replayed hand
+    is sampled at the controller's ``now`` of the cycle, never a few ms after
+    it (which the guard, rightly, calls a sample from the future)."""
+
+    def __init__(self, source: Callable[[], float] = time.monotonic) -> None:
+        self._source = source
+        self.now = source()
+
+    def tick(self) -> float:
+        self.now = self._source()
+        return self.now
+
+    def __call__(self) -> float:
+        return self.now
 
 
 def open_robot(spec: str) -> RobotBackend:
@@ -95,10 +114,12 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
                    config: APFConfig | None = None, render: RenderConfig | None = None,
                    rate_hz: float = 100.0, duration: float | None = None,
                    clock: Callable[[], float] = time.monotonic,
-                   on_cycle: Callable[[Any], None] | None = None) -> LiveStats:
-    """Run the loop until ``duration`` seconds have passed (None: until
-    cancelled). ``device`` is a connected :class:`cohaptics.device.Device`
-    (or None to drive the robot without haptics)."""
+                   on_cycle: Callable[[Any], None] | None = None,
+                   stop: asyncio.Event | None = None) -> LiveStats:
+    """Run the loop until ``duration`` seconds have passed or ``stop`` is set
+    (None, None: until cancelled); either way the stats are returned.
+    ``device`` is a connected :class:`cohaptics.device.Device` (or None to
+    drive the robot without haptics)."""
     cfg = config or APFConfig()
     ctrl = APFController(cfg, robot.kinematics)
     renderer = HapticRenderer(render or RenderConfig.from_apf(cfg))
@@ -108,7 +129,7 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
     t0 = clock()
     next_t = t0
     try:
-        while duration is None or clock() - t0 < duration:
+        while (duration is None or clock() - t0 < duration) and not (stop is not None and stop.is_set()):
             now = clock()
             late = now - next_t
             if late > period:
@@ -152,13 +173,19 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
 
 
 def open_tracker(spec: str, calibration: Optional[str] = None,
-                 sim_center: Optional[Sequence[float]] = None) -> HandTracker:
+                 sim_center: Optional[Sequence[float]] = None,
+                 clock: Callable[[], float] = time.monotonic) -> HandTracker:
     """Open a pose source behind the guard, calibration and 1€ filter. A
-    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``."""
-    if spec.partition(":")[0] == "sim" and sim_center is not None:
+    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
+    In-process sources (sim, replay) read ``clock``: pass the loop's
+    :class:`ControllerClock` so they share the controller's time."""
+    kind = spec.partition(":")[0].strip().lower()
+    if kind == "sim" and sim_center is not None:
         from cohaptics.mocap.sources import SimulatedHandSource
 
-        source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center))
+        source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center), clock=clock)
+    elif kind in ("sim", "replay"):
+        source = open_source(spec, clock=clock)
     else:
         source = open_source(spec)
     fit = RigidFit.load(calibration) if calibration else RigidFit.identity()

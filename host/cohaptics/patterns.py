@@ -121,6 +121,7 @@ __all__ = [
     "example_names",
     "load_example",
     "DURATION_MAX_MS",
+    "MAX_FILE_BYTES",
     "LOOPS_MAX",
     "TRANSIENT_MS",
     "SIMPLIFY_TOLERANCE_PCT",
@@ -129,6 +130,7 @@ __all__ = [
 Segment = tuple[int, int, int, int, int]
 
 DURATION_MAX_MS = 0xFFFF  # u16 on the wire
+MAX_FILE_BYTES = 1 << 20  # a 16-segment pattern is < 2 KiB; AHAP exports stay far below 1 MiB
 LOOPS_MAX = P.LOOPS_DEFAULT - 1  # 0xFF means "slot default" on the wire
 DEFAULT_LOOPS = 1
 
@@ -195,8 +197,10 @@ class Pattern:
                 if not isinstance(v, int) or isinstance(v, bool):
                     raise PatternFileError("%s: %r is not a whole number: use integers" % (w, v))
             if not 1 <= vals[0] <= DURATION_MAX_MS:
-                raise PatternFileError("%s: duration %d ms is out of range 1..%d: split longer segments"
-                                       % (w, vals[0], DURATION_MAX_MS))
+                hint = "split longer segments" if vals[0] > DURATION_MAX_MS else \
+                    "give at least 1 ms, or remove the segment"
+                raise PatternFileError("%s: duration %d ms is out of range 1..%d: %s"
+                                       % (w, vals[0], DURATION_MAX_MS, hint))
             for label, v in zip(("m1 start", "m1 end", "m2 start", "m2 end"), vals[1:]):
                 if not 0 <= v <= P.INTENSITY_MAX:
                     raise PatternFileError("%s: %s %d %% is out of range 0..%d %%"
@@ -250,7 +254,10 @@ def _whole(value: Any, where: str, what: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise PatternFileError("%s: %s must be a whole number, got %s" % (where, what, json.dumps(value)))
     if isinstance(value, float):
-        if not math.isfinite(value) or value != int(value):
+        if not math.isfinite(value):
+            raise PatternFileError("%s: %s must be a whole number, got %s: NaN and Infinity are not numbers here"
+                                   % (where, what, json.dumps(value)))
+        if value != int(value):
             raise PatternFileError("%s: %s must be a whole number, got %r: round it" % (where, what, value))
         value = int(value)
     return value
@@ -440,8 +447,8 @@ def _parse_event(ev: dict[str, Any], where: str, warn: _Warnings) -> _Event | No
         dur = DEFAULT_CONTINUOUS_S
         warn.add("%s: HapticContinuous has no EventDuration; %g s used" % (where, dur))
     if dur < 0:
-        warn.add("%s: EventDuration %g s clamped to 0" % (where, dur))
-        dur = 0.0
+        warn.add("%s: EventDuration %g s is negative; event skipped" % (where, dur))
+        return None
     end = _time_ms(_number(ev["Time"], where, "Time") + dur, where, "Time + EventDuration", warn)
     if end <= start:
         warn.add("%s: EventDuration %g s is shorter than 1 ms; event skipped" % (where, dur))
@@ -705,6 +712,10 @@ def pattern_from_ahap(data: Any, *, name: str = "ahap", source: str = "AHAP") ->
     except PatternFileError as e:
         raise fail(str(e)) from None
     if not events:
+        skipped = [w for w in warn.lines if w.endswith("skipped") or w.endswith("has no audio")]
+        if skipped:  # say why, not just that nothing is left
+            raise fail("no playable haptic events: %s; give each event a Time and a positive EventDuration"
+                       % "; ".join(skipped[:3]))
         raise fail("no haptic events (HapticTransient or HapticContinuous): nothing to play")
     segs = _merge_lossless(_render(events, controls))
     n_before = len(segs)
@@ -728,17 +739,29 @@ def pattern_from_ahap(data: Any, *, name: str = "ahap", source: str = "AHAP") ->
 # --- files ------------------------------------------------------------------------------
 
 
-def _read_json(path: Path) -> Any:
+def _read_text(path: Path) -> str:
+    """The file as text, at most MAX_FILE_BYTES (a device file such as
+    /dev/zero would otherwise be read without end); a UTF-8 BOM is skipped."""
     try:
-        text = path.read_text(encoding="utf-8")
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
         raise PatternFileError("%s: no such file: check the path" % path) from None
     except IsADirectoryError:
         raise PatternFileError("%s: is a directory, not a pattern file" % path) from None
-    except UnicodeDecodeError:
-        raise PatternFileError("%s: not UTF-8 text: save it as UTF-8 JSON" % path) from None
     except OSError as e:
         raise PatternFileError("%s: cannot read (%s)" % (path, e.strerror or e)) from None
+    if len(raw) > MAX_FILE_BYTES:
+        raise PatternFileError("%s: larger than %d KiB, not a pattern file: check the path"
+                               % (path, MAX_FILE_BYTES // 1024))
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise PatternFileError("%s: not UTF-8 text: save it as UTF-8 JSON" % path) from None
+
+
+def _read_json(path: Path) -> Any:
+    text = _read_text(path)
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:

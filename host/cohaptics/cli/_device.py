@@ -7,18 +7,49 @@ import argparse
 import asyncio
 import os
 import signal
+import sys
 from typing import Any
 
+from ._args import positive
+
 DEVICE_ENV = "COHAPTICS_DEVICE"
-DEVICE_HELP = ("connection string: serial:PATH[@BAUD], ble:NAME, ble:AA:BB:CC:DD:EE:FF, emu: or emu:micropython "
-               "(default: $%s or ble:RecyGlide)" % DEVICE_ENV)
+DEVICE_HELP = ("connection string: serial:PATH[@BAUD], ble:NAME, ble:AA:BB:CC:DD:EE:FF, bumble:HCI, emu:, "
+               "emu:micropython; all of them in 'cohaptics info --help' (default: $%s or ble:RecyGlide)"
+               % DEVICE_ENV)
+
+
+def connect_timeout_default() -> float:
+    """The Device's own connect timeout, so the help states the real one."""
+    from cohaptics.device.client import Device
+
+    return float(Device.__init__.__kwdefaults__["connect_timeout"])
+
+
+def connection_strings() -> str:
+    """The table of connection strings from cohaptics.device.connect's
+    docstring (the one place they are listed), for help texts."""
+    import importlib
+
+    doc = importlib.import_module("cohaptics.device.connect").__doc__ or ""
+    lines = doc.splitlines()
+    rules = [i for i, line in enumerate(lines) if line.startswith("====")]
+    if len(rules) < 2:
+        return ""
+    width = len(lines[rules[0]].split()[0])  # the first column's rule
+    out = []
+    for line in lines[rules[0] + 1:rules[-1]]:
+        if line.strip():
+            key, text = line[:width].replace("``", "").strip(), line[width:].replace("``", "").strip()
+            out.append("  %-24s %s" % (key, text))
+    return "\n".join(out)
 
 
 def add_device_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-d", "--device", default=os.environ.get(DEVICE_ENV, "ble:RecyGlide"), metavar="DEVICE",
                    help=DEVICE_HELP)
     p.add_argument("--timeout", type=float, default=2.0, metavar="S",
-                   help="seconds to wait for each reply (default: %(default)s)")
+                   help="seconds to wait for each reply (default: %%(default)s); connecting waits up to "
+                        "%g s (longer over BLE, which scans first)" % connect_timeout_default())
 
 
 async def open_device(args: argparse.Namespace, **kwargs: Any) -> Any:
@@ -26,21 +57,42 @@ async def open_device(args: argparse.Namespace, **kwargs: Any) -> Any:
     away mid-command is reported at once instead of waited for."""
     from cohaptics.device import connect
 
+    positive("--timeout", args.timeout)
     kwargs.setdefault("reconnect", False)
     return await connect(args.device, timeout=args.timeout, **kwargs)
 
 
-def stop_event() -> asyncio.Event:
+class StopEvent(asyncio.Event):
+    """An asyncio.Event that remembers which signal set it (``signum``)."""
+
+    signum: int = 0
+
+    def set_by(self, signum: int) -> None:
+        self.signum = self.signum or signum
+        self.set()
+
+
+def stop_event() -> StopEvent:
     """An event set by Ctrl-C (SIGINT) or SIGTERM, for loops that should end
     cleanly (stop the device) instead of dying with a traceback."""
-    ev = asyncio.Event()
+    ev = StopEvent()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
-            loop.add_signal_handler(sig, ev.set)
+            loop.add_signal_handler(sig, ev.set_by, int(sig))
         except (NotImplementedError, RuntimeError, ValueError):  # pragma: no cover - Windows
             pass
     return ev
+
+
+def interrupted(stop: asyncio.Event, command: str) -> int:
+    """Exit code after a loop that ``stop`` may have ended: 0, or 128 + the
+    signal (130 for Ctrl-C) with one "interrupted" line, as the shell expects."""
+    signum = getattr(stop, "signum", 0)
+    if not signum:
+        return 0
+    print("cohaptics %s: interrupted" % command, file=sys.stderr, flush=True)
+    return 128 + signum
 
 
 async def sleep_or_stop(stop: asyncio.Event, seconds: float) -> bool:

@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("pairs", help="CSV file with columns tx,ty,tz,bx,by,bz (metres), optional name")
     p.add_argument("--out", default="calib.json", help="calibration file to write (default: %(default)s)")
     p.add_argument("--scale-check", action="store_true",
-                   help="also estimate a scale as a unit check (warns if it is off 1 by more than %d %%)"
+                   help="also estimate a scale as a unit check (warns if it is off 1 by more than %d %%%%)"
                         % round(SCALE_TOLERANCE * 100))
     p.add_argument("--max-rms", type=float, default=DEFAULT_MAX_RMS_MM, metavar="MM",
                    help="refuse to write the file if the RMS residual exceeds this (default: %(default)s mm)")

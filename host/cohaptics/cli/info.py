@@ -8,7 +8,7 @@ import json
 
 import cohaptics_protocol as P
 
-from ._device import add_device_options, open_device
+from ._device import add_device_options, connection_strings, open_device
 
 EPILOG = """examples:
   cohaptics info -d serial:/dev/ttyUSB0
@@ -20,7 +20,7 @@ EPILOG = """examples:
 
 def register(sub: "argparse._SubParsersAction") -> None:
     p = sub.add_parser("info", help="show versions, capabilities and config of a RecyGlide",
-                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=__doc__, epilog=EPILOG + "\nconnection strings (-d):\n" + connection_strings(), formatter_class=argparse.RawDescriptionHelpFormatter)
     add_device_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=run)

@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import sys
 import time
 from typing import Any, Optional
 
 import cohaptics_protocol as P
 
-from cohaptics.errors import DeviceDisconnectedError
-from ._device import add_device_options, bar, open_device, sleep_or_stop, stop_event
+from cohaptics.errors import DeviceDisconnectedError, DeviceRejectedError, PatternFileError
+from ._args import non_negative, positive
+from ._device import add_device_options, bar, interrupted, open_device, sleep_or_stop, stop_event
 
 EPILOG = """examples:
   cohaptics pattern list
@@ -47,12 +49,13 @@ def register(sub: "argparse._SubParsersAction") -> None:
     pl.add_argument("pattern", help="built-in name (%s), slot number, example name or a .json/.ahap file"
                     % ", ".join(P.SLOT_NAMES[s] for s in sorted(P.SLOT_NAMES)))
     pl.add_argument("--scale", type=int, default=100, metavar="PCT",
-                    help="intensity scale 0..%d %%%% (default: 100)" % P.SCALE_MAX)
+                    help="intensity scale 1..%d %%%% (default: 100)" % P.SCALE_MAX)
     pl.add_argument("--loops", type=int, default=None, metavar="N",
                     help="passes, 0 = forever (default: the pattern's own)")
     pl.add_argument("--slot", type=int, default=P.USER_SLOT_FIRST,
                     help="user slot a file pattern is uploaded into (default: %(default)s)")
     _view_options(pl)
+    pl.add_argument("--no-view", action="store_true", help="no live view (just play)")
     w = acts.add_parser("watch", help="live view of what the device reports", epilog=EPILOG, formatter_class=fmt)
     add_device_options(w)
     _view_options(w)
@@ -67,7 +70,6 @@ def _view_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds to watch")
     p.add_argument("--rate", type=int, default=20, metavar="HZ",
                    help="status rate asked of the device during the view (default: %(default)s; 0: leave as is)")
-    p.add_argument("--no-view", action="store_true", help="no live view (just play)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,9 +78,14 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.action == "list":
         return _list()
+    if args.action in ("play", "watch"):
+        positive("--duration", args.duration)
+        non_negative("--rate", args.rate, "Hz")
     if args.action == "play":
         _check_play_args(args)
         args.loaded = _resolve(args.pattern)  # bad file: one-line error before connecting
+        for line in getattr(args.loaded, "warnings", ()):
+            print("cohaptics pattern: warning: %s" % line, file=sys.stderr)
     return asyncio.run(_run(args))
 
 
@@ -98,11 +105,15 @@ def _list() -> int:
 
 def _check_play_args(args: argparse.Namespace) -> None:
     from cohaptics.device.client import DeviceArgumentError
+    from cohaptics.patterns import LOOPS_MAX
 
-    if not 0 <= args.scale <= P.SCALE_MAX:
-        raise DeviceArgumentError("--scale must be 0..%d %%, got %d" % (P.SCALE_MAX, args.scale))
-    if args.loops is not None and not 0 <= args.loops <= 254:
-        raise DeviceArgumentError("--loops must be 0 (forever)..254, got %d" % args.loops)
+    # The wire takes scale 0, but from the command line it can only be a slip:
+    # it plays nothing and looks like a dead motor.
+    if not 1 <= args.scale <= P.SCALE_MAX:
+        raise DeviceArgumentError("--scale must be 1..%d %%, got %d%s" % (
+            P.SCALE_MAX, args.scale, " (0 plays nothing; 'cohaptics pattern stop' stops)" if args.scale == 0 else ""))
+    if args.loops is not None and not 0 <= args.loops <= LOOPS_MAX:
+        raise DeviceArgumentError("--loops must be 0 (forever)..%d, got %d" % (LOOPS_MAX, args.loops))
     if not P.USER_SLOT_FIRST <= args.slot <= P.USER_SLOT_LAST:
         raise DeviceArgumentError("--slot must be a user slot %d..%d, got %d"
                                   % (P.USER_SLOT_FIRST, P.USER_SLOT_LAST, args.slot))
@@ -110,18 +121,26 @@ def _check_play_args(args: argparse.Namespace) -> None:
 
 def _resolve(text: str) -> Optional[Any]:
     """None for a slot already on the device (name / number), else the loaded Pattern."""
-    from cohaptics.device.client import slot_number
+    from cohaptics.device.client import DeviceArgumentError, slot_number
     from cohaptics.patterns import example_names, load_example, load_pattern
 
     if text in P.SLOT_NAMES.values() or text.isdigit() or text.startswith("user-"):
-        slot_number(text)  # range check
+        n = slot_number(text)  # range check
+        if text.startswith("user-") and not P.USER_SLOT_FIRST <= n <= P.USER_SLOT_LAST:
+            raise DeviceArgumentError("%s: user slots are user-%d..user-%d" % (text, P.USER_SLOT_FIRST,
+                                                                             P.USER_SLOT_LAST))
         return None
     if text in example_names():
         return load_example(text)
+    if not os.path.lexists(text):
+        raise PatternFileError("%s: no such file, and no built-in or example pattern has that name: "
+                               "see 'cohaptics pattern list'" % text)
     return load_pattern(text)
 
 
 async def _run(args: argparse.Namespace) -> int:
+    from cohaptics.device.client import slot_number
+
     dev = await open_device(args)
     stop = stop_event()
     try:
@@ -131,7 +150,7 @@ async def _run(args: argparse.Namespace) -> int:
             return 0
         if args.action == "watch":
             await _view(dev, args, stop, args.duration, "watching")
-            return 0
+            return interrupted(stop, "pattern")
         pat = args.loaded
         if pat is None:
             target: Any = args.pattern
@@ -145,7 +164,15 @@ async def _run(args: argparse.Namespace) -> int:
             length = None if loops == 0 else pat.duration_ms * loops / 1000.0 + 0.5
         if pat is None and args.pattern.isdigit():
             target = int(args.pattern)
-        await dev.play(target, args.scale, args.loops)
+        try:
+            await dev.play(target, args.scale, args.loops)
+        except DeviceRejectedError as e:
+            slot = args.slot if pat is not None else slot_number(args.pattern)
+            if e.code == P.ERR_BAD_SLOT and slot >= P.USER_SLOT_FIRST:  # a user slot nothing was uploaded to
+                raise DeviceRejectedError("slot %d on %s is empty: upload a pattern into it first, e.g. "
+                                          "'cohaptics pattern play FILE.json --slot %d'" % (slot, dev.name, slot),
+                                          e.code) from None
+            raise
         print("playing %s at %d %%%s" % (label, args.scale,
                                          "" if args.loops is None else ", loops %d" % args.loops), flush=True)
         duration = args.duration if args.duration is not None else length
@@ -154,7 +181,7 @@ async def _run(args: argparse.Namespace) -> int:
         elif duration:
             await sleep_or_stop(stop, duration)
         await dev.stop()
-        return 0
+        return interrupted(stop, "pattern")
     finally:
         await dev.close()
 
@@ -163,7 +190,8 @@ async def _view(dev: Any, args: argparse.Namespace, stop: asyncio.Event, duratio
                 what: str) -> None:
     """Print what the device reports until duration passes or Ctrl-C."""
     old_period = None
-    if args.rate and not args.no_view:
+    no_view = getattr(args, "no_view", False)
+    if args.rate and not no_view:
         old_period = await dev.get_config("status_period_ms")
         await dev.set_config("status_period_ms", max(5, int(1000 / args.rate)))
     tty = sys.stdout.isatty()

@@ -16,6 +16,7 @@ import math
 from typing import Any, List
 
 from cohaptics.errors import ConfigError
+from ._args import non_negative, positive
 from ._device import add_device_options, open_device, sleep_or_stop, stop_event
 
 EPILOG = """examples:
@@ -56,7 +57,10 @@ def parse_sweep(text: str) -> List[float]:
         a, b, s = (float(x) for x in text.split(":"))
     except ValueError:
         raise ConfigError("--sweep needs FROM:TO:STEP in metres, e.g. 0.45:0.15:0.05, got %r" % text) from None
-    if not all(math.isfinite(v) for v in (a, b, s)) or s <= 0:
+    for label, v in (("FROM", a), ("TO", b)):
+        if not math.isfinite(v) or v < 0:
+            raise ConfigError("--sweep %s must be a distance >= 0 in metres, got %r" % (label, text))
+    if not math.isfinite(s) or s <= 0:
         raise ConfigError("--sweep STEP must be a positive number of metres, got %r" % text)
     n = int(math.floor(abs(b - a) / s + 1e-9)) + 1
     if n > 10000:
@@ -82,6 +86,8 @@ def make_renderer(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    non_negative("--hold", args.hold)
+    positive("--step-time", args.step_time)
     distances = parse_sweep(args.sweep) if args.sweep else [args.distance]
     for d in distances:
         if not math.isfinite(d) or d < 0:

@@ -9,6 +9,7 @@ import json
 import cohaptics_protocol as P
 
 from cohaptics.errors import DeviceNotFoundError
+from ._args import positive
 
 EPILOG = """examples:
   cohaptics scan                      # 5 s scan, strongest signal first
@@ -35,6 +36,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
 def run(args: argparse.Namespace) -> int:
     from cohaptics.device.ble_transport import scan
 
+    positive("--timeout", args.timeout)
     found = asyncio.run(scan(args.timeout, name=args.name))
     if not found:
         raise DeviceNotFoundError("no RecyGlide found advertising over BLE in %g s: is it powered, in range "

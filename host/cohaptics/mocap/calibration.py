@@ -58,6 +58,10 @@ SCALE_TOLERANCE = 0.02  # unit check: warn beyond 2 %
 _MIN_SPREAD = 1e-6
 _MIN_PLANARITY = 1e-3
 _ORTHO_TOL = 1e-6  # tolerance on R^T R = I and det R = 1 when loading
+# Coordinates beyond 1000 km are no tracker reading in metres or millimetres;
+# refusing them also keeps the covariance below float overflow (1e300 -> inf
+# -> LinAlgError in the SVD).
+_MAX_COORD_M = 1e6
 
 
 class CalibrationError(CohapticsError, ValueError):
@@ -288,7 +292,7 @@ class RigidFit:
         """Read a file written by save(); any problem raises one CalibrationError."""
         path = Path(path)
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")  # Notepad writes a BOM
         except FileNotFoundError:
             raise CalibrationError("%s: calibration file not found; create it with "
                                    "`cohaptics calibrate pairs.csv --out %s`" % (path, path)) from None
@@ -297,8 +301,11 @@ class RigidFit:
         try:
             d = json.loads(text)
         except json.JSONDecodeError as e:
-            raise CalibrationError("%s: not valid JSON (line %d column %d: %s); re-run "
-                                   "`cohaptics calibrate pairs.csv --out %s`" % (path, e.lineno, e.colno, e.msg, path)
+            # Never suggest --out PATH here: PATH may be any file the user
+            # passed by mistake (/etc/hostname), and pasting that overwrites it.
+            raise CalibrationError("%s: not valid JSON (line %d column %d: %s); pass the file written by "
+                                   "`cohaptics calibrate`, or write a new one with "
+                                   "`cohaptics calibrate pairs.csv --out NEW.json`" % (path, e.lineno, e.colno, e.msg)
                                    ) from None
         return cls.from_dict(d, str(path))
 
@@ -327,6 +334,11 @@ def fit_rigid(tracker_pts: ArrayLike, base_pts: ArrayLike, with_scale: bool = Fa
     if bad.any():
         rows = ", ".join(str(i + 1) for i in np.flatnonzero(bad)[:10])
         raise CalibrationError("point pair(s) %s contain NaN or inf; remeasure or remove them" % rows)
+    huge = (np.abs(a).max(axis=1) > _MAX_COORD_M) | (np.abs(b).max(axis=1) > _MAX_COORD_M)
+    if huge.any():
+        rows = ", ".join(str(i + 1) for i in np.flatnonzero(huge)[:10])
+        raise CalibrationError("point pair(s) %s have a coordinate beyond %g m; give points in metres "
+                               "(or mm, with --scale-check) and remove the bad ones" % (rows, _MAX_COORD_M))
     mu_a, mu_b = a.mean(axis=0), b.mean(axis=0)
     ac, bc = a - mu_a, b - mu_b
     _check_spread(ac, "tracker points")

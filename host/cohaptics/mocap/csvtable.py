@@ -19,7 +19,7 @@ def read_table(path: str | Path, required: Sequence[str], expected: str, error: 
     what: what follows the header, for the empty-file message."""
     name = str(path)
     try:
-        fh = open(path, newline="", encoding="utf-8")
+        fh = open(path, newline="", encoding="utf-8-sig")  # a BOM (Notepad) is not part of the header
     except OSError as e:
         raise error("%s: cannot open (%s)" % (name, e.strerror or e)) from None
     with fh:

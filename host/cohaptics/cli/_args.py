@@ -1,0 +1,39 @@
+"""Checks of numeric command-line options, run before anything connects or
+moves: a bad value is one CohapticsError line (exit 2) naming the option,
+what it got and what it takes."""
+
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+from cohaptics.errors import ConfigError
+
+__all__ = ["positive", "non_negative", "MAX_RATE_HZ"]
+
+# The live loop's control rate ceiling: above it the asyncio loop cannot keep
+# its deadlines on a desktop (100000 Hz missed 364 of 365), so refuse it.
+MAX_RATE_HZ = 1000.0
+
+
+def _range_error(option: str, value: float, unit: str, rule: str) -> ConfigError:
+    return ConfigError("%s must be %s%s, got %s" % (option, rule, unit and " " + unit, _fmt(value)))
+
+
+def _fmt(value: Optional[float]) -> str:
+    return "%g" % value if isinstance(value, (int, float)) else repr(value)
+
+
+def positive(option: str, value: Optional[float], unit: str = "s", maximum: Optional[float] = None) -> None:
+    """value is None (option not given) or finite, > 0 and <= maximum."""
+    if value is None:
+        return
+    rule = "a number > 0" if maximum is None else "a number > 0 and <= %g" % maximum
+    if not math.isfinite(value) or value <= 0 or (maximum is not None and value > maximum):
+        raise _range_error(option, value, unit, rule)
+
+
+def non_negative(option: str, value: Optional[float], unit: str = "s") -> None:
+    """value is None or finite and >= 0."""
+    if value is not None and (not math.isfinite(value) or value < 0):
+        raise _range_error(option, value, unit, "a number >= 0")
