@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import os
 import signal
 import sys
@@ -52,12 +53,33 @@ def add_device_options(p: argparse.ArgumentParser) -> None:
                         "%g s (longer over BLE, which scans first)" % connect_timeout_default())
 
 
+class _NoSubscriberFilter(logging.Filter):
+    """bumble logs a WARNING for a notification that arrives while nobody is
+    subscribed (a status event in flight while the SDK unsubscribes or closes).
+    It is harmless and would reach the user's stderr through logging's
+    last-resort handler; drop exactly that record, nothing else."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "with no subscriber" not in record.getMessage()
+
+
+_QUIET = _NoSubscriberFilter()
+
+
+def quiet_bumble() -> None:
+    """Install the filter on bumble's GATT client logger (idempotent)."""
+    log = logging.getLogger("bumble.gatt_client")
+    if _QUIET not in log.filters:
+        log.addFilter(_QUIET)
+
+
 async def open_device(args: argparse.Namespace, **kwargs: Any) -> Any:
     """Connect for one CLI command: no reconnection, so a device that goes
     away mid-command is reported at once instead of waited for."""
     from cohaptics.device import connect
 
     positive("--timeout", args.timeout)
+    quiet_bumble()
     kwargs.setdefault("reconnect", False)
     return await connect(args.device, timeout=args.timeout, **kwargs)
 

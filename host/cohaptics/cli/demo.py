@@ -7,7 +7,10 @@ Everything runs on this machine with no hardware: a kinematic UR10 doing
 pick-and-place of four objects at <= 0.2 m/s, the APF controller at 100 Hz,
 the haptic renderer, the emulated RecyGlide (the firmware's own code) fed
 with the protocol's SETPOINT frames, and a MODEL of the worker's hand that
-reacts to what the device actually rendered. Takes about 10 s.
+reacts to what the device actually rendered. Run time: 8.3 s measured
+(2026-12-18, a shared 2-core x86-64 VM, Python 3.11: 6.1 s for the 296
+simulated seconds, ~50x real time, plus start-up and the figures); the
+table's last line states the time of your run.
 """
 
 from __future__ import annotations

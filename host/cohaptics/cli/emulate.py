@@ -14,6 +14,8 @@ import sys
 import time
 from typing import Any
 
+from cohaptics.errors import CohapticsError
+
 EPILOG = """examples:
   cohaptics emulate                      # firmware in-process (CPython), prints the pty path
   cohaptics emulate --micropython        # firmware under the MicroPython unix port
@@ -28,7 +30,7 @@ then, in another terminal (with the path printed):
 --config-dir keeps the emulated flash (saved config) in a directory.
 
 over BLE instead of a pty (bumble; no Bluetooth hardware needed):
-  cohaptics emulate --ble                # virtual link, bridged on tcp-server:_:9100
+  cohaptics emulate --ble                # virtual link, bridged on tcp-server:127.0.0.1:9100
   cohaptics info -d bumble:tcp-client:127.0.0.1:9100
   cohaptics emulate --ble --micropython  # the firmware's own BLE module (link_ble)
   cohaptics emulate --ble usb:0          # advertise a virtual RecyGlide over a USB dongle
@@ -46,7 +48,9 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--ble", nargs="?", const="virtual", metavar="HCI",
                    help="be a BLE peripheral (bumble) instead of a pty: 'virtual' (the default when no HCI "
                         "is given; other programs reach it through --hci-bridge) or a controller such as usb:0")
-    p.add_argument("--hci-bridge", default="tcp-server:_:9100", metavar="SPEC",
+    # 127.0.0.1, not "_" (every interface): the virtual link must not be
+    # reachable from the network.
+    p.add_argument("--hci-bridge", default="tcp-server:127.0.0.1:9100", metavar="SPEC",
                    help="with --ble virtual: bumble HCI transport that exposes the virtual link to other "
                         "programs (default: %(default)s; connect with -d bumble:tcp-client:127.0.0.1:9100)")
     p.set_defaults(func=run)
@@ -60,10 +64,7 @@ def run(args: argparse.Namespace) -> int:
     backend = "micropython" if args.micropython else "cpython"
     emu = PtyEmulator(backend, config_dir=args.config_dir, link=args.link)
 
-    def on_term(*_: Any) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGTERM, _on_term)
     try:
         emu.start()
         where = emu.path
@@ -84,9 +85,8 @@ def run(args: argparse.Namespace) -> int:
                 print("firmware stopped%s; booting it again" % (": " + tail if tail else ""), file=sys.stderr,
                       flush=True)
                 emu.restart()
-    except KeyboardInterrupt:
-        print("stopped", file=sys.stderr)
-        return 0
+    except KeyboardInterrupt as e:
+        return _stopped(e)
     finally:
         emu.close()
 
@@ -97,13 +97,30 @@ def run_ble(args: argparse.Namespace) -> int:
 
     from cohaptics.ble.virtual_peripheral import serve
 
-    def on_term(*_: Any) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGTERM, _on_term)
     try:
         asyncio.run(serve(args.ble, micropython=args.micropython, hci_bridge=args.hci_bridge,
                           out=lambda line: print(line + "\nCtrl-C to stop.", flush=True)))
-    except KeyboardInterrupt:
-        print("stopped", file=sys.stderr)
+    except KeyboardInterrupt as e:
+        return _stopped(e)
+    except OSError as e:  # the bridge's TCP port (or the HCI device) is taken
+        raise CohapticsError("cannot open the BLE HCI transport (%s): %s; another 'cohaptics emulate --ble' "
+                             "running? pick another port with --hci-bridge tcp-server:127.0.0.1:PORT"
+                             % (args.hci_bridge if args.ble == "virtual" else args.ble,
+                                e.strerror or e)) from None
     return 0
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, turned into the same clean stop as Ctrl-C."""
+
+
+def _on_term(*_: Any) -> None:
+    raise _Terminated
+
+
+def _stopped(e: KeyboardInterrupt) -> int:
+    """Stopped by a signal: say so, exit 128 + signal (130 for Ctrl-C) as
+    every other command does."""
+    print("stopped", file=sys.stderr)
+    return 128 + (signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT)

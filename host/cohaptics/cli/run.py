@@ -7,7 +7,7 @@ import asyncio
 import sys
 
 from ._args import MAX_RATE_HZ, positive
-from ._device import interrupted, stop_event
+from ._device import interrupted, quiet_bumble, stop_event
 
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
@@ -53,6 +53,7 @@ async def _run(args: argparse.Namespace) -> int:
         tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1],
                                clock=clock)
         if args.device != "none":
+            quiet_bumble()
             device = await connect(args.device)
         goals = GoalCycler(points)
         print("running: robot %s, mocap %s, device %s at %.0f Hz%s" % (

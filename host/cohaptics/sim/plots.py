@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Optional, Sequence
 
 import matplotlib
 
@@ -86,9 +86,16 @@ def plot_histogram(logs: dict, path: str | os.PathLike, *, d_at: float = 0.30, w
     return _finish(fig, path)
 
 
-def plot_tcp_from_base(traces: dict, path: str | os.PathLike) -> str:
+def plot_tcp_from_base(traces: dict, path: str | os.PathLike, path_m: Optional[Mapping[str, float]] = None,
+                       path_source: str = "") -> str:
     """Distance of the TCP from the robot base over time for no worker /
-    without / with haptics, trajectories 1-4 shaded (paper's Fig. 'u')."""
+    without / with haptics, trajectories 1-4 shaded (paper's Fig. 'u').
+
+    path_m: the path length per condition to print, so the figure states the
+    table's number (the report passes the metrics, from the 10 Hz log) and
+    not a second one from the 100 Hz trace; ``path_source`` says where it
+    comes from. Without it the length is measured on the trace."""
+    from .metrics import path_length
     conds = [c for c in ("none", "without", "with") if c in traces]
     fig, axes = plt.subplots(len(conds), 1, figsize=(8, 2.3 * len(conds) + 0.4), sharex=True, squeeze=False)
     shades = ["#e8f0fe", "#fdf2e3", "#e9f7ec", "#f7e9f4"]
@@ -108,8 +115,9 @@ def plot_tcp_from_base(traces: dict, path: str | os.PathLike) -> str:
         if avoid.any():
             ax.plot(tr.t, np.where(avoid, r, np.nan), color="red", lw=1.6, label="avoiding / FDCM")
             ax.legend(loc="upper right", fontsize=7)
-        total = float(np.sum(np.linalg.norm(np.diff(tr.tcp, axis=0), axis=1)))
-        ax.set_title("%s: path %.2f m, task time %.1f s" % (_LABELS[c], total, tr.task_time), fontsize=9)
+        total = path_m[c] if path_m is not None and c in path_m else path_length(tr.tcp)
+        ax.set_title("%s: path %.2f m%s, task time %.1f s" % (_LABELS[c], total, path_source and " (%s)" % path_source,
+                                                              tr.task_time), fontsize=9)
         ax.set_ylabel("|TCP| (m)")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")

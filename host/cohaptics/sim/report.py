@@ -231,9 +231,16 @@ def _plots(result, out: Path) -> list[tuple[str, str]]:
                      Path(plots.plot_distance(logs, out / "distance.png", d_act=scn.apf.d_act, **kw)).name))
         figs.append(("Histogram of the distances under 40 cm",
                      Path(plots.plot_histogram(logs, out / "histogram.png", **kw)).name))
-        figs.append(("TCP distance from the robot base: no worker / without / with haptics",
+        # Path lengths from the metrics (the 10 Hz log), the table's source.
+        m = result.metrics
+        first = m["runs"][0]
+        lengths = {"none": m["no_worker"]["path_m"], "without": first["without"]["path_m"],
+                   "with": first["with"]["path_m"]}
+        figs.append(("TCP distance from the robot base: no worker / without / with haptics; path lengths from "
+                     "the %g Hz log, as in the table" % scn.log_hz,
                      Path(plots.plot_tcp_from_base({c: tr[c] for c in ("none", "without", "with")},
-                                                   out / "tcp_from_base.png")).name))
+                                                   out / "tcp_from_base.png", lengths,
+                                                   "%g Hz log" % scn.log_hz)).name))
     elif n == 2:
         logs = {c: tr[c].log(scn.log_hz) for c in ("static", "with")}
         figs.append(("TCP paths A -> B", Path(plots.plot_exp2_paths(tr, scn.hand, out / "exp2_paths.png")).name))
