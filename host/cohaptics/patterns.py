@@ -714,8 +714,7 @@ def pattern_from_ahap(data: Any, *, name: str = "ahap", source: str = "AHAP") ->
     if not events:
         skipped = [w for w in warn.lines if w.endswith("skipped") or w.endswith("has no audio")]
         if skipped:  # say why, not just that nothing is left
-            raise fail("no playable haptic events: %s; give each event a Time and a positive EventDuration"
-                       % "; ".join(skipped[:3]))
+            raise fail("no haptic events left to play: %s" % "; ".join(skipped[:3]))
         raise fail("no haptic events (HapticTransient or HapticContinuous): nothing to play")
     segs = _merge_lossless(_render(events, controls))
     n_before = len(segs)

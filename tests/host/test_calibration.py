@@ -302,3 +302,48 @@ def test_cli_register_adds_subcommand():
     cli.register(sub)
     args = parser.parse_args(["calibrate", "p.csv", "--out", "x.json", "--scale-check"])
     assert (args.pairs, args.out, args.scale_check, args.func) == ("p.csv", "x.json", True, cli.run)
+
+
+# ------------------------------------------------- issue 12 §9, issue 14 §3-§4
+
+
+def test_huge_coordinates_are_a_calibration_error_not_linalgerror():
+    rng = np.random.default_rng(3)
+    _, _, a, b = make_pairs(rng)
+    for scale in (1e300, 1e7):
+        with pytest.raises(CalibrationError, match="beyond .* m; give points in metres"):
+            fit_rigid(a * scale, b)
+        with pytest.raises(CalibrationError, match="point pair"):
+            fit_rigid(a, b * scale)
+
+
+def test_millimetre_points_still_reach_the_unit_check():
+    rng = np.random.default_rng(4)
+    _, _, a, b = make_pairs(rng)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        fit = fit_rigid(a * 1000.0, b, with_scale=True)
+    assert not fit.scale_ok and any(issubclass(x.category, CalibrationWarning) for x in w)
+
+
+def test_bom_in_pairs_csv_and_calibration_json(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    _, _, a, b = make_pairs(rng)
+    pairs = tmp_path / "pairs.csv"
+    write_pairs(pairs, a, b)
+    pairs.write_bytes(b"\xef\xbb\xbf" + pairs.read_bytes())  # Notepad's "UTF-8"
+    ta, tb, _ = cli.read_pairs(pairs)
+    np.testing.assert_allclose(ta, a, atol=1e-9)
+    out = tmp_path / "calib.json"
+    fit_rigid(a, b).save(out)
+    out.write_bytes(b"\xef\xbb\xbf" + out.read_bytes())
+    np.testing.assert_allclose(RigidFit.load(out).R, fit_rigid(a, b).R)
+
+
+def test_not_json_never_suggests_overwriting_the_input(tmp_path):
+    p = tmp_path / "hostname"
+    p.write_text("myhost\n")
+    with pytest.raises(CalibrationError) as e:
+        RigidFit.load(p)
+    msg = str(e.value)
+    assert "not valid JSON" in msg and "--out %s" % p not in msg and "--out NEW.json" in msg

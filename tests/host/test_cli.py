@@ -144,7 +144,7 @@ def test_emulate_serves_a_pty_until_ctrl_c(flag):
         assert "peak m1 100 %" in out
         assert "pos 18.75" in ok(cli("render", "-d", "serial:" + path, "--distance", "0.35", "--hold", "0.1"))
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(15) == 0
+        assert proc.wait(15) == 130  # 128 + SIGINT, as every command exits on Ctrl-C
         assert not os.path.exists(path) or path not in os.listdir("/dev/pts")
     finally:
         if proc.poll() is None:

@@ -629,3 +629,52 @@ def test_firmware_plays_imported_ahap():
             dev.handle(hb, len(hb))
     assert seen == {50: (50, 50), 150: (50, 50), 250: (100, 50), 350: (50, 50), 450: (25, 25), 550: (25, 25),
                     650: (0, 0), 750: (0, 0), 850: (0, 30), 950: (0, 30)}
+
+
+# --- issue 14 §3-§4: size cap, BOM, hints -----------------------------------------------------
+
+
+def test_file_larger_than_the_cap_is_refused(tmp_path):
+    f = tmp_path / "big.json"
+    body = json.dumps({"segments": [{"ms": 100, "m1": 50}]})
+    f.write_text(body + " " * pm.MAX_FILE_BYTES)  # valid JSON, but no pattern file is this large
+    with pytest.raises(PatternFileError) as e:
+        load_pattern(f)
+    assert "larger than 1024 KiB" in one_line(e)
+    f.write_text(body + " " * (pm.MAX_FILE_BYTES - len(body)))  # exactly at the cap: fine
+    assert load_pattern(f).segments == [(100, 50, 50, 0, 0)]
+
+
+@pytest.mark.parametrize("suffix,doc", [
+    (".json", {"segments": [{"ms": 100, "m1": 50}]}),
+    (".ahap", {"Pattern": [{"Event": {"Time": 0, "EventType": "HapticContinuous", "EventDuration": 0.1}}]}),
+])
+def test_utf8_bom_is_accepted(tmp_path, suffix, doc):
+    f = tmp_path / ("bom" + suffix)
+    f.write_bytes(b"\xef\xbb\xbf" + json.dumps(doc).encode())
+    assert load_pattern(f).duration_ms == 100
+
+
+@pytest.mark.parametrize("doc,needle,wrong", [
+    ({"segments": [{"ms": 0}]}, "give at least 1 ms", "split longer"),
+    ({"segments": [{"ms": 70000}]}, "split longer", "at least 1 ms"),
+    ({"segments": [{"ms": 100, "m1": float("nan")}]}, "NaN and Infinity", "round it"),
+    ({"segments": [{"ms": 100, "m1": float("inf")}]}, "NaN and Infinity", "round it"),
+    ({"segments": [{"ms": 100, "m1": 40.5}]}, "round it", "NaN"),
+])
+def test_hints_fit_the_mistake(tmp_path, doc, needle, wrong):
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(doc))
+    with pytest.raises(PatternFileError) as e:
+        load_pattern(f)
+    msg = one_line(e)
+    assert needle in msg and wrong not in msg
+
+
+def test_ahap_negative_duration_is_named():
+    p = pattern_from_ahap(ahap(cont(0.0, -0.5), tap(0.1)))
+    assert p.warnings == ["Pattern[0]: EventDuration -0.5 s is negative; event skipped"]
+    with pytest.raises(PatternFileError) as e:
+        pattern_from_ahap(ahap(cont(0.0, -0.5)), source="f.ahap")
+    msg = one_line(e)
+    assert msg == "f.ahap: no haptic events left to play: Pattern[0]: EventDuration -0.5 s is negative; event skipped"

@@ -35,6 +35,7 @@ __all__ = ["Target", "parse_target", "make_transport", "connect", "BadTargetErro
 
 _MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")
 _UUID = re.compile(r"^[0-9A-Fa-f]{8}-([0-9A-Fa-f]{4}-){3}[0-9A-Fa-f]{12}$")
+_BAUD_MIN, _BAUD_MAX = 300, 12_000_000
 EXAMPLES = "emu:, emu:micropython, serial:/dev/ttyUSB0, ble:RecyGlide, ble:AA:BB:CC:DD:EE:FF, bumble:usb:0"
 
 
@@ -74,9 +75,13 @@ def parse_target(text: str) -> Target:
         baud = None
         if "@" in rest:
             rest, _, b = rest.rpartition("@")
-            if not b.isdigit() or not 300 <= int(b) <= 12_000_000 or not rest:
+            if not b.isdigit() or not rest:
                 raise BadTargetError("bad device %r: baud rate after @ must be a number, e.g. "
                                      "serial:/dev/ttyUSB0@115200" % text)
+            if not _BAUD_MIN <= int(b) <= _BAUD_MAX:
+                raise BadTargetError("bad device %r: baud rate %s is out of range %d..%d; the board's USB serial "
+                                     "normally runs at 115200 (serial:%s@115200)"
+                                     % (text, b, _BAUD_MIN, _BAUD_MAX, rest))
             baud = int(b)
         return Target("serial", rest, baud)
     if kind == "ble":
