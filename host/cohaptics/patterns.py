@@ -80,9 +80,11 @@ seconds) are mapped onto one device pattern as follows.
 * **Time** is rounded to whole milliseconds (half up); an event that starts
   before 0 is cut at 0.
 * **Clamping.** Out-of-range intensity, sharpness or control values are
-  clamped into 0..1 and negative times to 0; each clamp adds a line to
-  ``Pattern.warnings``. Ignored features (audio events, sharpness control,
-  attack/decay/release, ``Sustained``, unknown keys) are reported there too.
+  clamped into 0..1 and negative times to 0; a negative ``EventDuration``
+  skips its event. Each clamp or skip adds a line to ``Pattern.warnings``
+  (``cohaptics pattern play`` prints them). Ignored features (audio events,
+  sharpness control, attack/decay/release, ``Sustained``, unknown keys) are
+  reported there too.
 * **Size.** Adjacent segments that form one straight line are merged without
   loss. If more than 16 segments remain, neighbours are merged greedily
   (smallest error first) as long as the merged line stays within
@@ -94,7 +96,8 @@ seconds) are mapped onto one device pattern as follows.
 
 ``load_pattern(path)`` picks the reader from the extension (``.ahap``) or,
 for ``.json`` and anything else, from the content (an object with a
-``"Pattern"`` list is AHAP). See also ``docs/patterns.md``.
+``"Pattern"`` list is AHAP). It reads at most ``MAX_FILE_BYTES`` (1 MiB) and
+skips a UTF-8 byte order mark. See also ``docs/patterns.md``.
 """
 
 from __future__ import annotations
