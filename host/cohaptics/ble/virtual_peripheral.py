@@ -773,12 +773,12 @@ async def serve(spec: str = radio.VIRTUAL, *, micropython: bool = False, hci_bri
         micropython: run the firmware's own BLE module under the unix port
             instead of the CPython device core.
         hci_bridge: with ``spec="virtual"``, also expose the virtual link as
-            this HCI transport (default ``tcp-server:_:9100``) so another
+            this HCI transport (default ``tcp-server:127.0.0.1:9100``) so another
             process connects with ``bumble:tcp-client:127.0.0.1:9100``.
     """
     transport = None
     if spec == radio.VIRTUAL:
-        bridge = hci_bridge or "tcp-server:_:9100"
+        bridge = hci_bridge or "tcp-server:127.0.0.1:9100"  # loopback: not reachable from the network
         transport = await radio.serve_virtual_hci(bridge)
         port = bridge.rsplit(":", 1)[-1]
         hint = "bumble:tcp-client:127.0.0.1:%s" % port
