@@ -131,3 +131,27 @@ def test_demo_ctrl_c_clears_the_progress_line_then_says_interrupted(tmp_path):
     # Whatever the bar drew last is erased (or ended) before the message.
     assert head.endswith("\r\x1b[K") or head.endswith("\n"), repr(head[-200:])
     assert "Traceback" not in text
+
+
+def test_demo_with_jobs_ctrl_c_to_the_process_group_is_one_line(tmp_path):
+    """A terminal's Ctrl-C reaches every process of the group, pool workers
+    included; only the parent reports it."""
+    proc = start("demo", "--runs", "4", "--jobs", "2", "--no-progress", "--out", str(tmp_path / "o"),
+                 start_new_session=True)
+    # Wait until the workers exist (the parent forks them before any output).
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not _children(proc.pid):
+        time.sleep(0.1)
+    assert _children(proc.pid), "no pool workers started"
+    os.killpg(proc.pid, signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip() == "cohaptics demo: interrupted", err
+
+
+def _children(pid):
+    try:
+        with open("/proc/%d/task/%d/children" % (pid, pid)) as fh:
+            return fh.read().split()
+    except OSError:
+        return []

@@ -559,6 +559,32 @@ class ExperimentResult:
     extra: dict = field(default_factory=dict)
 
 
+def _worker_init() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops the pool: one
+    "interrupted" line instead of a traceback from every worker. SIGINT
+    arrives blocked (see _pool) and is ignored before it is unblocked, so a
+    Ctrl-C during start-up cannot hit a half-started worker either."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _pool(ctx: Any, n: int) -> Any:
+    """ctx.Pool(n) whose workers ignore SIGINT (a Ctrl-C meanwhile is held
+    until the parent can handle it)."""
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - Windows
+        return ctx.Pool(n, initializer=_worker_init)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        return ctx.Pool(n, initializer=_worker_init)
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
 def _job(args: tuple) -> RunTrace:
     number, cond, seed, scenario = args
     if number == 3:
@@ -612,7 +638,7 @@ def run_experiment(number: int, seeds: Sequence[int] = (0,), *, scenario: Any = 
         import multiprocessing as mp
 
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with ctx.Pool(min(jobs, len(plan))) as pool:
+        with _pool(ctx, min(jobs, len(plan))) as pool:
             for tr in pool.imap(_job, plan):
                 traces.append(tr)
                 bar.finish_run(tr.sim_s)
