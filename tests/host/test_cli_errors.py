@@ -229,3 +229,17 @@ def test_bumble_no_subscriber_warning_is_kept_off_stderr(capsys, caplog):
     assert "another bumble warning" in msgs  # only that one record is filtered
     assert not any("no subscriber" in m for m in msgs)
     assert "no subscriber" not in capsys.readouterr().err
+
+
+def test_info_with_a_tiny_timeout_over_serial_is_one_line_at_most():
+    """22 GET_CONFIG requests with a 1 ms timeout over a real pty: the first
+    timeout is the error; the requests still in flight must not surface as
+    asyncio shutdown tracebacks."""
+    from cohaptics.device.pty_emulator import PtyEmulator
+
+    with PtyEmulator("cpython") as emu:
+        proc = subprocess.run([sys.executable, "-m", "cohaptics", "info", "-d", "serial:" + emu.path,
+                               "--timeout", "0.001"], capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+    err = proc.stderr.strip()
+    assert "Traceback" not in err and "unhandled exception" not in err, err
+    assert proc.returncode in (0, 2) and len(err.splitlines()) <= 1, (proc.returncode, err)

@@ -838,7 +838,16 @@ class Device:
             async with sem:
                 return row[1], await self._request(P.OP_GET_CONFIG, row[0], timeout=timeout)
 
-        pairs = await asyncio.gather(*(one(r) for r in P.CONFIG_KEYS))
+        tasks = [asyncio.ensure_future(one(r)) for r in P.CONFIG_KEYS]
+        try:
+            pairs = await asyncio.gather(*tasks)
+        except BaseException:
+            # The first failure is raised; end the rest and collect their
+            # outcomes, or asyncio reports them at shutdown as tracebacks.
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            raise
         return dict(pairs)
 
     async def set_config(self, key: Union[str, int], value: int, timeout: Optional[float] = None) -> None:
