@@ -155,3 +155,10 @@ def _children(pid):
             return fh.read().split()
     except OSError:
         return []
+
+
+def test_render_sweep_ctrl_c_is_130_after_the_rows_so_far():
+    proc = start("render", "-d", "emu:", "--sweep", "0.45:0.05:0.01", "--step-time", "0.5")
+    wait_for_line(proc, "0.450")
+    rc, out, err = interrupt(proc)
+    assert rc == 130 and "Traceback" not in err and "interrupted" in err, (rc, out, err)

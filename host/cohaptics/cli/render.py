@@ -17,7 +17,7 @@ from typing import Any, List
 
 from cohaptics.errors import ConfigError
 from ._args import non_negative, positive
-from ._device import add_device_options, open_device, sleep_or_stop, stop_event
+from ._device import add_device_options, interrupted, open_device, sleep_or_stop, stop_event
 
 EPILOG = """examples:
   cohaptics render -d serial:/dev/pts/3 --distance 0.25
@@ -118,7 +118,7 @@ async def _run(args: argparse.Namespace, renderer: Any, distances: List[float]) 
                 break
     finally:
         await dev.close()
-    return 0
+    return interrupted(stop, "render")
 
 
 def _auto_mode(renderer: Any, d: float) -> str:
