@@ -15,7 +15,8 @@ EPILOG = """examples:
   cohaptics run --robot sim --mocap replay:session.csv --device serial:/dev/ttyUSB0
 
 The loop runs at --rate Hz until --duration seconds pass or Ctrl-C; the robot
-is stopped on exit and on any error. A stale, missing, NaN or jumping hand
+is stopped on exit and on any error. Either way the run summary is printed
+(Ctrl-C then exits 130). A stale, missing, NaN or jumping hand
 sample puts the robot in a protective stop until fresh samples arrive.
 """
 
