@@ -347,3 +347,18 @@ def test_not_json_never_suggests_overwriting_the_input(tmp_path):
         RigidFit.load(p)
     msg = str(e.value)
     assert "not valid JSON" in msg and "--out %s" % p not in msg and "--out NEW.json" in msg
+
+
+def test_cli_refuses_to_write_over_its_own_pairs_file(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    _, _, a, b = make_pairs(rng)
+    pairs = tmp_path / "pairs.csv"
+    write_pairs(pairs, a, b)
+    before = pairs.read_bytes()
+    import argparse
+
+    args = cli.register(argparse.ArgumentParser().add_subparsers()).parse_args([str(pairs), "--out", str(pairs)])
+    assert cli.run(args) == 2
+    err = capsys.readouterr().err
+    assert "pairs file itself" in err and len(err.strip().splitlines()) == 1
+    assert pairs.read_bytes() == before

@@ -103,6 +103,9 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None, stderr: TextIO |
     stdout = stdout or sys.stdout
     stderr = stderr or sys.stderr
     try:
+        if Path(args.out).resolve() == Path(args.pairs).resolve():
+            raise CalibrationError("--out %s is the pairs file itself; writing it would destroy the "
+                                   "measurements: pick another name, e.g. --out calib.json" % args.out)
         a, b, names = read_pairs(args.pairs)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)  # reported in the printout instead
