@@ -1,5 +1,6 @@
 import json
 import math
+import os
 import warnings
 
 import numpy as np
@@ -362,3 +363,15 @@ def test_cli_refuses_to_write_over_its_own_pairs_file(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "pairs file itself" in err and len(err.strip().splitlines()) == 1
     assert pairs.read_bytes() == before
+
+
+def test_endless_line_is_refused_not_read_into_memory(tmp_path):
+    """/dev/zero has no newline: csv would read it without end. A finite
+    file with a 100 KiB line shows the same limit."""
+    p = tmp_path / "pairs.csv"
+    p.write_text("tx,ty,tz,bx,by,bz," + "x" * 100_000 + "\n")
+    with pytest.raises(CalibrationError, match="longer than 64 KiB"):
+        cli.read_pairs(p)
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(CalibrationError, match="longer than 64 KiB"):
+            cli.read_pairs("/dev/zero")

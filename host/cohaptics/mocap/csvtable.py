@@ -6,9 +6,30 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
-from typing import List, Sequence, Tuple, Type
+from typing import Iterator, List, Sequence, TextIO, Tuple, Type
 
 Row = Tuple[int, List[str]]  # (1-based line number, fields)
+
+
+MAX_LINE_CHARS = 64 * 1024  # a row of numbers is < 200 characters
+MAX_TABLE_CHARS = 256 * 1024 * 1024  # ~10x a 10-minute 500 Hz recording with quaternions
+
+
+def _bounded_lines(fh: TextIO, name: str, error: Type[Exception]) -> Iterator[str]:
+    """The file's lines, refusing an endless line or file (e.g. /dev/zero,
+    which csv would otherwise read into memory without end)."""
+    total = 0
+    while True:
+        line = fh.readline(MAX_LINE_CHARS + 1)
+        if not line:
+            return
+        total += len(line)
+        if len(line) > MAX_LINE_CHARS:
+            raise error("%s: a line is longer than %d KiB: not a CSV table of numbers, check the path"
+                        % (name, MAX_LINE_CHARS // 1024))
+        if total > MAX_TABLE_CHARS:
+            raise error("%s: larger than %d MiB: split the recording" % (name, MAX_TABLE_CHARS >> 20))
+        yield line
 
 
 def read_table(path: str | Path, required: Sequence[str], expected: str, error: Type[Exception],
@@ -24,7 +45,7 @@ def read_table(path: str | Path, required: Sequence[str], expected: str, error: 
         raise error("%s: cannot open (%s)" % (name, e.strerror or e)) from None
     with fh:
         try:
-            rows = list(csv.reader(fh))
+            rows = list(csv.reader(_bounded_lines(fh, name, error)))
         except (csv.Error, UnicodeDecodeError) as e:
             raise error("%s: not a readable CSV file (%s)" % (name, e)) from None
     lines = [(i + 1, r) for i, r in enumerate(rows)
