@@ -39,7 +39,7 @@ from cohaptics.mocap.sources import open_source
 from cohaptics.robot.base import RobotBackend
 from cohaptics.robot.sim import SimRobot
 
-__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "GoalCycler", "run_live"]
+__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "GoalCycler", "run_live", "ControllerClock"]
 
 SLOW_FRACTION = 0.25  # default share of the controller's speed while haptics are lost
 
@@ -117,6 +117,25 @@ class LiveStats:
         return ("haptics LOST %d time(s), %.2f s under policy %s in all (%d cycles; last: %s)"
                 % (self.haptics_lost_events, self.haptics_lost_s, self.haptics_policy,
                    self.haptics_lost_cycles, self.haptics_lost_reason))
+
+
+class ControllerClock:
+    """One clock for the loop and its in-process sources. The loop calls
+    :meth:`tick` (a fresh ``time.monotonic()``); a source calls the clock
+    itself and gets the loop's latest reading. So a simulated or replayed hand
+    is sampled at the controller's ``now`` of the cycle, never a few ms after
+    it (which the guard, rightly, calls a sample from the future)."""
+
+    def __init__(self, source: Callable[[], float] = time.monotonic) -> None:
+        self._source = source
+        self.now = source()
+
+    def tick(self) -> float:
+        self.now = self._source()
+        return self.now
+
+    def __call__(self) -> float:
+        return self.now
 
 
 def open_robot(spec: str) -> RobotBackend:
@@ -259,15 +278,21 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
 
 def open_tracker(spec: str, calibration: Optional[str] = None,
                  sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
-                 insecure_unauthenticated: bool = False) -> HandTracker:
+                 insecure_unauthenticated: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> HandTracker:
     """Open a pose source behind the guard, calibration and 1€ filter. A
     simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
     ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
-    a UDP source binds loopback only, unless ``insecure_unauthenticated``."""
-    if spec.partition(":")[0] == "sim" and sim_center is not None and tracker_key is None:
+    a UDP source binds loopback only, unless ``insecure_unauthenticated``.
+    In-process sources (sim, replay) read ``clock``: pass the loop's
+    :class:`ControllerClock` so they share the controller's time."""
+    kind = spec.partition(":")[0].strip().lower()
+    if kind == "sim" and sim_center is not None and tracker_key is None:
         from cohaptics.mocap.sources import SimulatedHandSource
 
-        source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center))
+        source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center), clock=clock)
+    elif kind in ("sim", "replay"):
+        source = open_source(spec, clock=clock)
     else:
         source = open_source(spec, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
     fit = RigidFit.load(calibration) if calibration else RigidFit.identity()

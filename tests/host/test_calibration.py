@@ -1,5 +1,6 @@
 import json
 import math
+import os
 import warnings
 
 import numpy as np
@@ -302,3 +303,75 @@ def test_cli_register_adds_subcommand():
     cli.register(sub)
     args = parser.parse_args(["calibrate", "p.csv", "--out", "x.json", "--scale-check"])
     assert (args.pairs, args.out, args.scale_check, args.func) == ("p.csv", "x.json", True, cli.run)
+
+
+# ------------------------------------------------- issue 12 §9, issue 14 §3-§4
+
+
+def test_huge_coordinates_are_a_calibration_error_not_linalgerror():
+    rng = np.random.default_rng(3)
+    _, _, a, b = make_pairs(rng)
+    for scale in (1e300, 1e7):
+        with pytest.raises(CalibrationError, match="beyond .* m; give points in metres"):
+            fit_rigid(a * scale, b)
+        with pytest.raises(CalibrationError, match="point pair"):
+            fit_rigid(a, b * scale)
+
+
+def test_millimetre_points_still_reach_the_unit_check():
+    rng = np.random.default_rng(4)
+    _, _, a, b = make_pairs(rng)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        fit = fit_rigid(a * 1000.0, b, with_scale=True)
+    assert not fit.scale_ok and any(issubclass(x.category, CalibrationWarning) for x in w)
+
+
+def test_bom_in_pairs_csv_and_calibration_json(tmp_path, capsys):
+    rng = np.random.default_rng(5)
+    _, _, a, b = make_pairs(rng)
+    pairs = tmp_path / "pairs.csv"
+    write_pairs(pairs, a, b)
+    pairs.write_bytes(b"\xef\xbb\xbf" + pairs.read_bytes())  # Notepad's "UTF-8"
+    ta, tb, _ = cli.read_pairs(pairs)
+    np.testing.assert_allclose(ta, a, atol=1e-9)
+    out = tmp_path / "calib.json"
+    fit_rigid(a, b).save(out)
+    out.write_bytes(b"\xef\xbb\xbf" + out.read_bytes())
+    np.testing.assert_allclose(RigidFit.load(out).R, fit_rigid(a, b).R)
+
+
+def test_not_json_never_suggests_overwriting_the_input(tmp_path):
+    p = tmp_path / "hostname"
+    p.write_text("myhost\n")
+    with pytest.raises(CalibrationError) as e:
+        RigidFit.load(p)
+    msg = str(e.value)
+    assert "not valid JSON" in msg and "--out %s" % p not in msg and "--out NEW.json" in msg
+
+
+def test_cli_refuses_to_write_over_its_own_pairs_file(tmp_path, capsys):
+    rng = np.random.default_rng(6)
+    _, _, a, b = make_pairs(rng)
+    pairs = tmp_path / "pairs.csv"
+    write_pairs(pairs, a, b)
+    before = pairs.read_bytes()
+    import argparse
+
+    args = cli.register(argparse.ArgumentParser().add_subparsers()).parse_args([str(pairs), "--out", str(pairs)])
+    assert cli.run(args) == 2
+    err = capsys.readouterr().err
+    assert "pairs file itself" in err and len(err.strip().splitlines()) == 1
+    assert pairs.read_bytes() == before
+
+
+def test_endless_line_is_refused_not_read_into_memory(tmp_path):
+    """/dev/zero has no newline: csv would read it without end. A finite
+    file with a 100 KiB line shows the same limit."""
+    p = tmp_path / "pairs.csv"
+    p.write_text("tx,ty,tz,bx,by,bz," + "x" * 100_000 + "\n")
+    with pytest.raises(CalibrationError, match="longer than 64 KiB"):
+        cli.read_pairs(p)
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(CalibrationError, match="longer than 64 KiB"):
+            cli.read_pairs("/dev/zero")

@@ -225,5 +225,5 @@ def test_pattern_play_finds_the_shipped_alert_by_name_but_a_local_file_wins(tmp_
 
 
 def test_pattern_play_alert_ahap_on_the_emulator(capsys):
-    assert main(["pattern", "play", "alert.ahap", "-d", "emu:virtual", "--no-view", "--duration", "0"]) == 0
+    assert main(["pattern", "play", "alert.ahap", "-d", "emu:virtual", "--no-view", "--duration", "0.05"]) == 0
     assert "playing alert" in capsys.readouterr().out

@@ -6,7 +6,8 @@ import argparse
 import asyncio
 import sys
 
-from ._device import add_identity_options, identity_kwargs
+from ._args import MAX_RATE_HZ, positive
+from ._device import add_identity_options, identity_kwargs, interrupted, quiet_bumble, stop_event
 
 EPILOG = """examples:
   cohaptics run --robot sim --mocap sim --device emu: --duration 5
@@ -15,7 +16,8 @@ EPILOG = """examples:
   cohaptics run --robot sim --mocap replay:session.csv --device serial:/dev/ttyUSB0
 
 The loop runs at --rate Hz until --duration seconds pass or Ctrl-C; the robot
-is stopped on exit and on any error. A stale, missing, NaN or jumping hand
+is stopped on exit and on any error. Either way the run summary is printed
+(Ctrl-C then exits 130). A stale, missing, NaN or jumping hand
 sample puts the robot in a protective stop until fresh samples arrive, and so
 does a pose packet with a bad MAC, from a second sender, with a counter that
 jumps, or a flood on the pose port. udp:PORT binds 127.0.0.1; to take poses
@@ -44,7 +46,8 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--calibration", help="tracker->base calibration JSON from 'cohaptics calibrate'")
     p.add_argument("--device", default="emu:", help="haptic device: emu:, serial:PATH, ble:NAME, or 'none'")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
-    p.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
+    p.add_argument("--rate", type=float, default=100.0,
+                   help="control rate, Hz (default 100, at most %g)" % MAX_RATE_HZ)
     p.add_argument("--haptics-lost", default="slow", choices=("slow", "stop", "ignore-unsafe"),
                    help="robot policy while the device does not confirm cues (default: slow)")
     p.add_argument("--slow-fraction", type=float, default=0.25, metavar="F",
@@ -88,12 +91,15 @@ def _haptics_line(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    positive("--rate", args.rate, "Hz", MAX_RATE_HZ)
+    positive("--duration", args.duration)
     return asyncio.run(_run(args))
 
 
 async def _run(args: argparse.Namespace) -> int:
     from cohaptics.device.connect import connect
-    from cohaptics.live import GoalCycler, check_slow_fraction, default_goals, open_robot, open_tracker, run_live
+    from cohaptics.live import (ControllerClock, GoalCycler, check_slow_fraction, default_goals, open_robot,
+                                open_tracker, run_live)
 
     check_slow_fraction(args.slow_fraction)  # before anything is opened
     if args.insecure_unauthenticated_poses:
@@ -105,10 +111,12 @@ async def _run(args: argparse.Namespace) -> int:
     try:
         points = default_goals(robot)
         # A simulated hand works beside the middle of the robot's path.
+        clock = ControllerClock()  # in-process hand sources share the loop's clock
         tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1],
                                tracker_key=_tracker_key(args.tracker),
-                               insecure_unauthenticated=args.insecure_unauthenticated_poses)
+                               insecure_unauthenticated=args.insecure_unauthenticated_poses, clock=clock)
         if args.device != "none":
+            quiet_bumble()
             device = await connect(args.device, **identity_kwargs(args))
         goals = GoalCycler(points)
         print("running: robot %s, mocap %s, device %s at %.0f Hz%s" % (
@@ -117,8 +125,9 @@ async def _run(args: argparse.Namespace) -> int:
         if args.haptics_lost == "ignore-unsafe":
             print("WARNING: --haptics-lost ignore-unsafe: the robot keeps full speed while the worker "
                   "is not being cued", file=sys.stderr)
-        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals,
-                                              rate_hz=args.rate, duration=args.duration,
+        stop = stop_event()  # Ctrl-C ends the loop like --duration: robot stopped, summary printed
+        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals, clock=clock.tick,
+                                              rate_hz=args.rate, duration=args.duration, stop=stop,
                                               haptics_lost=args.haptics_lost, slow_fraction=args.slow_fraction,
                                               on_haptics=_haptics_line(args)))
         try:
@@ -126,9 +135,9 @@ async def _run(args: argparse.Namespace) -> int:
         except asyncio.CancelledError:
             stats = None
         if stats is not None:
-            print(stats.summary())
+            print(stats.summary(), flush=True)
             _print_pose_stream(tracker)
-        return 0
+        return interrupted(stop, "run")
     finally:
         robot.close()
         if tracker is not None:
