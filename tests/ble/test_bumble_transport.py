@@ -75,7 +75,7 @@ def test_over_a_real_hci_transport():
     port = _free_port()
 
     async def body():
-        bridge = await radio.serve_virtual_hci("tcp-server:_:%d" % port)
+        bridge = await radio.serve_virtual_hci("tcp-server:127.0.0.1:%d" % port)
         per = VirtualPeripheral()
         await per.start()
         tr = BumbleTransport("tcp-client:127.0.0.1:%d" % port, name=P.DEVICE_NAME, scan_timeout=2.0)
@@ -107,7 +107,7 @@ def test_serve_for_the_command_line(micropython):
     async def body():
         stop = asyncio.Event()
         task = asyncio.get_running_loop().create_task(
-            serve(hci_bridge="tcp-server:_:%d" % port, micropython=micropython, until=stop.is_set,
+            serve(hci_bridge="tcp-server:127.0.0.1:%d" % port, micropython=micropython, until=stop.is_set,
                   out=lines.append))
         while not lines:
             await asyncio.sleep(0.02)

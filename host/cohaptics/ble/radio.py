@@ -13,7 +13,7 @@ a real HCI controller.
 * :func:`scan` -- scan with a bumble device (advertisement merged with its
   scan response), optionally until a match.
 * :func:`serve_virtual_hci` -- expose a controller of the virtual link as an
-  HCI transport (e.g. ``tcp-server:_:9100``) so a program in another process
+  HCI transport (e.g. ``tcp-server:127.0.0.1:9100``) so a program in another process
   reaches the virtual devices with ``bumble:tcp-client:127.0.0.1:9100``.
 
 bumble 0.0.236's virtual controller answers an active scan with the
@@ -241,7 +241,7 @@ async def close_device(device: Optional[Device]) -> None:
 
 async def serve_virtual_hci(spec: str, link: Optional[LocalLink] = None, name: str = "hci-bridge") -> Any:
     """Attach a controller to the virtual link and expose it as the HCI
-    transport ``spec`` (e.g. ``"tcp-server:_:9100"``). Returns the bumble
+    transport ``spec`` (e.g. ``"tcp-server:127.0.0.1:9100"``). Returns the bumble
     transport (close it to stop)."""
     from bumble.transport import open_transport
 
