@@ -45,6 +45,7 @@ def test_key_store_is_private_and_round_trips(tmp_path):
 def test_corrupt_key_store_is_one_clear_error(tmp_path, content):
     p = tmp_path / "keys.json"
     p.write_text(content)
+    p.chmod(0o600)  # private like a real store: the mode warning is another test's subject
     with pytest.raises(ConfigError, match="not a valid cohaptics key file"):
         KeyStore(p).get(DEV_ID)
 
