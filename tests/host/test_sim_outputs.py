@@ -57,7 +57,10 @@ def test_exp3_outputs(tmp_path):
     for col in ("paper w/o", "paper with", "sim w/o", "sim with", "12.4 cm", "16.6 cm", "38 %", "19 %", "9.44 s",
                 "4.35 s", "38.0 cm", "7.0 cm", "19.37 m", "19.75 m", "19.44 m"):
         assert col in table, col
-    assert "differs from the paper" in report
+    assert "Effect sizes" in report and "calibrated" in report and "seed noise" in report
+    for col in ("paper D (rel.)", "sim D (rel.)", "verdict on D", "-53.9%", "-81.6%"):
+        assert col in table, col  # the paper's -54 % and -81.6 %, not its printed -50 % and 81.49 %
+    assert set(m["effects"]) == {"min_distance_m", "share_under_d_at", "time_avoiding_s", "extra_path_m"}
     # metrics.json holds the same numbers as the run
     assert m["runs"][0]["without"]["path_m"] == pytest.approx(res.metrics["runs"][0]["without"]["path_m"])
     # 10 Hz CSV logs of the first seed
@@ -72,6 +75,7 @@ def test_table_with_several_seeds_shows_spread_and_tests():
     res = run_experiment(3, [0, 1], scenario=Exp3Scenario(objects=1), progress=False)
     t = format_table(res.metrics)
     assert "+-" in t and "2 seeds" in t and "sign test" in t
+    assert "seed noise" in t and "per seed: minimum distance larger with haptics in" in t
 
 
 def test_cli_demo_end_to_end(tmp_path, capsys):

@@ -28,6 +28,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from .effects import PAPER_EXP3, P_VALUE_NOTE, exp1_per_seed_claims, exp3_effects, exp3_per_seed_claims
+
 __all__ = [
     "BRANCH_CODES",
     "BRANCH_NAMES",
@@ -228,14 +230,7 @@ def paired_test(metric: str, a: Sequence[float], b: Sequence[float], *, larger_i
 
 # --- per experiment ---------------------------------------------------------------------------
 
-PAPER_EXP3 = {
-    "without": {"min_distance_m": 0.124, "share_under_d_at": 0.38, "time_avoiding_s": 9.44, "extra_path_m": 0.38,
-                "path_m": 19.75},
-    "with": {"min_distance_m": 0.166, "share_under_d_at": 0.19, "time_avoiding_s": 4.35, "extra_path_m": 0.07,
-             "path_m": 19.44},
-    "none": {"path_m": 19.37},
-}
-"""The paper's reported numbers for the collaborative task (one run each)."""
+# The paper's numbers (one trial per condition) live in effects.py, with the effect sizes.
 
 EXP3_KEYS = ("min_distance_m", "share_under_d_at", "share_under_d_at_all_samples", "samples_under_window",
              "time_avoiding_s", "time_collision_I_s", "time_collision_II_s", "time_fdcm_s", "extra_path_m",
@@ -327,6 +322,7 @@ def exp1_metrics(traces: dict, seeds: Sequence[int], scn) -> dict:
         "medians_increasing_share": float(np.mean([r["medians_increasing"] for r in runs])),
         "iqrs_increasing_share": float(np.mean([r["iqrs_increasing"] for r in runs])),
         "paper": "median(case1) < ... < median(case4); IQR(case1) < ... < IQR(case4); case 4 never below 0.1 m",
+        "per_seed_claims": exp1_per_seed_claims(runs),
     }
 
 
@@ -336,6 +332,9 @@ def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> 
     if number == 3:
         out = _robot_experiment(3, traces, seeds, scn, ("without", "with"), EXP3_KEYS)
         out["paper"] = PAPER_EXP3
+        out["effects"] = exp3_effects(out["summary"])
+        out["per_seed_claims"] = exp3_per_seed_claims(out["runs"])
+        out["p_value_note"] = P_VALUE_NOTE
         return out
     if number == 2:
         return _robot_experiment(2, traces, seeds, scn, ("static", "with"), EXP2_KEYS)

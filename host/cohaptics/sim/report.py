@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import plots
-from .metrics import PAPER_EXP3
+from .effects import CALIBRATED, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, PAPER_RELATIVE, RATIO_BAND, STRUCTURAL
 from .worker import MODEL_NOTICE
 
 __all__ = ["format_table", "write_outputs", "default_out_dir", "TITLES"]
@@ -113,18 +113,52 @@ def _table_exp3(m: dict) -> list[str]:
                                                      _fmt_stat(S["with"][key], unit, sc, dg)))
     nw = m["no_worker"]
     lines.append("%-*s %10s %10s  | %16s" % (w, "path without any worker", "19.37 m", "", _fmt(nw["path_m"], "m", 1, 2)))
-    lines.append("-" * (w + 60))
-    lines.append("%-*s %10s %10s  | %16s %16s" % (
-        w, "change with haptics: time avoiding", "", _pct_change(9.44, 4.35), "",
-        _pct_change(_mean(S, "without", "time_avoiding_s"), _mean(S, "with", "time_avoiding_s"))))
-    lines.append("%-*s %10s %10s  | %16s %16s" % (
-        w, "change with haptics: extra path", "", _pct_change(0.38, 0.07), "",
-        _pct_change(_mean(S, "without", "extra_path_m"), _mean(S, "with", "extra_path_m"))))
+    lines += [""] + _effects_block(m) + [""]
     for t in m.get("paired_tests", []):
         lines.append("paired over %d seeds, %s: %s improved in %d/%d, sign test p=%.2g, Wilcoxon p=%.2g%s" % (
             len(m["seeds"]), t["metric"], t["direction"], t["pairs_improved"], t["n"], t["sign_test_p"],
             t["wilcoxon_p"], " (significant at %.2g)" % t["alpha"] if t["significant"] else ""))
+    if m.get("paired_tests"):
+        lines.append("note: " + P_VALUE_NOTE)
     return lines
+
+
+def _effects_block(m: dict) -> list[str]:
+    """Effect sizes: delta with - without for the paper and the sim, the
+    ratios sim / paper (without, with, delta) and the verdict on the delta."""
+    E = m["effects"]
+    w = 28
+    lo, hi = RATIO_BAND
+    fmt = "%-*s %19s %19s  %7s %7s %7s  %s"
+    lines = ["effect of haptics, D = with - without; sim / paper ratios (outside %.1f-%.0fx: not reproduced)" % (lo, hi),
+             fmt % (w, "metric", "paper D (rel.)", "sim D (rel.)", "w/o", "with", "D", "verdict on D"),
+             "-" * (w + 80)]
+    for key, label, unit, sc, dg, _ in EFFECT_METRICS:
+        e = E[key]
+        r = e["ratio"]
+        v = e["verdict"]["delta"]
+        lines.append(fmt % (w, label, _delta(e["paper"], unit, sc, dg), _delta(e["sim"], unit, sc, dg),
+                            _ratio(r["without"]), _ratio(r["with"]), _ratio(r["delta"]),
+                            v.upper() if v == "not reproduced" else v))
+    for c in m.get("per_seed_claims", []):
+        if c["seeds"] > 1:
+            lines.append("per seed: %s in %d/%d seeds" % (c["claim"], c["seeds_holding"], c["seeds"]))
+    return lines
+
+
+def _delta(side: dict, unit: str, sc: float, dg: int) -> str:
+    d, rel = side["delta"], side["relative"]
+    if not math.isfinite(d):
+        return "-"
+    txt = ("%+." + str(dg) + "f %s") % (d * sc, unit)
+    return txt + (" (%+.1f%%)" % (100 * rel) if math.isfinite(rel) else "")
+
+
+def _ratio(r: float) -> str:
+    if not math.isfinite(r):
+        return "-"
+    mark = "" if RATIO_BAND[0] <= r <= RATIO_BAND[1] else "!"
+    return "%.2fx%s" % (r, mark)
 
 
 def _table_exp2(m: dict) -> list[str]:
@@ -157,6 +191,12 @@ def _table_exp1(m: dict) -> list[str]:
                                                   _fmt_stat(c["min_m"], "cm", 100, 1)))
     lines.append("medians increase with d_SR in %.0f %% of seeds, IQRs in %.0f %% (paper: both increase)"
                  % (100 * m["medians_increasing_share"], 100 * m["iqrs_increasing_share"]))
+    c = m["per_seed_claims"]
+    lines.append("per seed, %s (paper's claim for its one trial): holds in %d/%d seeds%s -> %s" % (
+        c["claim"], c["seeds_holding"], c["seeds"],
+        "; below in seed(s) %s at %s cm" % (", ".join(map(str, c["seeds_below"])),
+                                             ", ".join("%.1f" % (100 * v) for v in c["minima_below_m"]))
+        if c["seeds_below"] else "", "reproduced" if c["reproduced"] else "NOT REPRODUCED"))
     return lines
 
 
@@ -249,36 +289,28 @@ def _plots(result, out: Path) -> list[tuple[str, str]]:
 
 
 def _differences_exp3(m: dict) -> list[str]:
-    S = m["summary"]
-    P = PAPER_EXP3
     out = []
-    checks = (("minimum distance", "min_distance_m", 100, "cm", 1),
-              ("share of samples under d_AT", "share_under_d_at", 100, "%", 0),
-              ("time avoiding", "time_avoiding_s", 1, "s", 2),
-              ("extra path", "extra_path_m", 100, "cm", 1))
-    for label, key, sc, unit, dg in checks:
-        a, b = _mean(S, "without", key), _mean(S, "with", key)
-        pa, pb = P["without"][key], P["with"][key]
-        same_dir = (b > a) == (pb > pa)
+    for key, label, unit, sc, dg, _ in EFFECT_METRICS:
+        e = m["effects"][key]
+        p, q, r = e["paper"], e["sim"], e["ratio"]
         f = "%." + str(dg) + "f"
-        out.append(("- **%s**: paper " + f + " -> " + f + " %s, simulation " + f + " -> " + f + " %s (%s; "
-                    "simulation / paper: %.2f without haptics, %.2f with).") % (
-                       label, pa * sc, pb * sc, unit, a * sc, b * sc, unit,
-                       "same direction as the paper" if same_dir else "NOT the paper's direction",
-                       a / pa, b / pb))
+        u = "%" if unit == "pp" else unit
+        out.append(("- **%s**: paper " + f + " -> " + f + " %s (D %s), simulation " + f + " -> " + f + " %s (D %s); "
+                    "sim / paper %.2f without haptics, %.2f with, %.2f for the effect: **%s**.") % (
+                       label, p["without"] * sc, p["with"] * sc, u, _delta(p, unit, sc, dg), q["without"] * sc,
+                       q["with"] * sc, u, _delta(q, unit, sc, dg), r["without"], r["with"], r["delta"],
+                       e["verdict"]["delta"]))
+    for c in m.get("per_seed_claims", []):
+        out.append("- per seed, %s: %d of %d seeds (D from %+.3f to %+.3f%s)." % (
+            c["claim"], c["seeds_holding"], c["seeds"], c["delta_min"], c["delta_max"],
+            "; fails in seeds " + ", ".join(map(str, c["failing_seeds"])) if c["failing_seeds"] else ""))
+    S = m["summary"]
     nw = m["no_worker"]["path_m"]
     out.append("- **total path**: paper 19.37 / 19.75 / 19.44 m (no worker / without / with), simulation "
                "%.2f / %.2f / %.2f m. The paper's cell layout is not published; ours (rack beside the robot, shared "
                "boxes in front, 0.5 m transfer height) gives a no-worker path %.0f %% %s than the paper's." % (
                    nw, _mean(S, "without", "path_m"), _mean(S, "with", "path_m"), abs(100 * (nw / 19.37 - 1)),
                    "shorter" if nw < 19.37 else "longer"))
-    if _mean(S, "with", "min_distance_m") > P["with"]["min_distance_m"] * 1.15:
-        out.append("- With haptics the modelled worker keeps more distance than the paper's subject: it reacts to "
-                   "every strong cue (vibration, more than half the stroke) within 0.2-0.5 s and is never "
-                   "distracted, while a person sometimes is.")
-    if _mean(S, "with", "extra_path_m") < P["with"]["extra_path_m"] * 0.5:
-        out.append("- The extra path with haptics is smaller than the paper's: the modelled worker's retreats "
-                   "usually clear the TCP's way before the collision controllers must bend it.")
     if any(r[c]["extra_path_m"] < 0 for r in m["runs"] for c in ("without", "with")):
         out.append("- An extra path below zero is real, not a bug: a hand near a corner of the planned path pushes "
                    "the TCP to the inside of the corner, which cuts it short.")
@@ -286,9 +318,8 @@ def _differences_exp3(m: dict) -> list[str]:
 
 
 _WHY = [
-    "The worker is a model, calibrated so that the *without-haptics* run lands near the paper's numbers and the "
-    "*with-haptics* contrast has the paper's direction; its parameters (WorkerParams, below) are our choices, "
-    "not measurements. The paper reports one trial of one person per condition, so its numbers carry an unknown "
+    "The worker is a model; its calibrated parameters and their targets are named above, the rest (WorkerParams, "
+    "below) are our choices from the literature, not measurements. The paper reports one trial of one person per condition, so its numbers carry an unknown "
     "trial-to-trial spread; ours are per seed (use `--runs` for mean and spread).",
     "The paper does not give the cell layout, the task timing of the worker, the repulsion gains of its "
     "collision controllers, d_DCT or the gripper's tolerances; we chose them (see the scenario and APFConfig "
@@ -297,6 +328,15 @@ _WHY = [
     "The 'share under d_AT' is our reading of the paper: the fraction of the samples under 40 cm (the "
     "histogram's samples) that are under 30 cm; the share among all samples is also reported.",
 ]
+
+
+def _provenance() -> list[str]:
+    """What is structural, what was calibrated (to which target), and what p-values mean."""
+    lines = ["## What is built in and what was calibrated", ""]
+    lines += ["- " + t for t in STRUCTURAL]
+    lines += ["- calibrated: `%s` -> %s." % (params, target) for params, target in CALIBRATED]
+    lines += ["- " + P_VALUE_NOTE, ""]
+    return lines
 
 
 def _report_md(result, figs: list[tuple[str, str]], table: str, logs: list[str], command: str) -> str:
@@ -316,26 +356,35 @@ def _report_md(result, figs: list[tuple[str, str]], table: str, logs: list[str],
     for cap, name in figs:
         lines += ["### %s" % cap, "", "![%s](%s)" % (cap, name), ""]
     if n == 3:
-        lines += ["## Where the simulation differs from the paper, and why", ""]
+        lines += ["## Effect sizes: where the simulation agrees with the paper and where not", ""]
         lines += _differences_exp3(m) + [""]
+        lines += _provenance()
         lines += ["- " + w for w in _WHY] + [""]
     elif n == 2:
         S = m["summary"]
         shorter = S["with"]["path_m"]["mean"] < S["static"]["path_m"]["mean"]
         lines += ["## Compared with the paper", "",
-                  "- The paper: with feedback the TCP path was shorter than around the static hand. Simulation: "
+                  "- The paper (its experiment-2 text says \"as in case 4 of experiment 2\" for the 40-20 cm "
+                  "window; experiment 1 is meant): with feedback the TCP path was shorter than around the static hand. Simulation: "
                   "%.3f m with feedback vs %.3f m static (%s)." % (S["with"]["path_m"]["mean"],
                                                                    S["static"]["path_m"]["mean"],
                                                                    "same direction" if shorter else "NOT the paper's direction"),
                   "- The paper gives no numbers for this experiment; the hand position and the A, B points are ours.",
                   "- " + _WHY[0], ""]
     else:
+        c1 = m["per_seed_claims"]
         lines += ["## Compared with the paper", "",
                   "- The paper: median and IQR of the distance increase from case 1 to case 4, and in case 4 the "
                   "user never came closer than 0.1 m. Simulation: medians increase in %.0f %% of the seeds, IQRs in "
                   "%.0f %%; smallest distance in case 4: %.1f cm (mean over seeds)." % (
                       100 * m["medians_increasing_share"], 100 * m["iqrs_increasing_share"],
                       100 * m["summary"][-1]["min_m"]["mean"]),
+                  "- Per seed, %s: %d of %d seeds%s (the paper's claim is about its one trial, so it is checked "
+                  "per seed, not on the mean): **%s**." % (
+                      c1["claim"], c1["seeds_holding"], c1["seeds"],
+                      "; below in seeds %s at %s cm" % (", ".join(map(str, c1["seeds_below"])),
+                                                         ", ".join("%.1f" % (100 * v) for v in c1["minima_below_m"]))
+                      if c1["seeds_below"] else "", "reproduced" if c1["reproduced"] else "not reproduced"),
                   "- The modelled worker aims at a light cue (a quarter of the stroke) and corrects in units of the "
                   "felt contact displacement, so the kept distance and its spread scale with the rendering range; "
                   "the paper gives no numbers for this experiment.", "- " + _WHY[0], ""]
