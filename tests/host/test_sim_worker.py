@@ -63,6 +63,8 @@ def _task():
 
 
 def _worker(feedback=True, visual=False, seed=0, **kw):
+    kw.setdefault("cue_miss_prob", 0.0)  # attention is tested on its own below
+    kw.setdefault("distraction_prob", 0.0)
     rng = np.random.default_rng(seed)
     return TaskWorker(WorkerParams(**kw), _task(), feedback=feedback, visual=visual,
                       rng_task=np.random.default_rng(seed + 100), rng_react=rng, start_index=0)
@@ -112,7 +114,7 @@ def test_reaction_time_and_retreat_away_from_the_tcp():
     moved = np.linalg.norm(xs - hand0, axis=1) > 1e-4
     t_first = (np.argmax(moved) + 1) * DT
     assert 0.5 + 0.2 - 1e-9 <= t_first <= 0.5 + 0.5 + DT  # tactile reaction time 0.2-0.5 s
-    assert w.reaction_times and all(0.2 <= r <= 0.5 for r in w.reaction_times)
+    assert 0.2 <= w.reaction_times[0] <= 0.5  # (a later look-up, with the cue still alarming, is visual)
     d0 = np.linalg.norm(hand0 - tcp)
     assert np.linalg.norm(xs[-1] - tcp) > d0 + 0.03  # it retreated away from the TCP
     assert xs[-1][0] < hand0[0]  # backwards, towards the body
@@ -199,3 +201,67 @@ def test_dwell_jitter_is_the_ou_process_for_each_dt():
         jit = a * jit + p.jitter_sd * math.sqrt(1.0 - a * a) * rng.standard_normal(3)
         pos = w.step(t, dt, None, None)
         np.testing.assert_array_equal(pos, base + jit)
+
+
+# --- no hidden knowledge, attention, no oscillation (issue 16) ---------------------------
+
+
+def test_haptic_retreat_does_not_know_where_the_tcp_is():
+    # The same felt cue with the TCP on either side of the hand (never seen:
+    # visual off): the display does not encode direction, so the hand moves
+    # the same way in both runs.
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, dwell_scale=20.0)
+    hand0 = np.array(_task().points["a"])
+    pc = lambda t: Percept(60.0, 2.0, 52.0, 0.0) if t >= 0.5 else Percept()  # noqa: E731
+    # (until the worker, still alarmed after its first retreat, looks up: ~2.4 s)
+    xa = _run(_worker(**kw), 2.2, pc, hand0 + [0.2, 0.0, 0.0])
+    xb = _run(_worker(**kw), 2.2, pc, hand0 + [-0.2, 0.0, 0.0])
+    assert np.linalg.norm(xa[-1] - hand0) > 0.03  # it did retreat
+    np.testing.assert_array_equal(xa, xb)
+
+
+def test_haptic_retreat_during_a_reach_goes_back_against_the_own_motion():
+    # Reaching from a to b (+y); a strong cue mid-reach: the worker pulls back
+    # against its own arm's motion (-y), wherever the TCP really is.
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, body_bias=0.0, dwell_scale=0.5)
+    w = _worker(**kw)
+    _run(w, 0.55, None)  # dwell at a ends at 0.5 s: the reach to b starts
+    y0 = w.position[1]
+    xs = _run(w, 1.4, Percept(70.0, 2.0, 52.0, 0.0), tcp=np.array([-0.9, -0.5, 0.1]), t0=0.55)  # before a look-up
+    assert w.reactions >= 1
+    b_y = _task().points["b"][1]
+    assert xs[:, 1].max() < b_y - 0.05 and xs[-1, 1] < xs[:, 1].max() - 0.03  # stopped short, went back (-y)
+
+
+def test_missed_cues_and_distraction():
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, dwell_scale=20.0, react_cue=0.0)
+    steady = Percept(60.0, 2.0, 0.0, 0.0)
+    w = _worker(cue_miss_prob=1.0, **kw)
+    _run(w, 3.0, steady, FAR_TCP)
+    assert w.reactions == 0 and w.missed_cues == 1  # one cue level, missed once, not re-drawn every step
+    w = _worker(cue_miss_prob=1.0, **kw)
+    _run(w, 3.0, lambda t: Percept(30.0 if t < 1.0 else 70.0, 2.0, 0.0, 0.0), FAR_TCP)
+    assert w.missed_cues == 2  # a stronger cue is a new chance (and missed again at p = 1)
+    w = _worker(distraction_prob=1.0, **kw)
+    _run(w, 4.0, steady, FAR_TCP)
+    assert w.reactions >= 1 and w.distractions >= 1
+    assert w.reaction_times[0] >= 0.2 + 0.5 - 1e-9  # tactile RT plus a distraction delay
+    misses = sum(_miss_once(s, kw) for s in range(200))
+    assert 30 <= misses <= 90  # ~ 0.3 of 200 first cues
+
+
+def _miss_once(seed, kw):
+    w = _worker(cue_miss_prob=0.3, seed=seed, **kw)
+    _run(w, 0.05, Percept(60.0, 2.0, 0.0, 0.0), FAR_TCP)
+    return w.missed_cues == 1
+
+
+def test_no_approach_retreat_oscillation_at_a_blocked_reach():
+    # The TCP parks 8 cm from task point b, always noticed (visual_notice_prob
+    # = 1): the worker must not keep reaching into it after every retreat.
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, visual_notice_prob=1.0)
+    b = np.array(_task().points["b"])
+    w = _worker(feedback=False, visual=True, **kw)
+    _run(w, 40.0, None, b + [0.08, 0.0, 0.0])
+    assert w.skipped_actions >= 1
+    assert w.visual_reactions <= 12  # redoing the reach at once after every retreat: 21 cycles in 40 s

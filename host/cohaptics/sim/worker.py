@@ -115,6 +115,21 @@ class WorkerParams(DictParams):
     suspend_max: float = 3.0  # s: after this long the worker goes back to work although a
     # steady cue is still felt (habituation); only a cue stronger by notice_step than the
     # one felt then starts a new reaction
+    # --- attention: missed cues and distraction (docs/worker-model.md) ---------------------
+    cue_miss_prob: float = 0.10  # lit.: chance a new cue level goes unnoticed; MoveTouch (arXiv
+    # 2405.04899): 75.6 % recognition of 10 wrist patterns, all of 4 chosen patterns answered
+    # correctly in a real task -> 0..0.25; a missed level is noticed once the cue grows
+    distraction_prob: float = 0.20  # lit.: chance a noticed cue finds the worker absorbed in the
+    # task, adding distraction_delay to the reaction time (MoveTouch: mean response 0.24-2.41 s)
+    distraction_delay_min: float = 0.5
+    distraction_delay_max: float = 2.0
+
+    # --- where the worker thinks the robot is (no hidden knowledge) -------------------------
+    fix_memory: float = 1.5  # s a visual fix of the TCP (seen on a visual notice) stays usable
+    motion_tau: float = 0.2  # s, time constant of the worker's sense of its own hand motion
+    motion_min_speed: float = 0.05  # m/s: slower than this, the own motion gives no direction
+    resume_backoff: float = 1.5  # s of extra wait before redoing a reach, per retreat from it
+    max_retries: int = 2  # retreats from the same reach after which the worker skips it
     wait_while_cued: bool = True  # with feedback: a new reach waits while a cue is felt
     wait_max: float = 2.0  # s, longest such wait
 
@@ -140,6 +155,8 @@ class WorkerParams(DictParams):
     circle_radial_noise: float = 0.01  # m/sqrt(s): the walked radius diffuses (sloppy steps)
     circle_drift_sd: float = 0.002  # m, sd of the wandering of the believed centre
     circle_drift_tau: float = 4.0  # s, its correlation time
+    circle_centre_error: float = 0.01  # m, sd (per axis) of where the blindfolded worker believes
+    # the point is (shown before the blindfold; lit.: blind reaching errors of ~1-3 cm)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -157,8 +174,13 @@ class WorkerParams(DictParams):
         for nm in ("reach_speed", "retreat_peak_speed", "jitter_tau", "circle_drift_tau", "reach_radius"):
             if not getattr(self, nm) > 0:
                 raise ConfigError("WorkerParams.%s must be > 0, got %r" % (nm, getattr(self, nm)))
-        if not 0.0 <= self.visual_notice_prob <= 1.0:
-            raise ConfigError("WorkerParams.visual_notice_prob must be in [0, 1], got %r" % self.visual_notice_prob)
+        for nm in ("visual_notice_prob", "cue_miss_prob", "distraction_prob"):
+            if not 0.0 <= getattr(self, nm) <= 1.0:
+                raise ConfigError("WorkerParams.%s must be in [0, 1], got %r" % (nm, getattr(self, nm)))
+        if not self.distraction_delay_min <= self.distraction_delay_max:
+            raise ConfigError("WorkerParams needs distraction_delay_min <= distraction_delay_max")
+        if self.motion_tau <= 0:
+            raise ConfigError("WorkerParams.motion_tau must be > 0, got %r" % self.motion_tau)
 
 
 @dataclass(frozen=True)
@@ -265,23 +287,39 @@ class TaskWorker:
         self._suspended = False
         self._suspended_since = 0.0
         self._habit = 0.0  # wanted clearance the worker got used to (0 = none)
-        self._pending: tuple[float, float, bool] | None = None  # (fire time, wanted clearance, visual)
+        # (fire time, wanted clearance, visual reaction, look up first)
+        self._pending: tuple[float, float, bool, bool] | None = None
         self._last_move_end = -math.inf
         self._last_felt = -math.inf
         self._resume_after = 0.0
         self._visual_episode = False
         self._visual_noticed = False
+        # what the worker knows about where the robot is: the last visual fix
+        # (time, TCP position), the own task motion (filtered velocity of the
+        # planned hand path) and the retreat direction of this episode
+        self._fix: tuple[float, np.ndarray] | None = None
+        self._vel = np.zeros(3)
+        self._prev_base = p0.copy()
+        self._away: np.ndarray | None = None
+        self._away_fix: float | None = None
+        self._missed = 0.0  # a cue level that went unnoticed: only a stronger one is noticed
+        self._retries = 0  # retreats from the current action
+        self._redo = False
         # jitter (OU) state, 3 floats; its coefficients (a, c) for the step dt _jit_dt
         self._jit = (0.0, 0.0, 0.0)
         self._jit_dt = math.nan
         self._jit_a = self._jit_c = 0.0
         self.position = p0.copy()
+        self._base_now = p0.copy()
         # counters for the report
         self.reactions = 0
         self.visual_reactions = 0
         self.felt_time = 0.0
         self.suspended_time = 0.0
         self.reaction_times: list[float] = []
+        self.missed_cues = 0
+        self.distractions = 0
+        self.skipped_actions = 0
 
     # --- task ---------------------------------------------------------------------------
     def _draw_dwell(self, action: TaskAction, t: float) -> float:
@@ -390,6 +428,7 @@ class TaskWorker:
                     self._visual_episode = True
                     self._visual_noticed = bool(self.rr.uniform() < p.visual_notice_prob)
                 if self._visual_noticed:
+                    self._fix = (t, np.array(tcp, dtype=float))  # seen: a visual fix
                     felt = alarm = True
                     if p.visual_retreat > want:
                         want = p.visual_retreat
@@ -401,31 +440,17 @@ class TaskWorker:
             self.felt_time += dt
         else:
             self._habit = 0.0
+            self._missed = 0.0
 
-        # Decide (one reaction pending at a time): a cue stronger than the
-        # one already acted on, or, once a retreat is over, a cue still above
-        # the comfortable level -> another retreat step.
         if self._pending is None and felt and want > 0.0:
-            if self._suspended:
-                target = None
-                if want >= self._planned + p.notice_step:
-                    target = want
-                elif alarm and not self._subs and t - self._last_move_end >= p.recheck_time:
-                    target = self._planned + p.recheck_step
-            else:
-                threshold = self._habit + p.notice_step if self._habit > 0.0 else 0.0
-                target = want if want >= threshold else None
-            if target is not None:
-                rt = self._draw_rt(visual)
-                self._pending = (t + rt, target, visual)
-                self.reaction_times.append(rt)
-                if not self._suspended:
-                    self._resume_after = _lognormal(self.rr, p.resume_delay_median, p.resume_delay_sigma)
+            self._decide(t, want, alarm, visual)
 
         # A reaction fires: suspend the task, add a retreat submovement.
         if self._pending is not None and t >= self._pending[0]:
-            _, want_c, was_visual = self._pending
+            _, want_c, was_visual, look = self._pending
             self._pending = None
+            if look and tcp is not None:
+                self._fix = (t, np.array(tcp, dtype=float))  # it looked up: a visual fix
             if not self._suspended:
                 here = self._base(t)
                 self._from = here.copy()
@@ -435,9 +460,10 @@ class TaskWorker:
                 self._suspended_since = t
                 self._planned = self._habit
                 self._wait_since = None
+                self._away = None  # a new episode: pick its direction afresh
             extra = want_c - self._planned
-            if extra > 0.0 and tcp is not None:
-                self._add_retreat(t, extra, tcp)
+            if extra > 0.0:
+                self._add_retreat(t, extra)
                 self._planned = want_c
                 if was_visual:
                     self.visual_reactions += 1
@@ -463,11 +489,12 @@ class TaskWorker:
                 self._planned = 0.0
                 self._from = here.copy()
                 self._to = here.copy()
+                self._prev_base = here.copy()  # the retreat becomes the task's start: no motion sensed
                 self._T = 0.0
                 self._at_target = True
                 self._dwell_until = t
                 self._wait_since = None
-                self.idx = (self.idx - 1) % len(self.task.actions)
+                self._resume_task(t)
         else:
             self._advance_task(t, felt)
 
@@ -482,12 +509,79 @@ class TaskWorker:
         z0, z1, z2 = self.rt.standard_normal(3).tolist()
         j0, j1, j2 = self._jit
         j0, j1, j2 = self._jit = (a * j0 + c * z0, a * j1 + c * z1, a * j2 + c * z2)
-        x, y, z = (self._base(t) + off).tolist()
+        base = self._base(t)
+        self._base_now = base
+        x, y, z = (base + off).tolist()
         if self._at_target:
             x, y, z = x + j0, y + j1, z + j2
         pos = np.array((x, y, p.hand_min_z if z < p.hand_min_z else z))  # never below the table
         self.position = pos
+        self._sense_motion(dt)
         return pos
+
+    def _decide(self, t: float, want: float, alarm: bool, visual: bool) -> None:
+        """Plan a reaction (one pending at a time): to a cue stronger than
+        the one already acted on, or, once a retreat is over, to a cue still
+        above the comfortable level -- then the worker also looks up (a
+        visual fix of the TCP when the reaction fires) and steps further."""
+        p = self.p
+        look = False
+        if self._suspended:
+            target = None
+            if want >= self._planned + p.notice_step:
+                target = want
+            elif alarm and not self._subs and t - self._last_move_end >= p.recheck_time:
+                target = self._planned + p.recheck_step
+                look = True
+        else:
+            threshold = self._habit + p.notice_step if self._habit > 0.0 else 0.0
+            target = want if want >= threshold else None
+        if target is not None and not visual:
+            target = self._attend(target)
+        if target is None:
+            return
+        rt = self._draw_rt(visual or look)
+        if not (visual or look) and p.distraction_prob > 0 and self.rr.uniform() < p.distraction_prob:
+            rt += float(self.rr.uniform(p.distraction_delay_min, p.distraction_delay_max))
+            self.distractions += 1
+        self._pending = (t + rt, target, visual, look)
+        self.reaction_times.append(rt)
+        if not self._suspended:
+            self._resume_after = _lognormal(self.rr, p.resume_delay_median, p.resume_delay_sigma)
+
+    def _sense_motion(self, dt: float) -> None:
+        """Low-pass the velocity of the planned task path (not the retreats):
+        the worker knows where its own arm was heading."""
+        b = self._base_now
+        if dt > 0:
+            k = min(1.0, dt / self.p.motion_tau)
+            self._vel = self._vel + k * ((b - self._prev_base) / dt - self._vel)
+        self._prev_base = b
+
+    def _attend(self, target: float) -> float | None:
+        """A new cue level is missed with cue_miss_prob; a missed level is
+        noticed once the cue grows by notice_step (or ends and comes back)."""
+        p = self.p
+        if self._missed > 0.0 and target < self._missed + p.notice_step:
+            return None
+        if p.cue_miss_prob > 0 and self.rr.uniform() < p.cue_miss_prob:
+            self._missed = target
+            self.missed_cues += 1
+            return None
+        return target
+
+    def _resume_task(self, t: float) -> None:
+        """Back to the interrupted action after a back-off that grows with
+        each retreat from it; after max_retries the worker skips it (does the
+        next one) rather than reaching into the same place again."""
+        self._retries += 1
+        if self._retries > self.p.max_retries:
+            self._retries = 0
+            self.skipped_actions += 1
+            return
+        self.idx = (self.idx - 1) % len(self.task.actions)
+        self._redo = True
+        self._dwell_until = t + self.p.resume_backoff * self._retries
 
     def _advance_task(self, t: float, felt: bool) -> None:
         if not self._at_target:
@@ -505,17 +599,42 @@ class TaskWorker:
             if t - self._wait_since < self.p.wait_max:
                 return
         self._wait_since = None
+        if self._redo:
+            self._redo = False  # redoing an interrupted action: its retreats still count
+        else:
+            self._retries = 0  # the previous action was done
         self.idx = (self.idx + 1) % len(self.task.actions)
         action = self.task.actions[self.idx]
         self._start_reach(t, self._to, self.task.point(action.point))
 
-    def _add_retreat(self, t: float, extra: float, tcp: np.ndarray) -> None:
-        """A retreat submovement of length ``extra``: away from the TCP, never
-        downwards (the hand pulls back, it does not dive into the table),
-        biased towards the body, within reach."""
+    def _threat_direction(self, t: float) -> np.ndarray:
+        """Where "away" is, from what the worker can know (never the true
+        TCP: the display encodes distance and mode, not direction): away from
+        the last visual fix if it is recent, else against the own task motion
+        (the arm was heading into the robot), else towards the body (the
+        task layout: the robot works on the far side of the table)."""
+        p = self.p
+        if self._fix is not None and t - self._fix[0] <= p.fix_memory:
+            return self.position - self._fix[1]
+        v = self._vel
+        if float(v.dot(v)) > p.motion_min_speed ** 2:
+            return -v
+        b = self.shoulder - self.position
+        b[2] = 0.0
+        return b
+
+    def _add_retreat(self, t: float, extra: float) -> None:
+        """A retreat submovement of length ``extra``: away from where the
+        worker believes the robot is (:meth:`_threat_direction`, kept for the
+        whole episode), never downwards (the hand pulls back, it does not dive
+        into the table), biased towards the body, within reach."""
         p = self.p
         here = self.position
-        a = here - tcp
+        fix_t = self._fix[0] if self._fix is not None else None
+        if self._away is None or (fix_t is not None and fix_t != self._away_fix and t - fix_t <= p.fix_memory):
+            self._away = self._threat_direction(t)  # once per episode, or on a newer visual fix
+            self._away_fix = fix_t
+        a = self._away.copy()
         a[2] = max(a[2], 0.0)
         na = float(np.linalg.norm(a))
         a = a / na if na > 1e-9 else np.array([0.0, 0.0, 1.0])
@@ -547,7 +666,8 @@ class CirclingWorker:
     ``circle_search_step`` inwards (searching); with a felt cue they correct
     the radius by ``circle_gain`` x (felt cue - target), outwards when the
     cue is too strong. The walked radius diffuses a little and the believed
-    centre wanders (Ornstein-Uhlenbeck). Because the worker perceives and
+    centre wanders (Ornstein-Uhlenbeck); the believed centre starts off the
+    true one by ``circle_centre_error`` (no hidden knowledge). Because the worker perceives and
     corrects in units of the felt cue, a longer rendering range (fewer mm of
     contact per cm of distance) makes the loop weaker in distance terms: the
     distance kept grows, and so does its spread -- the effect experiment 1
@@ -557,7 +677,13 @@ class CirclingWorker:
     def __init__(self, params: WorkerParams, centre: Sequence[float], r0: float, *,
                  rng: np.random.Generator) -> None:
         self.p = params
-        self.c = np.asarray(centre, dtype=float)
+        # The worker walks around where it believes the point is (shown before
+        # the blindfold, remembered with an error), never the true centre: the
+        # display tells it only how close it is.
+        true_c = np.asarray(centre, dtype=float)
+        err = np.zeros(3)
+        err[:2] = params.circle_centre_error * rng.standard_normal(2)
+        self.c = true_c + err
         self.rng = rng
         self.r = float(r0)  # intended radius
         self.phi = float(rng.uniform(0.0, 2.0 * math.pi))
