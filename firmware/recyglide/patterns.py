@@ -109,11 +109,13 @@ _ticks_diff = ticks_diff  # Player's default (its argument shadows the name)
 
 @micropython.native
 def threshold_map(intensity, threshold):
-    """Map a logical intensity onto the motor's useful range.
+    """Map a logical intensity onto the motor's duty.
 
-    0 -> 0 (off); 1..100 -> threshold..100 linearly (floor), so a coin
-    motor that does not spin below ``threshold`` % still starts at low
-    intensities. threshold 0 is the identity. Inputs are clamped to 0..100.
+    0 -> 0 (off); a non-zero intensity below ``threshold`` % is raised to
+    it, so a coin motor that does not spin below the threshold still starts;
+    at or above the threshold the intensity *is* the duty, so the paper's
+    40 % (one motor) and 70 % (both) reach the motors unchanged. threshold 0
+    is the identity. Inputs are clamped to 0..100.
     """
     if intensity <= 0:
         return 0
@@ -123,7 +125,7 @@ def threshold_map(intensity, threshold):
         threshold = 0
     elif threshold > INTENSITY_MAX:
         threshold = INTENSITY_MAX
-    return threshold + (INTENSITY_MAX - threshold) * intensity // INTENSITY_MAX
+    return intensity if intensity >= threshold else threshold
 
 
 # (slot, loops, segments) for the read-only built-ins; see the docstring.

@@ -225,7 +225,7 @@ def test_disconnect_mid_stream_safe_state_and_reconnect_with_backoff(central, pe
                 motors = trace[trace[:, 1] == KIND_MOTOR]
                 t_cue = motors[motors[:, 3] == 100][0, 0]  # the cue runs at full duty
                 before_cue = motors[(motors[:, 0] < t_cue) & (motors[:, 2] == 0)][:, 3]
-                assert 52 in before_cue and before_cue.max() < 100  # "near" was playing: 40 % -> 52 % duty
+                assert 40 in before_cue and before_cue.max() < 100  # "near" was playing: 40 % duty
                 for motor in (0, 1):
                     duty = motors[(motors[:, 0] >= t_cue) & (motors[:, 2] == motor)][:, 3]
                     assert set(duty) == {0, 100} and _bursts(duty) == 3 and duty[-1] == 0

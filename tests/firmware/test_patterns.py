@@ -253,8 +253,9 @@ def test_threshold_map_fixed_points():
     assert threshold_map(0, 20) == 0
     assert threshold_map(1, 20) == 20
     assert threshold_map(100, 20) == 100
-    assert threshold_map(50, 20) == 60
-    assert threshold_map(40, 30) == 58
+    assert threshold_map(50, 20) == 50  # at or above the threshold the intensity is the duty
+    assert threshold_map(40, 30) == 40 and threshold_map(70, 20) == 70  # the paper's 40 % and 70 %
+    assert threshold_map(10, 30) == 30 and threshold_map(19, 20) == 20  # below it: raised to the threshold
     assert [threshold_map(i, 0) for i in range(101)] == list(range(101))
     assert threshold_map(1, 100) == 100
     assert threshold_map(-5, 20) == 0 and threshold_map(150, 20) == 100
@@ -265,7 +266,7 @@ def test_threshold_map_monotone_in_range(th, i):
     a, b = threshold_map(i, th), threshold_map(i + 1, th)
     assert th <= a <= b <= 100
     assert a >= 1  # a nonzero command never maps to off
-    assert abs(a - (th + (100 - th) * Fraction(i, 100))) < 1
+    assert a == max(i, th)  # raised to the threshold, else the intensity itself
 
 
 # --- built-ins -------------------------------------------------------------------------

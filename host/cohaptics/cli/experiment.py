@@ -9,6 +9,8 @@ table.txt, metrics.json, report.md, PNG figures and 10 Hz CSV logs.
   1  blindfolded worker circling a static point, rendering ranges 5/10/15/20 cm
   2  hand in the middle of an A -> B path: static without feedback, free with feedback
   3  collaborative pick-and-place task (four objects), without and with feedback
+     --sensitivity: sweep the worker model's calibrated parameters, band of each effect
+     --link-sweep: radio link latency / loss between renderer and device vs the effects
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ EPILOG = """examples:
   cohaptics experiment 3 --runs 20 --jobs 2    # 20 seeds: mean +- sd and paired tests
   cohaptics experiment 1 --seed 7 --out out/exp1
   cohaptics experiment 2 --emulator micropython  # firmware under the MicroPython unix port (real time, slow)
+  cohaptics experiment 3 --sensitivity --runs 3 --jobs 2   # band of each effect over the worker parameters
 
 The worker is a simulated model, not a human subject; every output says so.
 """
@@ -35,7 +38,7 @@ The worker is a simulated model, not a human subject; every output says so.
 
 def add_sim_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="N", help="first seed (default %(default)s)")
-    p.add_argument("--runs", type=int, default=1, metavar="K",
+    p.add_argument("--runs", type=int, default=None, metavar="K",
                    help="seeds N..N+K-1; results are aggregated (mean, sd, paired tests) (default %(default)s)")
     p.add_argument("--out", metavar="DIR", help="output folder (default ./cohaptics-out/exp<N>-<timestamp>)")
     p.add_argument("--emulator", choices=("in-process", "micropython"), default="in-process",
@@ -51,11 +54,18 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("number", type=int, choices=(1, 2, 3), help="which experiment")
     add_sim_options(p)
+    p.add_argument("--sensitivity", action="store_true",
+                   help="experiment 3 only: one-at-a-time sweep of the worker model's calibrated parameters "
+                        "(--runs seeds per setting, default 3); writes the band of each effect")
     p.set_defaults(func=run)
     return p
 
 
 def _check(args: argparse.Namespace) -> None:
+    if not hasattr(args, "runs_given"):
+        args.runs_given = args.runs is not None
+        if args.runs is None:
+            args.runs = 1
     if args.runs < 1:
         raise CohapticsError("--runs must be >= 1, got %d" % args.runs)
     if args.jobs < 1:
@@ -91,15 +101,64 @@ def execute(number: int, args: argparse.Namespace, command: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     cmd = "cohaptics experiment %d" % args.number + (" " + " ".join(shlex.quote(a) for a in _extra(args)))
+    if getattr(args, "sensitivity", False):
+        if args.number != 3:
+            raise CohapticsError("--sensitivity is for experiment 3 only: run 'cohaptics experiment 3 --sensitivity'")
+        sensitivity(args, cmd.strip() + " --sensitivity")
+        return 0
     execute(args.number, args, cmd.strip())
     return 0
+
+
+def _out_dir(args: argparse.Namespace, tag: str) -> Path:
+    from datetime import datetime
+
+    out = Path(args.out) if args.out else Path("cohaptics-out") / ("%s-%s" % (tag, datetime.now().strftime("%Y%m%d-%H%M%S")))
+    if out.exists() and not out.is_dir():
+        raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
+    return out
+
+
+def _print_files(files: dict) -> None:
+    print(files["table"])
+    print()
+    print("report: %s" % (Path(files["dir"]) / "report.md"))
+    print("output folder: %s" % files["dir"])
+    sys.stdout.flush()
+
+
+def sensitivity(args: argparse.Namespace, command: str) -> dict:
+    """``experiment 3 --sensitivity``: the one-at-a-time sweep and its outputs."""
+    from cohaptics.sim.sensitivity import SWEEP, run_sensitivity
+    from cohaptics.sim.sweep_report import plot_sensitivity, sensitivity_table, write_sweep
+
+    _check(args)
+    if args.emulator != "in-process":
+        raise CohapticsError("--sensitivity runs the in-process emulator only: drop --emulator")
+    out = _out_dir(args, "exp3-sensitivity")
+    runs = args.runs if args.runs_given else 3
+    seeds = list(range(args.seed, args.seed + runs))
+    res = run_sensitivity(seeds, jobs=args.jobs, progress=not args.no_progress)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fig = plot_sensitivity(res, out / "sensitivity.png")
+        files = write_sweep(out, "experiment 3, sensitivity of the effects to the worker model",
+                            sensitivity_table(res), {"seeds": res.seeds, "sweep": SWEEP, "settings": res.settings,
+                                                     "bands": res.bands},
+                            [("Each effect at the low and high end of every parameter", Path(fig).name)], command,
+                            ["One parameter at a time; the band is the range of the seed-mean effects over all "
+                             "settings. Ranges and their sources: docs/worker-model.md."])
+    except OSError as e:
+        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
+    _print_files(files)
+    return files
 
 
 def _extra(args: argparse.Namespace) -> Sequence[str]:
     out = []
     if args.seed:
         out += ["--seed", str(args.seed)]
-    if args.runs != 1:
+    if args.runs is not None and args.runs != 1:
         out += ["--runs", str(args.runs)]
     if args.emulator != "in-process":
         out += ["--emulator", args.emulator]

@@ -71,6 +71,7 @@ __all__ = [
     "run_exp1",
     "ExperimentResult",
     "run_experiment",
+    "run_jobs",
     "default_scenario",
 ]
 
@@ -568,6 +569,29 @@ def _job(args: tuple) -> RunTrace:
     return run_exp1(cond, seed, scenario)
 
 
+def run_jobs(plan: Sequence[tuple], jobs: int = 1, bar: Progress | None = None) -> list[RunTrace]:
+    """Run (experiment, condition, seed, scenario) jobs with the in-process
+    device, in ``jobs`` processes (fork) when > 1; traces in plan order."""
+    traces: list[RunTrace] = []
+    if jobs > 1 and len(plan) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with ctx.Pool(min(jobs, len(plan))) as pool:
+            for tr in pool.imap(_job, plan):
+                traces.append(tr)
+                if bar is not None:
+                    bar.finish_run(tr.sim_s)
+                    bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+        return traces
+    for job in plan:
+        traces.append(_job(job))
+        if bar is not None:
+            bar.finish_run(traces[-1].sim_s)
+            bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+    return traces
+
+
 def _plan(number: int, seeds: Sequence[int], scenario: Any) -> list[tuple]:
     if number == 3:
         jobs = [(3, "none", seeds[0], scenario)]
@@ -609,14 +633,7 @@ def run_experiment(number: int, seeds: Sequence[int] = (0,), *, scenario: Any = 
     wall0 = time.perf_counter()
     traces: list[RunTrace] = []
     if jobs > 1 and emulator == "in-process" and len(plan) > 1:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with ctx.Pool(min(jobs, len(plan))) as pool:
-            for tr in pool.imap(_job, plan):
-                traces.append(tr)
-                bar.finish_run(tr.sim_s)
-                bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+        traces = run_jobs(plan, jobs, bar)
     else:
         dev = open_device(emulator) if emulator != "in-process" else None
         try:

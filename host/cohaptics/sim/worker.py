@@ -157,6 +157,8 @@ class WorkerParams(DictParams):
     circle_drift_tau: float = 4.0  # s, its correlation time
     circle_centre_error: float = 0.01  # m, sd (per axis) of where the blindfolded worker believes
     # the point is (shown before the blindfold; lit.: blind reaching errors of ~1-3 cm)
+    circle_centre_adapt: float = 0.5  # calib.: share of each radial correction the worker puts
+    # down to a misplaced centre (it shifts the believed centre, the rest changes the radius)
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -723,9 +725,14 @@ class CirclingWorker:
         if p.circle_radial_noise > 0:
             self.r += p.circle_radial_noise * math.sqrt(dt) * float(self.rng.standard_normal())
         keep = []
+        k = p.circle_centre_adapt
         for s in self._subs:
             if (t - s[0]) / s[1] >= 1.0:
-                self.r += s[2]
+                # Part of a correction is put down to a misplaced centre: a cue
+                # too strong here means the point is nearer this side.
+                u = np.array([math.cos(self.phi), math.sin(self.phi), 0.0])
+                self.c = self.c + k * s[2] * u
+                self.r += s[2] * (1.0 - k)
             else:
                 keep.append(s)
         self._subs = keep
