@@ -11,6 +11,8 @@ table.txt, metrics.json, report.md, PNG figures and 10 Hz CSV logs.
   3  collaborative pick-and-place task (four objects), without and with feedback
      --sensitivity: sweep the worker model's calibrated parameters, band of each effect
      --link-sweep: radio link latency / loss between renderer and device vs the effects
+  4  beyond the paper: ISO/TS 15066 speed and separation monitoring vs the APF, with and
+     without haptics (same cell and worker model as 3): table, Pareto plot, metrics.json
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ EPILOG = """examples:
   cohaptics experiment 1 --seed 7 --out out/exp1
   cohaptics experiment 2 --emulator micropython  # firmware under the MicroPython unix port (real time, slow)
   cohaptics experiment 3 --sensitivity --runs 3 --jobs 2   # band of each effect over the worker parameters
+  cohaptics experiment 4 --runs 5 --jobs 2     # SSM vs APF, with and without haptics
 
 The worker is a simulated model, not a human subject; every output says so.
 """
@@ -52,7 +55,7 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
 def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="run experiment 1, 2 or 3 of the paper in simulation",
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("number", type=int, choices=(1, 2, 3), help="which experiment")
+    p.add_argument("number", type=int, choices=(1, 2, 3, 4), help="which experiment")
     add_sim_options(p)
     p.add_argument("--sensitivity", action="store_true",
                    help="experiment 3 only: one-at-a-time sweep of the worker model's calibrated parameters "
@@ -106,8 +109,38 @@ def run(args: argparse.Namespace) -> int:
             raise CohapticsError("--sensitivity is for experiment 3 only: run 'cohaptics experiment 3 --sensitivity'")
         sensitivity(args, cmd.strip() + " --sensitivity")
         return 0
+    if args.number == 4:
+        experiment4(args, cmd.strip())
+        return 0
     execute(args.number, args, cmd.strip())
     return 0
+
+
+def experiment4(args: argparse.Namespace, command: str) -> dict:
+    """``experiment 4``: SSM vs APF, with and without haptics, and its outputs."""
+    from cohaptics.sim.exp4 import run_experiment4
+    from cohaptics.sim.sweep_report import exp4_table, plot_exp4_pareto, write_sweep
+
+    _check(args)
+    if args.emulator != "in-process":
+        raise CohapticsError("experiment 4 runs the in-process emulator only: drop --emulator")
+    out = _out_dir(args, "exp4")
+    seeds = list(range(args.seed, args.seed + args.runs))
+    m = run_experiment4(seeds, jobs=args.jobs, progress=not args.no_progress)
+    m.pop("first_traces", None)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fig = plot_exp4_pareto(m, out / "pareto.png")
+        files = write_sweep(out, "experiment 4, ISO/TS 15066 SSM vs APF, with and without haptics", exp4_table(m), m,
+                            [("Safety vs productivity per condition", Path(fig).name)], command,
+                            ["SSM parameters and their sources: docs/ssm.md. The SSM controller only slows and "
+                             "stops; the APF bends the path. 'ssm+haptics' renders the mode from the distance.",
+                             "A violation is the robot moving while the separation is below S_p for its actual "
+                             "speed (forward difference of the 100 Hz TCP trace)."])
+    except OSError as e:
+        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
+    _print_files(files)
+    return files
 
 
 def _out_dir(args: argparse.Namespace, tag: str) -> Path:

@@ -31,13 +31,14 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
 
 import cohaptics_protocol as P
 from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
+from cohaptics.control.ssm import SSMLayer
 from cohaptics.device.emulator import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
@@ -359,11 +360,17 @@ def seed_streams(seed: int, n: int = 4) -> list[np.random.Generator]:
 def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: RenderConfig, start: np.ndarray,
                 waypoints: Sequence[Waypoint], v_ref: float, worker: TaskWorker | None, device: DeviceLink,
                 tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
-                progress: Progress | None, tail: float = 0.5) -> RunTrace:
+                progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
+                position_only: bool = False) -> RunTrace:
+    """The 100 Hz loop. ssm: an SSM layer limiting the controller's output;
+    position_only: the controller ignores the hand (the APF's position
+    controller; with ``ssm`` that is the SSM controller) and the display
+    takes its mode from the distance. The device may be a radio link model
+    around the emulated RecyGlide (:mod:`cohaptics.sim.link`)."""
     kin_robot = SimRobot()
     q0 = ik_pose(kin_robot.kinematics, start, TOOL_DOWN)
     robot = SimRobot(q0=q0)
-    if worker is None:
+    if worker is None or position_only:
         apf = apf.replace(allow_empty=True)
     ctrl = APFController(apf, robot.kinematics)
     renderer = HapticRenderer(render)
@@ -414,14 +421,22 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 sample = hand
         else:
             sample = empty
-        out = ctrl_step(state, sample, goal, DT)
-        sp = render(out)
+        if position_only:
+            out = ctrl_step(state, empty, goal, DT)
+            d_h = _distance(x, sample)
+            out = replace(out, d_ro=d_h)
+        else:
+            out = ctrl_step(state, sample, goal, DT)
+        if ssm is not None:
+            out = ssm.limit(out, out.d_ro)
+        sp = renderer.render(out.d_ro, None) if position_only else render(out)
         send(sp.frame(seq))
         seq = (seq + 1) & 0xFF
         apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
         advance(TICK_MS)
         pc = rendered()
-        add_row((t, out.d_ro, _BRANCH_CODE[out.branch], via.label if tracking else 0,
+        code = _BRANCH_CODE[out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
+        add_row((t, out.d_ro, code, via.label if tracking else 0,
                  sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
         add_tcp(x.tolist())
         if worker is not None:
@@ -434,7 +449,14 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     if worker is not None:
         info = {"reactions": worker.reactions, "visual_reactions": worker.visual_reactions,
                 "felt_time_s": worker.felt_time, "suspended_time_s": worker.suspended_time,
-                "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan}
+                "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan,
+                "missed_cues": getattr(worker, "missed_cues", 0), "distractions": getattr(worker, "distractions", 0),
+                "skipped_actions": getattr(worker, "skipped_actions", 0)}
+    if ssm is not None:
+        info["ssm_stopped_s"] = ssm.stopped_steps * DT
+        info["ssm_scaled_s"] = ssm.scaled_steps * DT
+    if hasattr(device, "stats"):
+        info["link"] = device.stats()
     trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
@@ -442,6 +464,14 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     if progress is not None:
         progress.finish_run(trace.sim_s)
     return trace
+
+
+def _distance(x: np.ndarray, sample: np.ndarray) -> float:
+    """TCP to the nearest tracked point (inf with none)."""
+    pts = np.asarray(sample, dtype=float).reshape(-1, 3)
+    if pts.shape[0] == 0:
+        return math.inf
+    return float(np.min(np.linalg.norm(pts - x, axis=1)))
 
 
 def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None, *,
@@ -562,6 +592,10 @@ class ExperimentResult:
 
 def _job(args: tuple) -> RunTrace:
     number, cond, seed, scenario = args
+    if number == 4:
+        from .exp4 import run_exp4
+
+        return run_exp4(cond, seed, scenario)
     if number == 3:
         return run_exp3(cond, seed, scenario)
     if number == 2:

@@ -14,13 +14,14 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from .effects import EFFECT_METRICS, RATIO_BAND  # noqa: E402
 from .plots import _finish  # noqa: E402
 from .report import BANNER, _jsonable  # noqa: E402
 from .worker import MODEL_NOTICE  # noqa: E402
 
-__all__ = ["sensitivity_table", "plot_sensitivity", "write_sweep"]
+__all__ = ["sensitivity_table", "plot_sensitivity", "write_sweep", "exp4_table", "plot_exp4_pareto"]
 
 
 def _f(v: float, sc: float, dg: int) -> str:
@@ -100,3 +101,63 @@ def write_sweep(out_dir: str | Path, name: str, table: str, metrics: dict, figur
 
 def as_dict(x: Any) -> Any:
     return asdict(x) if is_dataclass(x) and not isinstance(x, type) else x
+
+
+# --- experiment 4 ---------------------------------------------------------------------------
+
+_E4_ROWS = (("minimum distance", "min_distance_m", "cm", 100.0, 1),
+            ("separation violation", "violation_s", "s", 1.0, 2),
+            ("violation episodes", "violation_episodes", "", 1.0, 1),
+            ("halted by safety (SSM stop, FDCM)", "halted_s", "s", 1.0, 2),
+            ("task time", "task_time_s", "s", 1.0, 1),
+            ("robot idle beyond no-worker run", "idle_extra_s", "s", 1.0, 2),
+            ("extra path", "extra_path_m", "cm", 100.0, 1))
+
+
+def exp4_table(m: dict) -> str:
+    """Conditions side by side: safety then productivity, mean +- sd over seeds."""
+    conds = m["conditions"]
+    w = 34
+    lines = ["CoHaptics experiment 4: ISO/TS 15066 SSM vs the paper's APF, with and without haptics", BANNER,
+             "seeds %s; same cell, robot task and worker model as experiment 3; S_p(0) = %.3f m" % (
+                 m["seeds"], m["sp0_m"]), "",
+             "%-*s " % (w, "metric") + " ".join("%17s" % c for c in conds), "-" * (w + 18 * len(conds))]
+    for label, key, unit, sc, dg in _E4_ROWS:
+        cells = []
+        for c in conds:
+            st = m["summary"][c][key]
+            if st["n"] == 0:
+                cells.append("%17s" % "-")
+                continue
+            txt = ("%." + str(dg) + "f") % (st["mean"] * sc)
+            if st["n"] > 1:
+                txt += (" +- %." + str(dg) + "f") % (st["sd"] * sc)
+            cells.append("%17s" % (txt + (" " + unit if unit else "")))
+        lines.append("%-*s " % (w, label) + " ".join(cells))
+    incomplete = [c for c in conds if not all(r[c]["completed"] for r in m["runs"])]
+    if incomplete:
+        lines.append("runs that did not finish the task: " + ", ".join(incomplete))
+    lines.append("violation: the robot moving while the separation is below S_p for its actual speed")
+    return "\n".join(lines)
+
+
+def plot_exp4_pareto(m: dict, path: str | Path) -> str:
+    """Safety against productivity: task time vs minimum distance and vs
+    time in separation violation, per seed (small) and mean (large)."""
+    conds = m["conditions"]
+    colors = dict(zip(conds, ("tab:purple", "tab:blue", "tab:orange", "tab:green", "tab:red")))
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.2))
+    for ax, (key, lab, sc) in zip(axes, (("min_distance_m", "minimum distance (cm), higher is safer", 100.0),
+                                         ("violation_s", "time in separation violation (s), lower is safer", 1.0))):
+        for c in conds:
+            xs = [r[c]["task_time_s"] for r in m["runs"]]
+            ys = [r[c][key] * sc for r in m["runs"]]
+            ax.plot(xs, ys, "o", ms=3, alpha=0.5, color=colors[c])
+            ax.plot([np.nanmean(xs)], [np.nanmean(ys)], "o", ms=10, color=colors[c], label=c)
+        ax.set_xlabel("task time (s), lower is more productive")
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Experiment 4: safety vs productivity (Pareto view)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.03, 1, 0.95))
+    return _finish(fig, path)
