@@ -60,6 +60,9 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     p.add_argument("--sensitivity", action="store_true",
                    help="experiment 3 only: one-at-a-time sweep of the worker model's calibrated parameters "
                         "(--runs seeds per setting, default 3); writes the band of each effect")
+    p.add_argument("--link-sweep", action="store_true",
+                   help="experiment 3 only: sweep the radio link's latency and loss between renderer and device "
+                        "(--runs seeds per setting, default 3); names the latency at which haptics stop helping")
     p.set_defaults(func=run)
     return p
 
@@ -109,11 +112,44 @@ def run(args: argparse.Namespace) -> int:
             raise CohapticsError("--sensitivity is for experiment 3 only: run 'cohaptics experiment 3 --sensitivity'")
         sensitivity(args, cmd.strip() + " --sensitivity")
         return 0
+    if getattr(args, "link_sweep", False):
+        if args.number != 3:
+            raise CohapticsError("--link-sweep is for experiment 3 only: run 'cohaptics experiment 3 --link-sweep'")
+        link_sweep(args, cmd.strip() + " --link-sweep")
+        return 0
     if args.number == 4:
         experiment4(args, cmd.strip())
         return 0
     execute(args.number, args, cmd.strip())
     return 0
+
+
+def link_sweep(args: argparse.Namespace, command: str) -> dict:
+    """``experiment 3 --link-sweep``: effects against link latency and loss."""
+    from cohaptics.sim.link import SWEEP_BASE, run_link_sweep
+    from cohaptics.sim.sweep_report import link_table, plot_link, write_sweep
+
+    _check(args)
+    if args.emulator != "in-process":
+        raise CohapticsError("--link-sweep runs the in-process emulator only: drop --emulator")
+    out = _out_dir(args, "exp3-link")
+    runs = args.runs if args.runs_given else 3
+    m = run_link_sweep(list(range(args.seed, args.seed + runs)), jobs=args.jobs, progress=not args.no_progress)
+    m["base_link"] = SWEEP_BASE.to_dict()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fig = plot_link(m, out / "link_sweep.png")
+        files = write_sweep(out, "experiment 3 against the radio link", link_table(m), m,
+                            [("Effects against link latency and loss", Path(fig).name)], command,
+                            ["The link model (sim/link.py) is an assumption: BLE connection events every 30 ms, "
+                             "half-normal jitter, 5 % lost events and 0.05 dropout bursts per second (300 ms mean) in "
+                             "the latency sweep; the loss sweep has no extra latency and no bursts.",
+                             "'haptics stop helping' = the first latency at which the seed-mean effect has lost "
+                             "its sign; the firmware's link watchdog acts on long outages as on a board."])
+    except OSError as e:
+        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
+    _print_files(files)
+    return files
 
 
 def experiment4(args: argparse.Namespace, command: str) -> dict:

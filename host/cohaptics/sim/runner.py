@@ -481,13 +481,17 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
     if condition not in ("none", "without", "with"):
         raise CohapticsError("experiment 3 condition must be none, without or with, got %r" % (condition,))
     scn = scenario or Exp3Scenario()
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, rng_link = seed_streams(seed)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker, collab_worker_task(), feedback=(condition == "with"),
                             rng_task=rng_task, rng_react=rng_react)
     own = device is None
     dev = device if device is not None else open_device("in-process")
+    if getattr(scn, "link", None) is not None:
+        from .link import RadioLink
+
+        dev = RadioLink(dev, scn.link, rng_link)
     try:
         return _robot_loop(experiment="exp3", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
                            start=np.asarray(scn.cell.home, float), waypoints=collab_waypoints(scn.cell, scn.objects),

@@ -317,6 +317,7 @@ class Exp3Scenario:
     log_hz: float = 10.0  # paper: data collected at 10 Hz
     tracker_noise: float = 0.001  # m, sd of the simulated tracker (per axis)
     max_time: float = 400.0  # s, a run that has not finished by then is reported as such
+    link: Any = None  # a cohaptics.sim.link.LinkParams: radio link between renderer and device (None: ideal)
 
     def replace(self, **kw: Any) -> "Exp3Scenario":
         return replace(self, **kw)

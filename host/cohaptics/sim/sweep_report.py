@@ -21,7 +21,7 @@ from .plots import _finish  # noqa: E402
 from .report import BANNER, _jsonable  # noqa: E402
 from .worker import MODEL_NOTICE  # noqa: E402
 
-__all__ = ["sensitivity_table", "plot_sensitivity", "write_sweep", "exp4_table", "plot_exp4_pareto"]
+__all__ = ["sensitivity_table", "plot_sensitivity", "write_sweep", "exp4_table", "plot_exp4_pareto", "link_table", "plot_link"]
 
 
 def _f(v: float, sc: float, dg: int) -> str:
@@ -160,4 +160,55 @@ def plot_exp4_pareto(m: dict, path: str | Path) -> str:
     axes[0].legend(fontsize=7)
     fig.suptitle("Experiment 4: safety vs productivity (Pareto view)", fontsize=10)
     fig.tight_layout(rect=(0, 0.03, 1, 0.95))
+    return _finish(fig, path)
+
+
+# --- radio link sweep ----------------------------------------------------------------------------
+
+
+def link_table(m: dict) -> str:
+    """Effects per link setting, then the latency at which haptics stop helping."""
+    keys = EFFECT_METRICS
+    head = "%-12s %8s %11s " % ("setting", "value", "latency ms") + " ".join(
+        "%15s" % ("D " + lab[:12]) for _, lab, *_ in keys)
+    lines = ["CoHaptics experiment 3: the haptics effects against the radio link (renderer -> RecyGlide)", BANNER,
+             "seeds %s; link model: connection events, jitter, loss, dropout bursts (assumed, not measured)"
+             % (m["seeds"],), "", head, "-" * len(head)]
+    for r in m["settings"]:
+        val = "" if not math.isfinite(r["value"]) else "%.3g" % r["value"]
+        cells = " ".join("%15s" % (_f(r["effects"][k]["sim"]["delta"], sc, dg) + " " + u) for k, _, u, sc, dg, _ in keys)
+        lines.append("%-12s %8s %11.0f %s" % (r["parameter"], val, r["mean_one_way_latency_ms"], cells))
+    lines.append("-" * len(head))
+    for k, lab, *_ in keys:
+        th = m["thresholds"][k]
+        gone = th["no_benefit_at_latency_ms"]
+        half = th["half_benefit_at_latency_ms"]
+        lines.append("%-30s haptics stop helping at %s; half the benefit left at %s" % (
+            "D " + lab + ":", "%.0f ms" % gone if gone is not None else "> %.0f ms (not within the sweep)" % th["max_latency_ms"],
+            "%.0f ms" % half if half is not None else "> %.0f ms" % th["max_latency_ms"]))
+    return "\n".join(lines)
+
+
+def plot_link(m: dict, path: str | Path) -> str:
+    """Each effect against the mean one-way latency (top) and the loss (bottom)."""
+    keys = EFFECT_METRICS
+    fig, axes = plt.subplots(2, len(keys), figsize=(3.6 * len(keys), 6.4), squeeze=False)
+    ideal = m["settings"][0]
+    for j, (k, lab, u, sc, dg, _) in enumerate(keys):
+        for i, par in enumerate(("latency_ms", "loss")):
+            rows = [r for r in m["settings"] if r["parameter"] == par]
+            xs = [r["mean_one_way_latency_ms"] if par == "latency_ms" else r["value"] for r in rows]
+            ys = [r["effects"][k]["sim"]["delta"] * sc for r in rows]
+            ax = axes[i, j]
+            ax.plot(xs, ys, "o-", color="tab:orange", label="sim D with link")
+            ax.axhline(ideal["effects"][k]["sim"]["delta"] * sc, color="k", ls="--", lw=1, label="ideal link")
+            ax.axhline(ideal["effects"][k]["paper"]["delta"] * sc, color="tab:green", lw=1.2, label="paper")
+            ax.axhline(0.0, color="0.5", lw=0.8)
+            ax.set_xlabel("mean one-way latency (ms)" if par == "latency_ms" else "loss per connection event")
+            if par == "latency_ms":
+                ax.set_xscale("symlog", linthresh=50)
+            ax.set_title("D %s (%s)" % (lab, u), fontsize=9)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
     return _finish(fig, path)
