@@ -333,6 +333,8 @@ def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> 
         out = _robot_experiment(3, traces, seeds, scn, ("without", "with"), EXP3_KEYS)
         out["paper"] = PAPER_EXP3
         out["effects"] = exp3_effects(out["summary"])
+        out["whole_body"] = {c: summarize([r[c]["worker"].get("whole_body", {}).get("not_tcp_share", math.nan)
+                                           for r in out["runs"]]) for c in ("without", "with")}
         out["per_seed_claims"] = exp3_per_seed_claims(out["runs"])
         out["p_value_note"] = P_VALUE_NOTE
         return out

@@ -111,6 +111,11 @@ def _table_exp3(m: dict) -> list[str]:
     for label, key, unit, sc, dg in extra_rows:
         lines.append("%-*s %10s %10s  | %16s %16s" % (w, label, "-", "-", _fmt_stat(S["without"][key], unit, sc, dg),
                                                      _fmt_stat(S["with"][key], unit, sc, dg)))
+    if "whole_body" in m:
+        wb = m["whole_body"]
+        lines.append("%-*s %10s %10s  | %16s %16s" % (w, "closest robot part not the TCP", "-", "-",
+                                                     _fmt_stat(wb["without"], "%", 100.0, 0),
+                                                     _fmt_stat(wb["with"], "%", 100.0, 0)))
     nw = m["no_worker"]
     lines.append("%-*s %10s %10s  | %16s" % (w, "path without any worker", "19.37 m", "", _fmt(nw["path_m"], "m", 1, 2)))
     lines += [""] + _effects_block(m) + [""]

@@ -39,6 +39,7 @@ import numpy as np
 import cohaptics_protocol as P
 from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
 from cohaptics.control.ssm import SSMLayer
+from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
 from cohaptics.device.emulator import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
@@ -361,12 +362,15 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 waypoints: Sequence[Waypoint], v_ref: float, worker: TaskWorker | None, device: DeviceLink,
                 tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
                 progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
-                position_only: bool = False) -> RunTrace:
+                position_only: bool = False, whole_body: bool = False) -> RunTrace:
     """The 100 Hz loop. ssm: an SSM layer limiting the controller's output;
     position_only: the controller ignores the hand (the APF's position
     controller; with ``ssm`` that is the SSM controller) and the display
     takes its mode from the distance. The device may be a radio link model
-    around the emulated RecyGlide (:mod:`cohaptics.sim.link`)."""
+    around the emulated RecyGlide (:mod:`cohaptics.sim.link`). Whole-body
+    distance (robot link capsules to the forearm capsule) is logged at 10 Hz;
+    with ``whole_body`` the renderer and the SSM layer use it too (the
+    smaller of it and the TCP distance)."""
     kin_robot = SimRobot()
     q0 = ik_pose(kin_robot.kinematics, start, TOOL_DOWN)
     robot = SimRobot(q0=q0)
@@ -379,6 +383,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     hold = Goal(x0, None, TOOL_DOWN)
     nmax = int(round(max_time / DT))
     rec = _Recorder()
+    wb_log: list[tuple[float, float, int]] = []
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     seq = 0
@@ -427,6 +432,11 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
             out = replace(out, d_ro=d_h)
         else:
             out = ctrl_step(state, sample, goal, DT)
+        if worker is not None and (whole_body or k % 10 == 0):
+            wb = whole_body_distance(robot.kinematics, state.q, hand, elbow_point(worker.shoulder, hand))
+            wb_log.append((wb.distance, wb.tcp_distance, wb.link))
+            if whole_body and wb.distance < out.d_ro:
+                out = replace(out, d_ro=wb.distance)
         if ssm is not None:
             out = ssm.limit(out, out.d_ro)
         sp = renderer.render(out.d_ro, None) if position_only else render(out)
@@ -452,6 +462,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan,
                 "missed_cues": getattr(worker, "missed_cues", 0), "distractions": getattr(worker, "distractions", 0),
                 "skipped_actions": getattr(worker, "skipped_actions", 0)}
+        info["whole_body"] = _whole_body_stats(wb_log)
     if ssm is not None:
         info["ssm_stopped_s"] = ssm.stopped_steps * DT
         info["ssm_scaled_s"] = ssm.scaled_steps * DT
@@ -464,6 +475,23 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     if progress is not None:
         progress.finish_run(trace.sim_s)
     return trace
+
+
+def _whole_body_stats(log: list, window: float = 0.40) -> dict:
+    """How often the closest robot part was not the TCP end but an arm link
+    (base, upper arm, forearm), of the 10 Hz samples with the forearm within
+    ``window`` of the robot's surface."""
+    if not log:
+        return {"samples": 0}
+    a = np.array(log, dtype=float)
+    near = a[:, 0] < window
+    not_tcp = near & np.isin(a[:, 2], ARM_LINKS)  # an arm link, not the wrist / tool end, was closest
+    n = int(np.count_nonzero(near))
+    links = {int(k): int(np.count_nonzero(near & (a[:, 2] == k))) for k in np.unique(a[near, 2])} if n else {}
+    return {"samples": n, "not_tcp": int(np.count_nonzero(not_tcp)),
+            "not_tcp_share": float(np.count_nonzero(not_tcp) / n) if n else math.nan,
+            "min_whole_body_m": float(a[:, 0].min()), "min_tcp_forearm_m": float(a[:, 1].min()),
+            "closest_link_counts": links}
 
 
 def _distance(x: np.ndarray, sample: np.ndarray) -> float:
@@ -496,7 +524,8 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
         return _robot_loop(experiment="exp3", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
                            start=np.asarray(scn.cell.home, float), waypoints=collab_waypoints(scn.cell, scn.objects),
                            v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
-                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress)
+                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress,
+                           whole_body=bool(getattr(scn, "whole_body", False)))
     finally:
         if own:
             dev.close()

@@ -318,6 +318,7 @@ class Exp3Scenario:
     tracker_noise: float = 0.001  # m, sd of the simulated tracker (per axis)
     max_time: float = 400.0  # s, a run that has not finished by then is reported as such
     link: Any = None  # a cohaptics.sim.link.LinkParams: radio link between renderer and device (None: ideal)
+    whole_body: bool = False  # renderer uses the link-capsule to forearm distance (always logged at 10 Hz)
 
     def replace(self, **kw: Any) -> "Exp3Scenario":
         return replace(self, **kw)
