@@ -8,6 +8,7 @@ table.txt, metrics.json, report.md, PNG figures and 10 Hz CSV logs.
 
   1  blindfolded worker circling a static point, rendering ranges 5/10/15/20 cm
   2  hand in the middle of an A -> B path: static without feedback, free with feedback
+     --free-drive: the worker grabs the arm (inside d_ACT), FDCM, pushes it via guide(), lets go
   3  collaborative pick-and-place task (four objects), without and with feedback
      --sensitivity: sweep the worker model's calibrated parameters, band of each effect
      --link-sweep: radio link latency / loss between renderer and device vs the effects
@@ -60,6 +61,9 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     p.add_argument("--sensitivity", action="store_true",
                    help="experiment 3 only: one-at-a-time sweep of the worker model's calibrated parameters "
                         "(--runs seeds per setting, default 3); writes the band of each effect")
+    p.add_argument("--free-drive", action="store_true",
+                   help="experiment 2 only: the worker takes hold of the arm, so FDCM and its cue are exercised; "
+                        "it pushes the arm through the robot back-end's guide()")
     p.add_argument("--link-sweep", action="store_true",
                    help="experiment 3 only: sweep the radio link's latency and loss between renderer and device "
                         "(--runs seeds per setting, default 3); names the latency at which haptics stop helping")
@@ -112,6 +116,11 @@ def run(args: argparse.Namespace) -> int:
             raise CohapticsError("--sensitivity is for experiment 3 only: run 'cohaptics experiment 3 --sensitivity'")
         sensitivity(args, cmd.strip() + " --sensitivity")
         return 0
+    if getattr(args, "free_drive", False):
+        if args.number != 2:
+            raise CohapticsError("--free-drive is for experiment 2 only: run 'cohaptics experiment 2 --free-drive'")
+        free_drive(args, cmd.strip() + " --free-drive")
+        return 0
     if getattr(args, "link_sweep", False):
         if args.number != 3:
             raise CohapticsError("--link-sweep is for experiment 3 only: run 'cohaptics experiment 3 --link-sweep'")
@@ -122,6 +131,35 @@ def run(args: argparse.Namespace) -> int:
         return 0
     execute(args.number, args, cmd.strip())
     return 0
+
+
+def free_drive(args: argparse.Namespace, command: str) -> dict:
+    """``experiment 2 --free-drive``: FDCM reached, its cue, guide(), release."""
+    from cohaptics.sim import plots
+    from cohaptics.sim.freedrive import FreeDriveScenario, freedrive_table, run_freedrive_experiment
+    from cohaptics.sim.sweep_report import write_sweep
+
+    _check(args)
+    if args.emulator != "in-process":
+        raise CohapticsError("--free-drive runs the in-process emulator only: drop --emulator")
+    out = _out_dir(args, "exp2-free-drive")
+    seeds = list(range(args.seed, args.seed + args.runs))
+    m = run_freedrive_experiment(seeds, jobs=args.jobs)
+    first = m.pop("first")
+    scn = FreeDriveScenario()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fig = plots.plot_distance({c: first[c].log(10.0) for c in ("without", "with")}, out / "distance.png",
+                                  d_at=scn.exp2.apf.d_at, window=scn.exp2.render.window_far, d_act=scn.exp2.apf.d_act)
+        files = write_sweep(out, "free drive exercised (FDCM, its cue, guide())", freedrive_table(m), m,
+                            [("Robot-hand distance: the hand comes inside d_ACT and holds the arm", Path(fig).name)],
+                            command, ["With the display the worker pushes on the felt FDCM cue (both motors at 70 % "
+                                      "duty); without it, once it sees the arm stop. The arm moves by guide() in "
+                                      "free drive and resumes its move when the hand has let go (d > d_DCT)."])
+    except OSError as e:
+        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
+    _print_files(files)
+    return files
 
 
 def link_sweep(args: argparse.Namespace, command: str) -> dict:

@@ -43,6 +43,7 @@ from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
 from cohaptics.device.emulator import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
+from cohaptics.robot.kinematics import dls_solve
 
 from .metrics import BRANCH_CODES, experiment_metrics
 from .scenarios import (
@@ -384,6 +385,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     nmax = int(round(max_time / DT))
     rec = _Recorder()
     wb_log: list[tuple[float, float, int]] = []
+    guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     seq = 0
@@ -443,6 +445,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         send(sp.frame(seq))
         seq = (seq + 1) & 0xFF
         apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
+        if guiding and robot.in_free_drive:
+            _guide(robot, worker.push_velocity())
         advance(TICK_MS)
         pc = rendered()
         code = _BRANCH_CODE[out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
@@ -475,6 +479,17 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     if progress is not None:
         progress.finish_run(trace.sim_s)
     return trace
+
+
+def _guide(robot: SimRobot, v: np.ndarray | None) -> None:
+    """The hand pushes the arm in free drive: the TCP follows the hand's
+    velocity v (m/s) through the robot back-end's guide() (joint speeds from
+    the damped least-squares inverse of the Jacobian)."""
+    if v is None:
+        return
+    st = robot.read_state()
+    J = st.jacobian if st.jacobian is not None else robot.kinematics.jacobian(st.q)
+    robot.guide(dls_solve(J, np.concatenate([np.asarray(v, float), np.zeros(3)]), 0.05, 0.08).qd, DT)
 
 
 def _whole_body_stats(log: list, window: float = 0.40) -> dict:
@@ -629,6 +644,10 @@ def _job(args: tuple) -> RunTrace:
         from .exp4 import run_exp4
 
         return run_exp4(cond, seed, scenario)
+    if number == 21:
+        from .freedrive import run_freedrive
+
+        return run_freedrive(cond, seed, scenario)
     if number == 3:
         return run_exp3(cond, seed, scenario)
     if number == 2:
