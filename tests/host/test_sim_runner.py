@@ -93,8 +93,8 @@ class RecordingDevice(InProcessDevice):
 
 def _expected_duty(intensity, threshold=20):
     # the firmware's motor start threshold (config default 20 %): 0 stays 0,
-    # 1..100 maps linearly onto threshold..100
-    return 0 if intensity <= 0 else threshold + (100 - threshold) * intensity // 100
+    # an intensity below it is raised to it, others are the duty itself
+    return 0 if intensity <= 0 else max(intensity, threshold)
 
 
 MODE_INTENSITY = {P.SLOT_SLIDE: (0, 0), P.SLOT_NEAR: (40, 0), P.SLOT_CRITICAL: (70, 70), P.VIB_OFF: (0, 0)}
