@@ -265,3 +265,20 @@ def test_no_approach_retreat_oscillation_at_a_blocked_reach():
     _run(w, 40.0, None, b + [0.08, 0.0, 0.0])
     assert w.skipped_actions >= 1
     assert w.visual_reactions <= 12  # redoing the reach at once after every retreat: 21 cycles in 40 s
+
+
+def test_a_still_alarming_cue_is_rechecked_even_if_cues_are_missed():
+    # After a first retreat, a cue that stays alarming (a motor running) makes
+    # the worker look up and step further; that deliberate check is never
+    # "missed" (it was, and the hand then froze inside d_AT for the rest of
+    # the run: two seeds of the 20-seed experiment 3 never finished).
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=50.0)
+    hand0 = np.array(_task().points["a"])
+    w = _worker(**kw)
+    alarm = Percept(60.0, 2.0, 40.0, 0.0)
+    _run(w, 1.5, alarm, hand0 + [0.2, 0.0, 0.0])
+    assert w.reactions == 1
+    w.p = w.p.replace(cue_miss_prob=1.0)  # from now on every new cue level is missed
+    xs = _run(w, 6.0, alarm, hand0 + [0.2, 0.0, 0.0], t0=1.5)
+    assert w.reactions >= 3  # the look-up rechecks went on
+    assert np.linalg.norm(xs[-1] - hand0) > np.linalg.norm(xs[0] - hand0) + 0.05

@@ -538,7 +538,7 @@ class TaskWorker:
         else:
             threshold = self._habit + p.notice_step if self._habit > 0.0 else 0.0
             target = want if want >= threshold else None
-        if target is not None and not visual:
+        if target is not None and not (visual or look):  # a deliberate look-up is never "missed"
             target = self._attend(target)
         if target is None:
             return
