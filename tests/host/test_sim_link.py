@@ -66,3 +66,12 @@ def test_link_sweep_small():
     t = link_table(m)
     assert "MODEL" in t and "haptics stop helping at" in t
     assert set(m["thresholds"]) == {"min_distance_m", "share_under_d_at", "time_avoiding_s", "extra_path_m"}
+
+
+def test_sweep_flags_are_for_experiment_3_only(tmp_path, capsys):
+    from cohaptics.cli import main
+
+    for flag in ("--link-sweep", "--sensitivity"):
+        assert main(["experiment", "1", flag, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "experiment 3" in err

@@ -10,9 +10,11 @@ not a human subject. Entry points::
 
 Modules: worker (the hand model and its parameters), scenarios (cell
 geometry, robot task, per-experiment settings), runner (the 100 Hz loop:
-tracker -> APF controller -> renderer -> protocol frames -> emulated
-RecyGlide -> worker), metrics (the paper's metrics, paired tests), plots,
-report.
+tracker -> APF controller (or SSM) -> renderer -> protocol frames -> radio
+link model -> emulated RecyGlide -> worker), metrics (the paper's metrics,
+paired tests), effects (effect sizes against the paper), sensitivity (the
+worker-parameter sweep), link (radio link model and sweep), exp4 (SSM vs
+APF), freedrive (FDCM and guide() exercised), plots, report, sweep_report.
 """
 
 from .metrics import PAPER_EXP3, collab_metrics, paired_test

@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 
-from .effects import P_VALUE_NOTE  # noqa: F401  (the same caveat applies to its seeds)
 from .metrics import BRANCH_CODES, path_length, summarize
 from .runner import DT, RunTrace, _robot_loop, open_device, seed_streams
 from .scenarios import Exp2Scenario, Waypoint

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import plots
-from .effects import CALIBRATED, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, PAPER_RELATIVE, RATIO_BAND, STRUCTURAL
+from .effects import CALIBRATED, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, RATIO_BAND, STRUCTURAL
 from .worker import MODEL_NOTICE
 
 __all__ = ["format_table", "write_outputs", "default_out_dir", "TITLES"]
@@ -58,12 +58,6 @@ def _fmt_stat(st: dict, unit: str, scale: float = 1.0, digits: int = 1) -> str:
     if st["n"] == 1:
         return _fmt(st["mean"], unit, scale, digits)
     return ("%." + str(digits) + "f +- %." + str(digits) + "f %s") % (st["mean"] * scale, st["sd"] * scale, unit)
-
-
-def _pct_change(a: float, b: float) -> str:
-    if not (math.isfinite(a) and math.isfinite(b)) or a == 0:
-        return "-"
-    return "%+.0f %%" % (100.0 * (b - a) / abs(a))
 
 
 # --- the tables ----------------------------------------------------------------------------------
@@ -118,6 +112,9 @@ def _table_exp3(m: dict) -> list[str]:
                                                      _fmt_stat(wb["with"], "%", 100.0, 0)))
     nw = m["no_worker"]
     lines.append("%-*s %10s %10s  | %16s" % (w, "path without any worker", "19.37 m", "", _fmt(nw["path_m"], "m", 1, 2)))
+    unfinished = ["%s seed %d" % (c, r["seed"]) for r in m["runs"] for c in ("without", "with") if not r[c]["completed"]]
+    if unfinished:
+        lines.append("runs that did not finish the task (task time left out of the mean): " + ", ".join(unfinished))
     lines += [""] + _effects_block(m) + [""]
     for t in m.get("paired_tests", []):
         lines.append("paired over %d seeds, %s: %s improved in %d/%d, sign test p=%.2g, Wilcoxon p=%.2g%s" % (
