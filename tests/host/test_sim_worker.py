@@ -282,3 +282,18 @@ def test_a_still_alarming_cue_is_rechecked_even_if_cues_are_missed():
     xs = _run(w, 6.0, alarm, hand0 + [0.2, 0.0, 0.0], t0=1.5)
     assert w.reactions >= 3  # the look-up rechecks went on
     assert np.linalg.norm(xs[-1] - hand0) > np.linalg.norm(xs[0] - hand0) + 0.05
+
+
+def test_a_missed_stronger_cue_does_not_block_the_recheck():
+    # Suspended after a retreat, the cue grows (a new level) and that level
+    # is missed: the recheck of a still-alarming cue must go on anyway (it
+    # did not: seeds 10 and 12 of experiment 3 froze inside d_AT).
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=50.0, react_cue=0.0)
+    hand0 = np.array(_task().points["a"])
+    w = _worker(**kw)
+    _run(w, 1.5, Percept(30.0, 2.0, 0.0, 0.0), hand0 + [0.2, 0.0, 0.0])
+    assert w.reactions == 1
+    w.p = w.p.replace(cue_miss_prob=1.0)
+    xs = _run(w, 6.0, Percept(75.0, 2.0, 40.0, 0.0), hand0 + [0.2, 0.0, 0.0], t0=1.5)  # stronger, alarming
+    assert w.missed_cues >= 1 and w.reactions >= 3
+    assert np.linalg.norm(xs[-1] - hand0) > np.linalg.norm(xs[0] - hand0) + 0.05

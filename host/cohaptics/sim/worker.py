@@ -529,17 +529,17 @@ class TaskWorker:
         p = self.p
         look = False
         if self._suspended:
-            target = None
-            if want >= self._planned + p.notice_step:
-                target = want
-            elif alarm and not self._subs and t - self._last_move_end >= p.recheck_time:
-                target = self._planned + p.recheck_step
-                look = True
+            target = want if want >= self._planned + p.notice_step else None
         else:
             threshold = self._habit + p.notice_step if self._habit > 0.0 else 0.0
             target = want if want >= threshold else None
-        if target is not None and not (visual or look):  # a deliberate look-up is never "missed"
+        if target is not None and not visual:
             target = self._attend(target)
+        if target is None and self._suspended and alarm and not self._subs \
+                and t - self._last_move_end >= p.recheck_time:
+            # still alarming after a retreat, whatever was missed: look up, step further
+            target = self._planned + p.recheck_step
+            look = True
         if target is None:
             return
         rt = self._draw_rt(visual or look)
