@@ -75,3 +75,17 @@ def test_sweep_flags_are_for_experiment_3_only(tmp_path, capsys):
         assert main(["experiment", "1", flag, "--out", str(tmp_path / "x")]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "experiment 3" in err
+
+
+def test_threshold_is_where_the_benefit_is_gone_for_good():
+    from cohaptics.sim.link import _thresholds
+
+    def row(p, lat, d):
+        return {"parameter": p, "mean_one_way_latency_ms": lat, "effects": {"k": {"sim": {"delta": d}}}}
+
+    lat = [row("latency_ms", L, d) for L, d in ((0, 9), (100, 3), (200, 8), (400, 4), (800, -1), (1600, -2))]
+    th = _thresholds([row("ideal", 0, 10)] + lat, ["k"])["k"]
+    assert th["no_benefit_at_latency_ms"] == 800  # sign lost at 800 ms and beyond
+    assert th["half_benefit_at_latency_ms"] == 400  # the dip at 100 ms does not count: 200 ms recovers
+    th = _thresholds([row("ideal", 0, 10)] + lat[:-1] + [row("latency_ms", 1600, 2)], ["k"])["k"]
+    assert th["no_benefit_at_latency_ms"] is None

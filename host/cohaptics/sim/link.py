@@ -151,7 +151,7 @@ class RadioLink(DeviceLink):
 
 # --- the link-timing sweep ------------------------------------------------------------------
 
-LATENCIES_MS = (0.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0)
+LATENCIES_MS = (0.0, 50.0, 100.0, 200.0, 400.0, 800.0, 1600.0, 3200.0, 6400.0)
 LOSSES = (0.0, 0.25, 0.5, 0.75, 0.9)
 SWEEP_BASE = LinkParams(interval_ms=30.0, jitter_ms=2.0, loss=0.05, burst_rate_hz=0.05, burst_ms=300.0)
 
@@ -196,21 +196,28 @@ def run_link_sweep(seeds=(0, 1, 2), *, scenario=None, jobs: int = 1, progress: b
 
 
 def _thresholds(rows: list, keys: list) -> dict:
-    """Per effect, along the latency sweep: the first setting where haptics
-    no longer help (the effect has lost its sign) and the first where less
-    than half of the ideal link's benefit is left."""
+    """Per effect, along the latency sweep: the latency from which on haptics
+    no longer help (the effect has lost its sign at that and every larger
+    latency), and from which on less than half of the ideal link's benefit
+    is left. "From which on" keeps a single noisy setting from naming it."""
     ideal = rows[0]["effects"]
     lat_rows = [r for r in rows if r["parameter"] == "latency_ms"]
     out = {}
     for k in keys:
         d0 = ideal[k]["sim"]["delta"]
-        gone = half = None
-        for r in lat_rows:
-            d = r["effects"][k]["sim"]["delta"]
-            if half is None and abs(d) < 0.5 * abs(d0) or (half is None and d * d0 <= 0):
-                half = r["mean_one_way_latency_ms"]
-            if gone is None and d * d0 <= 0:
-                gone = r["mean_one_way_latency_ms"]
+        dk = lambda r: r["effects"][k]["sim"]["delta"]  # noqa: E731
+        gone = _from_on(lat_rows, lambda r: dk(r) * d0 <= 0)
+        half = _from_on(lat_rows, lambda r: abs(dk(r)) < 0.5 * abs(d0) or dk(r) * d0 <= 0)
         out[k] = {"ideal_delta": d0, "no_benefit_at_latency_ms": gone, "half_benefit_at_latency_ms": half,
                   "max_latency_ms": lat_rows[-1]["mean_one_way_latency_ms"] if lat_rows else math.nan}
     return out
+
+
+def _from_on(rows: list, pred) -> float | None:
+    """The latency of the first row from which on ``pred`` holds to the end."""
+    found = None
+    for r in reversed(rows):
+        if not pred(r):
+            break
+        found = r["mean_one_way_latency_ms"]
+    return found
