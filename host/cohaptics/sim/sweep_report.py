@@ -206,7 +206,7 @@ def plot_link(m: dict, path: str | Path) -> str:
             ax.axhline(0.0, color="0.5", lw=0.8)
             ax.set_xlabel("mean one-way latency (ms)" if par == "latency_ms" else "loss per connection event")
             if par == "latency_ms":
-                ax.set_xscale("symlog", linthresh=50)
+                ax.set_xscale("log")  # every setting has some latency (connection events)
             ax.set_title("D %s (%s)" % (lab, u), fontsize=9)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
