@@ -54,7 +54,7 @@ def add_sim_options(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
-    p = sub.add_parser("experiment", help="run experiment 1, 2 or 3 of the paper in simulation",
+    p = sub.add_parser("experiment", help="run experiment 1, 2 or 3 of the paper (or 4, SSM) in simulation",
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("number", type=int, choices=(1, 2, 3, 4), help="which experiment")
     add_sim_options(p)
