@@ -66,3 +66,16 @@ def test_robot_forearm_link_can_be_closer_than_the_tcp():
     assert wb.tcp_distance > wb.distance + 0.1
     near_tcp = whole_body_distance(kin, HOME_Q, b[-1] + [0.0, 0.0, -0.3], b[-1] + [-0.25, 0.0, -0.3])
     assert not near_tcp.not_tcp
+
+
+def test_whole_body_option_feeds_the_renderer_the_smaller_distance():
+    from cohaptics.sim.runner import run_exp3
+    from cohaptics.sim.scenarios import Exp3Scenario
+
+    tcp_only = run_exp3("with", 0, Exp3Scenario(objects=1))
+    wb = run_exp3("with", 0, Exp3Scenario(objects=1, whole_body=True))
+    stats = wb.info["whole_body"]
+    assert stats["samples"] > 0 and 0.0 <= stats["not_tcp_share"] <= 1.0
+    n = min(tcp_only.n, wb.n, 300)  # before the runs diverge, the hand is the same
+    assert np.all(wb.d[:n] <= tcp_only.d[:n] + 1e-12)
+    assert np.any(wb.d[:n] < tcp_only.d[:n] - 0.01)  # surface distances are smaller than TCP-to-wrist
