@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -39,9 +39,12 @@ import numpy as np
 import cohaptics_protocol as P
 from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
 from cohaptics.device.cue_health import CueHealth, judge_cues
+from cohaptics.control.ssm import SSMLayer
+from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
 from cohaptics.device.emulator import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
+from cohaptics.robot.kinematics import dls_solve
 
 from .metrics import BRANCH_CODES, experiment_metrics
 from .scenarios import (
@@ -72,6 +75,7 @@ __all__ = [
     "run_exp1",
     "ExperimentResult",
     "run_experiment",
+    "run_jobs",
     "default_scenario",
 ]
 
@@ -380,11 +384,20 @@ def seed_streams(seed: int, n: int = 4) -> list[np.random.Generator]:
 def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: RenderConfig, start: np.ndarray,
                 waypoints: Sequence[Waypoint], v_ref: float, worker: TaskWorker | None, device: DeviceLink,
                 tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
-                progress: Progress | None, tail: float = 0.5) -> RunTrace:
+                progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
+                position_only: bool = False, whole_body: bool = False) -> RunTrace:
+    """The 100 Hz loop. ssm: an SSM layer limiting the controller's output;
+    position_only: the controller ignores the hand (the APF's position
+    controller; with ``ssm`` that is the SSM controller) and the display
+    takes its mode from the distance. The device may be a radio link model
+    around the emulated RecyGlide (:mod:`cohaptics.sim.link`). Whole-body
+    distance (robot link capsules to the forearm capsule) is logged at 10 Hz;
+    with ``whole_body`` the renderer and the SSM layer use it too (the
+    smaller of it and the TCP distance)."""
     kin_robot = SimRobot()
     q0 = ik_pose(kin_robot.kinematics, start, TOOL_DOWN)
     robot = SimRobot(q0=q0)
-    if worker is None:
+    if worker is None or position_only:
         apf = apf.replace(allow_empty=True)
     ctrl = APFController(apf, robot.kinematics)
     renderer = HapticRenderer(render)
@@ -393,6 +406,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     hold = Goal(x0, None, TOOL_DOWN)
     nmax = int(round(max_time / DT))
     rec = _Recorder()
+    wb_log: list[tuple[float, float, int]] = []
+    guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     seq = 0
@@ -437,16 +452,31 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 sample = hand
         else:
             sample = empty
-        out = ctrl_step(state, sample, goal, DT)
-        sp = render(out)
+        if position_only:
+            out = ctrl_step(state, empty, goal, DT)
+            d_h = _distance(x, sample)
+            out = replace(out, d_ro=d_h)
+        else:
+            out = ctrl_step(state, sample, goal, DT)
+        if worker is not None and (whole_body or k % 10 == 0):
+            wb = whole_body_distance(robot.kinematics, state.q, hand, elbow_point(worker.shoulder, hand))
+            wb_log.append((wb.distance, wb.tcp_distance, wb.link))
+            if whole_body and wb.distance < out.d_ro:
+                out = replace(out, d_ro=wb.distance)
+        if ssm is not None:
+            out = ssm.limit(out, out.d_ro)
+        sp = renderer.render(out.d_ro, None) if position_only else render(out)
         send(sp.frame(seq))
         seq = (seq + 1) & 0xFF
         apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
+        if guiding and robot.in_free_drive:
+            _guide(robot, worker.push_velocity())
         advance(TICK_MS)
         pc = rendered()
         if cue_health is not None and cue_health() not in (CueHealth.OK, None):
             lost_steps += 1  # counted, not acted on: the experiments model the cell as published
-        add_row((t, out.d_ro, _BRANCH_CODE[out.branch], via.label if tracking else 0,
+        code = _BRANCH_CODE[out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
+        add_row((t, out.d_ro, code, via.label if tracking else 0,
                  sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
         add_tcp(x.tolist())
         if worker is not None:
@@ -459,7 +489,15 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     if worker is not None:
         info = {"reactions": worker.reactions, "visual_reactions": worker.visual_reactions,
                 "felt_time_s": worker.felt_time, "suspended_time_s": worker.suspended_time,
-                "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan}
+                "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan,
+                "missed_cues": getattr(worker, "missed_cues", 0), "distractions": getattr(worker, "distractions", 0),
+                "skipped_actions": getattr(worker, "skipped_actions", 0)}
+        info["whole_body"] = _whole_body_stats(wb_log)
+    if ssm is not None:
+        info["ssm_stopped_s"] = ssm.stopped_steps * DT
+        info["ssm_scaled_s"] = ssm.scaled_steps * DT
+    if hasattr(device, "stats"):
+        info["link"] = device.stats()
     trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
@@ -470,6 +508,42 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     return trace
 
 
+def _guide(robot: SimRobot, v: np.ndarray | None) -> None:
+    """The hand pushes the arm in free drive: the TCP follows the hand's
+    velocity v (m/s) through the robot back-end's guide() (joint speeds from
+    the damped least-squares inverse of the Jacobian)."""
+    if v is None:
+        return
+    st = robot.read_state()
+    J = st.jacobian if st.jacobian is not None else robot.kinematics.jacobian(st.q)
+    robot.guide(dls_solve(J, np.concatenate([np.asarray(v, float), np.zeros(3)]), 0.05, 0.08).qd, DT)
+
+
+def _whole_body_stats(log: list, window: float = 0.40) -> dict:
+    """How often the closest robot part was not the TCP end but an arm link
+    (base, upper arm, forearm), of the 10 Hz samples with the forearm within
+    ``window`` of the robot's surface."""
+    if not log:
+        return {"samples": 0}
+    a = np.array(log, dtype=float)
+    near = a[:, 0] < window
+    not_tcp = near & np.isin(a[:, 2], ARM_LINKS)  # an arm link, not the wrist / tool end, was closest
+    n = int(np.count_nonzero(near))
+    links = {int(k): int(np.count_nonzero(near & (a[:, 2] == k))) for k in np.unique(a[near, 2])} if n else {}
+    return {"samples": n, "not_tcp": int(np.count_nonzero(not_tcp)),
+            "not_tcp_share": float(np.count_nonzero(not_tcp) / n) if n else math.nan,
+            "min_whole_body_m": float(a[:, 0].min()), "min_tcp_forearm_m": float(a[:, 1].min()),
+            "closest_link_counts": links}
+
+
+def _distance(x: np.ndarray, sample: np.ndarray) -> float:
+    """TCP to the nearest tracked point (inf with none)."""
+    pts = np.asarray(sample, dtype=float).reshape(-1, 3)
+    if pts.shape[0] == 0:
+        return math.inf
+    return float(np.min(np.linalg.norm(pts - x, axis=1)))
+
+
 def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None, *,
              device: DeviceLink | None = None, progress: Progress | None = None) -> RunTrace:
     """One run of experiment 3 (collaborative task). condition: ``none`` (no
@@ -477,18 +551,23 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
     if condition not in ("none", "without", "with"):
         raise CohapticsError("experiment 3 condition must be none, without or with, got %r" % (condition,))
     scn = scenario or Exp3Scenario()
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, rng_link = seed_streams(seed)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker, collab_worker_task(), feedback=(condition == "with"),
                             rng_task=rng_task, rng_react=rng_react)
     own = device is None
     dev = device if device is not None else open_device("in-process")
+    if getattr(scn, "link", None) is not None:
+        from .link import RadioLink
+
+        dev = RadioLink(dev, scn.link, rng_link)
     try:
         return _robot_loop(experiment="exp3", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
                            start=np.asarray(scn.cell.home, float), waypoints=collab_waypoints(scn.cell, scn.objects),
                            v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
-                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress)
+                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress,
+                           whole_body=bool(getattr(scn, "whole_body", False)))
     finally:
         if own:
             dev.close()
@@ -614,11 +693,42 @@ def _pool(ctx: Any, n: int) -> Any:
 
 def _job(args: tuple) -> RunTrace:
     number, cond, seed, scenario = args
+    if number == 4:
+        from .exp4 import run_exp4
+
+        return run_exp4(cond, seed, scenario)
+    if number == 21:
+        from .freedrive import run_freedrive
+
+        return run_freedrive(cond, seed, scenario)
     if number == 3:
         return run_exp3(cond, seed, scenario)
     if number == 2:
         return run_exp2(cond, seed, scenario)
     return run_exp1(cond, seed, scenario)
+
+
+def run_jobs(plan: Sequence[tuple], jobs: int = 1, bar: Progress | None = None) -> list[RunTrace]:
+    """Run (experiment, condition, seed, scenario) jobs with the in-process
+    device, in ``jobs`` processes (fork) when > 1; traces in plan order."""
+    traces: list[RunTrace] = []
+    if jobs > 1 and len(plan) > 1:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with _pool(ctx, min(jobs, len(plan))) as pool:
+            for tr in pool.imap(_job, plan):
+                traces.append(tr)
+                if bar is not None:
+                    bar.finish_run(tr.sim_s)
+                    bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+        return traces
+    for job in plan:
+        traces.append(_job(job))
+        if bar is not None:
+            bar.finish_run(traces[-1].sim_s)
+            bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+    return traces
 
 
 def _plan(number: int, seeds: Sequence[int], scenario: Any) -> list[tuple]:
@@ -662,14 +772,7 @@ def run_experiment(number: int, seeds: Sequence[int] = (0,), *, scenario: Any = 
     wall0 = time.perf_counter()
     traces: list[RunTrace] = []
     if jobs > 1 and emulator == "in-process" and len(plan) > 1:
-        import multiprocessing as mp
-
-        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with _pool(ctx, min(jobs, len(plan))) as pool:
-            for tr in pool.imap(_job, plan):
-                traces.append(tr)
-                bar.finish_run(tr.sim_s)
-                bar.update(0.0, "%d/%d runs" % (len(traces), len(plan)))
+        traces = run_jobs(plan, jobs, bar)
     else:
         dev = open_device(emulator) if emulator != "in-process" else None
         try:
