@@ -247,7 +247,7 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
             if sim and (out.free_drive or halt):
                 robot.advance(period)
             if device is not None:
-                device.set_setpoint(renderer.render_output(out))
+                device.set_frame_setpoint(renderer.render_output(out))
             stats.cycles += 1
             name = out.branch.value
             stats.branches[name] = stats.branches.get(name, 0) + 1

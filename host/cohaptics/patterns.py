@@ -111,6 +111,7 @@ from typing import Any, Mapping, Sequence
 
 import cohaptics_protocol as P
 
+from cohaptics.device.validate import DURATION_MAX_MS, LOOPS_MAX, check_loops, check_segments
 from cohaptics.errors import PatternFileError
 
 __all__ = [
@@ -132,9 +133,7 @@ __all__ = [
 
 Segment = tuple[int, int, int, int, int]
 
-DURATION_MAX_MS = 0xFFFF  # u16 on the wire
 MAX_FILE_BYTES = 1 << 20  # a 16-segment pattern is < 2 KiB; AHAP exports stay far below 1 MiB
-LOOPS_MAX = P.LOOPS_DEFAULT - 1  # 0xFF means "slot default" on the wire
 DEFAULT_LOOPS = 1
 
 TRANSIENT_MS = 50  # transient pulse at sharpness 0.5
@@ -175,41 +174,8 @@ class Pattern:
         if not isinstance(self.name, str) or not self.name:
             raise PatternFileError("pattern name must be a non-empty text, got %r: give the pattern a name" % (self.name,))
         where = "pattern %r" % self.name
-        if not isinstance(self.loops, int) or isinstance(self.loops, bool) or not 0 <= self.loops <= LOOPS_MAX:
-            raise PatternFileError("%s: loops %r is out of range 0..%d (0 = forever): use a whole number in range"
-                                   % (where, self.loops, LOOPS_MAX))
-        segs = list(self.segments)
-        if not segs:
-            raise PatternFileError("%s has no segments: add at least one" % where)
-        if len(segs) > P.MAX_SEGMENTS:
-            raise PatternFileError(
-                "%s has %d segments; the device holds at most %d: shorten it or split it into several patterns"
-                % (where, len(segs), P.MAX_SEGMENTS))
-        out = []
-        for i, s in enumerate(segs):
-            w = "%s: segments[%d]" % (where, i)
-            try:
-                vals = tuple(s)
-            except TypeError:
-                raise PatternFileError("%s: expected (duration_ms, m1_start, m1_end, m2_start, m2_end), got %r"
-                                       % (w, s)) from None
-            if len(vals) != 5:
-                raise PatternFileError("%s: expected 5 values (duration_ms, m1_start, m1_end, m2_start, m2_end), "
-                                       "got %d" % (w, len(vals)))
-            for v in vals:
-                if not isinstance(v, int) or isinstance(v, bool):
-                    raise PatternFileError("%s: %r is not a whole number: use integers" % (w, v))
-            if not 1 <= vals[0] <= DURATION_MAX_MS:
-                hint = "split longer segments" if vals[0] > DURATION_MAX_MS else \
-                    "give at least 1 ms, or remove the segment"
-                raise PatternFileError("%s: duration %d ms is out of range 1..%d: %s"
-                                       % (w, vals[0], DURATION_MAX_MS, hint))
-            for label, v in zip(("m1 start", "m1 end", "m2 start", "m2 end"), vals[1:]):
-                if not 0 <= v <= P.INTENSITY_MAX:
-                    raise PatternFileError("%s: %s %d %% is out of range 0..%d %%"
-                                           % (w, label, v, P.INTENSITY_MAX))
-            out.append(vals)
-        self.segments = out
+        check_loops(self.loops, where + ": loops", PatternFileError)
+        self.segments = check_segments(self.segments, where, PatternFileError)
 
     @property
     def duration_ms(self) -> int:

@@ -96,7 +96,7 @@ def test_renderer_setpoint_object_and_vibration_mode():
     async def go():
         dev = await connect("emu:virtual")
         sp = HapticRenderer().render(0.08, "fdcm")
-        dev.set_setpoint(sp)
+        dev.set_frame_setpoint(sp)
         dev.emulator.advance(100)
         st = await dev.get_status()
         await dev.close()
@@ -185,7 +185,7 @@ def test_pattern_argument_errors_are_caught_before_sending():
         assert "at most 16" in str(ei.value)
         with pytest.raises(DeviceArgumentError, match="built in"):
             await dev.define_pattern("pulse", [(10, 1, 1, 1, 1)])
-        with pytest.raises(DeviceArgumentError, match="intensities"):
+        with pytest.raises(DeviceArgumentError, match=r"segments\[0\]: m1 start 101 % is out of range 0\.\.100 %"):
             await dev.define_pattern(8, [(10, 101, 1, 1, 1)])
         with pytest.raises(DeviceArgumentError):
             await dev.play("nonsense")
@@ -211,7 +211,7 @@ def test_chunked_upload_of_a_loaded_pattern_object(tmp_path):
 
     async def go():
         dev = await connect("emu:virtual")
-        await dev.define_pattern(15, pat)
+        await dev.upload_pattern(15, pat)
         bank = dev.emulator.device.bank
         got = bank.segments(15), bank.default_loops(15)
         await dev.close()

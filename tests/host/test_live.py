@@ -26,7 +26,7 @@ def test_loop_stops_robot_on_error():
     class Boom:
         calls = 0
 
-        def set_setpoint(self, sp):
+        def set_frame_setpoint(self, sp):
             Boom.calls += 1
             if Boom.calls == 20:
                 raise RuntimeError("device exploded")

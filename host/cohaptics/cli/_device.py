@@ -21,7 +21,7 @@ DEVICE_HELP = ("connection string: serial:PATH[@BAUD], ble:NAME, ble:AA:BB:CC:DD
 
 def connect_timeout_default() -> float:
     """The Device's own connect timeout, so the help states the real one."""
-    from cohaptics.device.client import Device
+    from cohaptics.device import Device
 
     return float(Device.__init__.__kwdefaults__["connect_timeout"])
 
@@ -29,9 +29,9 @@ def connect_timeout_default() -> float:
 def connection_strings() -> str:
     """The table of connection strings from cohaptics.device.connect's
     docstring (the one place they are listed), for help texts."""
-    import importlib
+    from cohaptics.device import connection_strings_doc
 
-    doc = importlib.import_module("cohaptics.device.connect").__doc__ or ""
+    doc = connection_strings_doc()
     lines = doc.splitlines()
     rules = [i for i, line in enumerate(lines) if line.startswith("====")]
     if len(rules) < 2:

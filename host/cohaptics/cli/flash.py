@@ -29,7 +29,7 @@ from typing import List, Optional
 
 import cohaptics_protocol as P
 
-from cohaptics.device.keystore import KeyStore, new_identity, secret_file
+from cohaptics.device import KeyStore, new_identity, secret_file
 from cohaptics.errors import CohapticsError, ConfigError
 
 EPILOG = """examples:
@@ -208,7 +208,7 @@ def _run_cmd(cmd: List[str], what: str) -> None:
 
 def interrupt_firmware(port: str) -> None:
     """CR Ctrl-C: a running RecyGlide reboots into maintenance mode (REPL)."""
-    from cohaptics.device.serial_transport import open_port
+    from cohaptics.device import open_port
 
     ser = open_port(port)
     try:

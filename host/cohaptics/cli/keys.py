@@ -51,7 +51,7 @@ def _write_key_file(path: str, text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cohaptics.device.keystore import KeyStore
+    from cohaptics.device import KeyStore
     from cohaptics.mocap.pose_auth import TrackerKey
 
     if args.kind != "tracker" or not args.action:

@@ -106,24 +106,18 @@ def _list() -> int:
 
 
 def _check_play_args(args: argparse.Namespace) -> None:
-    from cohaptics.device.client import DeviceArgumentError
-    from cohaptics.patterns import LOOPS_MAX
+    from cohaptics.device import check_scale, check_user_slot, loops_byte
 
     # The wire takes scale 0, but from the command line it can only be a slip:
     # it plays nothing and looks like a dead motor.
-    if not 1 <= args.scale <= P.SCALE_MAX:
-        raise DeviceArgumentError("--scale must be 1..%d %%, got %d%s" % (
-            P.SCALE_MAX, args.scale, " (0 plays nothing; 'cohaptics pattern stop' stops)" if args.scale == 0 else ""))
-    if args.loops is not None and not 0 <= args.loops <= LOOPS_MAX:
-        raise DeviceArgumentError("--loops must be 0 (forever)..%d, got %d" % (LOOPS_MAX, args.loops))
-    if not P.USER_SLOT_FIRST <= args.slot <= P.USER_SLOT_LAST:
-        raise DeviceArgumentError("--slot must be a user slot %d..%d, got %d"
-                                  % (P.USER_SLOT_FIRST, P.USER_SLOT_LAST, args.slot))
+    check_scale(args.scale, "--scale", low=1)
+    loops_byte(args.loops, "--loops")
+    check_user_slot(args.slot, "--slot")
 
 
 def _resolve(text: str) -> Optional[Any]:
     """None for a slot already on the device (name / number), else the loaded Pattern."""
-    from cohaptics.device.client import DeviceArgumentError, slot_number
+    from cohaptics.device import DeviceArgumentError, slot_number
     from cohaptics.patterns import example_names, load_example, load_pattern
 
     if text in P.SLOT_NAMES.values() or text.isdigit() or text.startswith("user-"):
@@ -141,7 +135,7 @@ def _resolve(text: str) -> Optional[Any]:
 
 
 async def _run(args: argparse.Namespace) -> int:
-    from cohaptics.device.client import slot_number
+    from cohaptics.device import slot_number
 
     dev = await open_device(args)
     stop = stop_event()
@@ -159,7 +153,7 @@ async def _run(args: argparse.Namespace) -> int:
             label = args.pattern
             length = 3.0
         else:
-            await dev.define_pattern(args.slot, pat)
+            await dev.upload_pattern(args.slot, pat)
             target = args.slot
             label = "%s (%d segments, %d ms, in slot %d)" % (pat.name, len(pat.segments), pat.duration_ms, args.slot)
             loops = pat.loops if args.loops is None else args.loops

@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _run(args: argparse.Namespace, renderer: Any, distances: List[float]) -> int:
-    from cohaptics.device.status import slot_name
+    from cohaptics.device import slot_name
 
     mode = None if args.mode == "auto" else args.mode
     dev = await open_device(args)
@@ -107,7 +107,7 @@ async def _run(args: argparse.Namespace, renderer: Any, distances: List[float]) 
     try:
         for d in distances:
             sp = renderer.render(d, mode)
-            dev.set_setpoint(sp)
+            dev.set_frame_setpoint(sp)
             stopped = await sleep_or_stop(stop, hold)
             st = await dev.get_status()
             print("%7.3f %-15s | pos %5.2f depth %3.1f %-9s | %-6s pos %5.2f depth %3.1f m1 %3d%% m2 %3d%% %s%s"

@@ -60,7 +60,7 @@ def _tracker_key(name):
     """The key store's tracker key called ``name`` (None for None)."""
     if name is None:
         return None
-    from cohaptics.device.keystore import KeyStore
+    from cohaptics.device import KeyStore
     from cohaptics.mocap.pose_auth import TrackerKey
 
     return TrackerKey(*KeyStore().tracker(name))
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _run(args: argparse.Namespace) -> int:
-    from cohaptics.device.connect import connect
+    from cohaptics.device import connect
     from cohaptics.live import (ControllerClock, GoalCycler, check_slow_fraction, default_goals, open_robot,
                                 open_tracker, run_live)
 

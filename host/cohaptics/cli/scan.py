@@ -34,7 +34,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cohaptics.device.ble_transport import scan
+    from cohaptics.device import scan
 
     positive("--timeout", args.timeout)
     found = asyncio.run(scan(args.timeout, name=args.name))

@@ -23,29 +23,61 @@ Connection strings: ``emu:`` (in-process emulator, real time), ``emu:virtual``
 port on a pty), ``serial:PATH[@BAUD]``, ``ble:NAME``, ``ble:AA:BB:CC:DD:EE:FF``.
 """
 
+import importlib
 import logging
 
 from .blocking import BlockingDevice, connect_blocking
-from .client import Device, DeviceArgumentError
+from .client import Device
 from .connect import BadTargetError, Target, connect, parse_target
-from .status import Capabilities, Status
+from .cue_health import CueHealth
+from .keystore import KeyStore, KeyStoreWarning, new_identity, secret_file
+from .serial_transport import open_port
+from .session import IdentityError
+from .status import Capabilities, Status, slot_name
+from .validate import (DeviceArgumentError, VibSpec, check_loops, check_scale, check_segments, check_user_slot,
+                       config_key, loops_byte, slot_number, vib_byte)
 
 __all__ = [
     "connect",
     "connect_blocking",
+    "connection_strings_doc",
     "Device",
     "BlockingDevice",
     "Status",
     "Capabilities",
+    "CueHealth",
     "DeviceArgumentError",
+    "IdentityError",
     "BadTargetError",
     "Target",
     "parse_target",
     "scan",
+    "KeyStore",
+    "KeyStoreWarning",
+    "new_identity",
+    "secret_file",
+    "open_port",
+    "slot_name",
+    "slot_number",
+    "vib_byte",
+    "config_key",
+    "check_loops",
+    "check_scale",
+    "check_segments",
+    "check_user_slot",
+    "loops_byte",
+    "VibSpec",
 ]
 
 # A library logs, the application decides where to: no "last resort" output.
 logging.getLogger(__name__).addHandler(logging.NullHandler())
+
+
+def connection_strings_doc() -> str:
+    """The documentation of the connection strings (the table in
+    :mod:`cohaptics.device.connect`, the one place they are listed)."""
+    # By import_module: the package attribute ``connect`` is the function.
+    return importlib.import_module(__name__ + ".connect").__doc__ or ""
 
 
 async def scan(timeout: float = 5.0, **kwargs):

@@ -24,12 +24,14 @@ from __future__ import annotations
 import asyncio
 import queue
 import threading
-from typing import Any, Callable, Dict, Iterator, Optional, Union
+import warnings
+from typing import Any, Callable, Dict, Iterator, Optional, Sequence, Union
 
 from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
-from .client import Device, VibSpec, _setpoint_units
+from .client import Device
 from .cue_health import CueHealth
 from .status import Capabilities, Status
+from .validate import VibSpec, frame_units, setpoint_units
 
 __all__ = ["BlockingDevice", "connect_blocking"]
 
@@ -125,13 +127,25 @@ class BlockingDevice:
         return self._dev.cue_health()
 
     # --- streaming -------------------------------------------------------------------------------
-    def set_setpoint(self, position_mm: Any, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:
-        """Post a setpoint (validated here, sent by the SDK thread, latest wins)."""
-        units = _setpoint_units(position_mm, depth_mm, vib)
-        self._loop.call_soon_threadsafe(self._dev._post_setpoint, units)
+    def set_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:
+        """Post a setpoint in mm (validated here, sent by the SDK thread, latest wins)."""
+        if hasattr(position_mm, "position_units"):
+            _deprecated("set_setpoint(Setpoint)", "set_frame_setpoint(Setpoint)")
+            return self.set_frame_setpoint(position_mm)
+        self._loop.call_soon_threadsafe(self._dev._post_setpoint, setpoint_units(position_mm, depth_mm, vib))
 
-    def send_setpoint(self, position_mm: Any, depth_mm: float = 0.0, vib: VibSpec = "keep") -> int:
+    def set_frame_setpoint(self, setpoint: Any) -> None:
+        """Post a renderer Setpoint (validated here, sent by the SDK thread, latest wins)."""
+        self._loop.call_soon_threadsafe(self._dev._post_setpoint, frame_units(setpoint))
+
+    def send_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> int:
+        if hasattr(position_mm, "position_units"):
+            _deprecated("send_setpoint(Setpoint)", "send_frame_setpoint(Setpoint)")
+            return self.send_frame_setpoint(position_mm)
         return self._run(self._dev.send_setpoint(position_mm, depth_mm, vib), self._limit(None))
+
+    def send_frame_setpoint(self, setpoint: Any) -> int:
+        return self._run(self._dev.send_frame_setpoint(setpoint), self._limit(None))
 
     def advance(self, ms: int) -> list:
         """Virtual-time emulator only (``emu:virtual``): run ``ms`` of emulated
@@ -220,9 +234,16 @@ class BlockingDevice:
     def stop(self, timeout: Optional[float] = None) -> None:
         self._run(self._dev.stop(timeout), self._limit(timeout))
 
-    def define_pattern(self, slot: Union[int, str], segments: Any, loops: Optional[int] = None,
+    def define_pattern(self, slot: Union[int, str], segments: Sequence[Sequence[int]], loops: Optional[int] = None,
                        timeout: Optional[float] = None) -> None:
+        if hasattr(segments, "segments"):
+            _deprecated("define_pattern(slot, Pattern)", "upload_pattern(slot, Pattern)")
+            return self.upload_pattern(slot, segments, timeout, loops)
         self._run(self._dev.define_pattern(slot, segments, loops, timeout), self._limit(timeout) * 8)
+
+    def upload_pattern(self, slot: Union[int, str], pattern: Any, timeout: Optional[float] = None,
+                       loops: Optional[int] = None) -> None:
+        self._run(self._dev.upload_pattern(slot, pattern, timeout, loops), self._limit(timeout) * 8)
 
     def get_config(self, key: Union[str, int], timeout: Optional[float] = None) -> int:
         return self._run(self._dev.get_config(key, timeout), self._limit(timeout))
@@ -257,3 +278,7 @@ class BlockingDevice:
 def connect_blocking(target: str = "ble:RecyGlide", **kwargs: Any) -> BlockingDevice:
     """Blocking counterpart of :func:`cohaptics.device.connect`."""
     return BlockingDevice(target, **kwargs)
+
+
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn("%s is deprecated: use %s" % (old, new), DeprecationWarning, stacklevel=3)
