@@ -38,6 +38,16 @@ What the client does for you:
 
 All methods must be called from the event loop the device was opened in;
 for plain threads use :class:`cohaptics.device.BlockingDevice`.
+
+This module is the public facade; the work is done in layers, one module
+each, that share the device's state (each initialises its own part):
+
+* :mod:`.requests`: sequence numbers, request/reply, the receive path;
+* :mod:`.session`: capability handshake, identity, authentication, sealing,
+  re-authentication;
+* :mod:`.streamer`: the paced setpoint stream and the keepalive;
+* :mod:`.connection`: open, loss, reconnection, restore, callbacks;
+* :mod:`.validate`: every argument rule (the codec's), worded for people.
 """
 
 from __future__ import annotations
@@ -49,11 +59,10 @@ from typing import Any, AsyncIterator, Callable, Dict, List, Optional, Sequence,
 import cohaptics_protocol as P
 
 from cohaptics.errors import CohapticsError, DeviceDisconnectedError, DeviceRejectedError, DeviceTimeoutError
-from .auth import HostSession
 from .connection import END, Connection
 from .cue_health import CueHealth, judge_cues
 from .keystore import KeyStore
-from .requests import RequestLayer, _Pending
+from .requests import RequestLayer
 from .session import REKEY_MARGIN, IdentityError, SessionLayer, _device_id
 from .status import Capabilities, Status
 from .streamer import Streamer
@@ -119,8 +128,6 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
         self.require_auth = bool(require_auth)
         self.device_id = _device_id(device_id)
         self.allow_open = bool(allow_open)
-        self._identity: Optional[bytes] = None  # the id of the first session: later ones must match
-        self._session: Optional[HostSession] = None
         self._last_reject: Optional[float] = None  # host time of the last rejected setpoint
         self.caps: Optional[Capabilities] = None
         self.status: Optional[Status] = None
@@ -129,30 +136,14 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
         self.stats: Dict[str, int] = dict(frames_rx=0, bad_events=0, bad_tags=0, unmatched=0, setpoints_sent=0,
                                           device_errors=0, reconnects=0, reboots=0, heartbeats=0,
                                           setpoints_rejected=0, session_losses=0, reauths=0)
-        self._seq = 0
-        self._pending: Dict[int, _Pending] = {}
         self._loop: Optional[asyncio.AbstractEventLoop] = None
-        self._settled: Optional[asyncio.Event] = None  # set: connected, failed or closed
-        self._up = False
-        self._closed = False
-        self._failed: Optional[CohapticsError] = None
-        self._status_cbs: List[Callable[[Status], Any]] = []
-        self._error_cbs: List[Callable[[dict], Any]] = []
-        self._conn_cbs: List[Callable[[str, str], Any]] = []
-        self._queues: List["asyncio.Queue[Any]"] = []
-        self._overrides: Dict[int, int] = {}
-        self._patterns: Dict[int, Tuple[tuple, int]] = {}
-        self._sp_latest: Optional[Tuple[int, int, int]] = None
-        self._sp_event: Optional[asyncio.Event] = None
-        self._last_tx = 0.0
+        self._last_tx = 0.0  # host times of the last frame sent / received: keepalive and dead-link checks
         self._last_rx = 0.0
-        self._last_sp_tx = -1e9
-        self._uptime_ref: Optional[int] = None
-        self.last_setpoint: Optional[Tuple[int, float]] = None  # (seq, host time sent)
         self._tasks: List["asyncio.Task[Any]"] = []
-        self._reconnect_task: Optional["asyncio.Task[Any]"] = None
-        self._restore_task: Optional["asyncio.Task[Any]"] = None
-        self._reauth_task: Optional["asyncio.Task[Any]"] = None
+        self._init_requests()
+        self._init_session()
+        self._init_streamer()
+        self._init_connection()
 
     # --- connection ------------------------------------------------------------------------
     @property
@@ -222,7 +213,7 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
             self._end_queues(END)
             self._emit_conn("closed", "closed by the application")
 
-    # --- session loss and re-authentication --------------------------------------------------
+    # --- cue health -------------------------------------------------------------------------------
     def cue_health(self) -> CueHealth:
         """Whether the worker is being cued now: link and session up, a
         recent status from an authenticated device that is not in its safe
@@ -305,8 +296,6 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
         finally:
             off()
 
-    # --- receive path ----------------------------------------------------------------------------
-    # --- send path -------------------------------------------------------------------------------
     # --- setpoint streaming ----------------------------------------------------------------------
     def set_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:
         """Post the contact setpoint in millimetres; returns at once. The

@@ -15,7 +15,7 @@ from __future__ import annotations
 import asyncio
 import inspect
 import logging
-from typing import Any, Callable, Iterable, Optional
+from typing import Any, Callable, Dict, Iterable, List, Optional, Tuple
 
 import cohaptics_protocol as P
 
@@ -44,6 +44,21 @@ class Connection:
     _closed: bool
     _failed: Optional[CohapticsError]
     _settled: Optional[asyncio.Event]
+
+    def _init_connection(self) -> None:
+        self._settled = None  # set: connected, failed or closed
+        self._up = False
+        self._closed = False
+        self._failed = None
+        self._status_cbs: List[Callable[[Status], Any]] = []
+        self._error_cbs: List[Callable[[dict], Any]] = []
+        self._conn_cbs: List[Callable[[str, str], Any]] = []
+        self._queues: List["asyncio.Queue[Any]"] = []
+        self._overrides: Dict[int, int] = {}  # config set through the SDK: re-applied after a reconnect
+        self._patterns: Dict[int, Tuple[tuple, int]] = {}  # uploaded patterns: likewise
+        self._uptime_ref: Optional[int] = None  # the last uptime seen: one going backwards is a reboot
+        self._reconnect_task: Optional["asyncio.Task[Any]"] = None
+        self._restore_task: Optional["asyncio.Task[Any]"] = None
 
     async def _establish(self, restore: bool) -> None:
         tr = self.transport

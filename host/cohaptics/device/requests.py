@@ -50,6 +50,10 @@ class RequestLayer:
     _seq: int
     _pending: Dict[int, _Pending]
 
+    def _init_requests(self) -> None:
+        self._seq = 0
+        self._pending = {}
+
     def _now(self) -> float:
         return self._loop.time() if self._loop is not None else 0.0
 

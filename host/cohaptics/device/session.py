@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import Optional, Union
+from typing import Any, Optional, Union
 
 import cohaptics_protocol as P
 
@@ -61,6 +61,11 @@ class SessionLayer:
 
     _session: Optional[HostSession]
     _identity: Optional[bytes]
+
+    def _init_session(self) -> None:
+        self._identity = None  # the id of the first session: later ones must match
+        self._session = None
+        self._reauth_task: Optional["asyncio.Task[Any]"] = None
 
     async def _handshake(self) -> Capabilities:
         deadline = self._now() + self.connect_timeout

@@ -33,6 +33,12 @@ class Streamer:
     _sp_event: Optional[asyncio.Event]
     _last_sp_tx: float
 
+    def _init_streamer(self) -> None:
+        self._sp_latest = None  # the newest posted (position, depth, vib) in protocol units
+        self._sp_event = None  # set by a post, created in open()
+        self._last_sp_tx = -1e9
+        self.last_setpoint: Optional[Tuple[int, float]] = None  # (seq, host time sent)
+
     @property
     def heartbeat_period(self) -> float:
         """Seconds between heartbeats while idle: a quarter of the device's
