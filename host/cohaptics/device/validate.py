@@ -213,9 +213,9 @@ def setpoint_units(position_mm: Any, depth_mm: Any, vib: VibSpec) -> Tuple[int, 
     except (TypeError, ValueError, OverflowError):
         raise DeviceArgumentError("setpoint needs numbers, got %r, %r" % (position_mm, depth_mm)) from None
     v = vib_byte(vib)
-    if _codec_error(P.OP_SETPOINT, pos, 0, v):
-        raise DeviceArgumentError("position must be 0..%g mm, got %r" % (P.POS_MAX / 100.0, position_mm))
-    if _codec_error(P.OP_SETPOINT, pos, dep, v):
+    if _codec_error(P.OP_SETPOINT, pos, dep, v):  # one check on the 100 Hz path; name the field only on failure
+        if _codec_error(P.OP_SETPOINT, pos, 0, v):
+            raise DeviceArgumentError("position must be 0..%g mm, got %r" % (P.POS_MAX / 100.0, position_mm))
         raise DeviceArgumentError("depth must be 0..%g mm, got %r" % (P.DEPTH_MAX / 10.0, depth_mm))
     return pos, dep, v
 
