@@ -137,3 +137,24 @@ def test_cli_imports_only_the_public_device_api():
                     and node.value.startswith("cohaptics.device."):
                 bad.append("%s:%d %r" % (path.name, node.lineno, node.value))
     assert not bad, bad
+
+
+def test_blocking_device_has_the_explicit_forms():
+    from cohaptics.control.renderer import HapticRenderer
+    from cohaptics.device import BlockingDevice
+
+    sp = HapticRenderer().render(0.08, "fdcm")
+    pat = Pattern("p", [(40, 30, 30, 0, 0)], loops=2)
+    with BlockingDevice("emu:virtual") as dev:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            dev.upload_pattern(11, pat)
+            dev.set_frame_setpoint(sp)
+            seq = dev.send_frame_setpoint(sp)
+            dev.advance(50)
+            st_ = dev.get_status()
+        with pytest.warns(DeprecationWarning, match="upload_pattern"):
+            dev.define_pattern(12, pat)
+        with pytest.raises(DeviceArgumentError, match="renderer Setpoint"):
+            dev.set_frame_setpoint((1, 2, 3))
+    assert isinstance(seq, int) and st_.slot == sp.slot
