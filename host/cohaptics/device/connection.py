@@ -38,7 +38,11 @@ def _put_latest(q: "asyncio.Queue[Any]", item: Any) -> None:
 
 
 class Connection:
-    """Open, lose, reconnect, restore; publish statuses and link changes."""
+    """Open, lose, reconnect, restore; publish statuses and link changes.
+
+    Uses: the request layer (``_on_frame``, ``_request``, ``_upload``,
+    ``_fail_pending``, ``_now``) and the session (``_handshake``,
+    ``_start_session``, ``_session_lost``)."""
 
     _up: bool
     _closed: bool

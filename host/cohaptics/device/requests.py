@@ -45,7 +45,10 @@ def _reject(fut: "asyncio.Future[Any]", exc: BaseException) -> None:
 
 
 class RequestLayer:
-    """Sequence numbers, pending requests, the receive path."""
+    """Sequence numbers, pending requests, the receive path.
+
+    Uses: the session (``_seal``, ``_unsealed``, ``_note_error``) and the
+    connection layer (``_on_status``, ``_emit``)."""
 
     _seq: int
     _pending: Dict[int, _Pending]

@@ -57,7 +57,11 @@ def _device_id(value: Union[bytes, str, None]) -> Optional[bytes]:
 
 
 class SessionLayer:
-    """Handshake, identity, authentication, sealing and re-authentication."""
+    """Handshake, identity, authentication, sealing and re-authentication.
+
+    Uses: the request layer (``_request``, ``_exchange``, ``_fail_pending``,
+    ``_now``) and the connection layer (``_restore``, ``_reconnect_loop``,
+    ``_fail``, ``_emit_conn``)."""
 
     _session: Optional[HostSession]
     _identity: Optional[bytes]

@@ -27,7 +27,10 @@ log = logging.getLogger("cohaptics.device")
 
 
 class Streamer:
-    """Paced setpoint stream and idle heartbeats."""
+    """Paced setpoint stream and idle heartbeats.
+
+    Uses: the request layer (``_next_seq``, ``_now``), the session
+    (``_seal``) and the connection layer (``_link_lost``)."""
 
     _sp_latest: Optional[Tuple[int, int, int]]
     _sp_event: Optional[asyncio.Event]
