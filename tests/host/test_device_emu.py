@@ -157,7 +157,7 @@ def test_statuses_iterator_ends_on_close():
 def test_config_checked_locally_and_applied():
     async def go():
         dev = await connect("emu:virtual")
-        with pytest.raises(ConfigError, match="status_period_ms must be 0..5000"):
+        with pytest.raises(ConfigError, match=r"status_period_ms 99999 is out of range 0\.\.5000"):
             await dev.set_config("status_period_ms", 99999)
         with pytest.raises(ConfigError, match="unknown config key 'nope'"):
             await dev.get_config("nope")

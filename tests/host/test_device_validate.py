@@ -158,3 +158,22 @@ def test_blocking_device_has_the_explicit_forms():
         with pytest.raises(DeviceArgumentError, match="renderer Setpoint"):
             dev.set_frame_setpoint((1, 2, 3))
     assert isinstance(seq, int) and st_.slot == sp.slot
+
+
+def test_cli_and_sdk_word_a_bad_config_value_alike():
+    from cohaptics.cli.config import parse_pairs
+    from cohaptics.errors import ConfigError
+
+    with pytest.raises(ConfigError) as from_cli:
+        parse_pairs(["slew_deg_s=5"])
+
+    async def go():
+        dev = await connect("emu:virtual")
+        try:
+            with pytest.raises(ConfigError) as from_sdk:
+                await dev.set_config("slew_deg_s", 5)
+            return str(from_sdk.value)
+        finally:
+            await dev.close()
+
+    assert str(from_cli.value) == asyncio.run(go()) == "slew_deg_s 5 is out of range 10..3000"

@@ -15,6 +15,7 @@ import asyncio
 
 import cohaptics_protocol as P
 
+from cohaptics.device import check_config_value, config_key
 from cohaptics.errors import ConfigError, DeviceRejectedError
 from ._device import add_device_options, open_device
 
@@ -57,17 +58,12 @@ def parse_pairs(pairs: list[str]) -> list[tuple[str, int]]:
         name = name.strip()
         if not sep:
             raise ConfigError("expected KEY=VALUE, got %r (e.g. status_period_ms=20)" % text)
-        row = P.CONFIG_BY_NAME.get(name)
-        if row is None:
-            raise ConfigError("unknown config key %r: 'cohaptics config list' shows them" % name)
+        key = config_key(name)
         try:
-            value = int(val.strip(), 0)
+            value = int(val.strip(), 0)  # 0x.. and 0b.. too, which the SDK's int() would not take
         except ValueError:
             raise ConfigError("%s needs a whole number, got %r" % (name, val)) from None
-        if P.check_config(row[0], value):
-            raise ConfigError("%s=%d is out of range %d..%d%s" % (name, value, row[2], row[3],
-                                                                 " (and not 0)" if "direction" in name else ""))
-        out.append((name, value))
+        out.append((name, check_config_value(key, value)))
     return out
 
 
@@ -87,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
         args.parsed = parse_pairs(args.pairs)  # before touching the device
     elif args.action == "get":
         for k in args.keys:
-            if k not in P.CONFIG_BY_NAME:
-                raise ConfigError("unknown config key %r: 'cohaptics config list' shows them" % k)
+            config_key(k)
     return asyncio.run(_run(args))
 
 

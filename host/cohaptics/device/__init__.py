@@ -34,7 +34,7 @@ from .keystore import KeyStore, KeyStoreWarning, new_identity, secret_file
 from .serial_transport import open_port
 from .session import IdentityError
 from .status import Capabilities, Status, slot_name
-from .validate import (DeviceArgumentError, VibSpec, check_loops, check_scale, check_segments, check_user_slot,
+from .validate import (DeviceArgumentError, VibSpec, check_config_value, check_loops, check_scale, check_segments, check_user_slot,
                        config_key, loops_byte, slot_number, vib_byte)
 
 __all__ = [
@@ -61,6 +61,7 @@ __all__ = [
     "slot_number",
     "vib_byte",
     "config_key",
+    "check_config_value",
     "check_loops",
     "check_scale",
     "check_segments",

@@ -72,7 +72,7 @@ def check_config_value(key: int, value: Any) -> int:
         raise ConfigError("%s needs an integer, got %r" % (row[1], value)) from None
     if P.check_config(key, v):
         extra = " and not 0" if key in (P.CFG_S1_DIR, P.CFG_S2_DIR) else ""
-        raise ConfigError("%s must be %d..%d%s, got %d" % (row[1], row[2], row[3], extra, v))
+        raise ConfigError("%s %d is out of range %d..%d%s" % (row[1], v, row[2], row[3], extra))
     return v
 
 
