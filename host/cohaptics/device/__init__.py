@@ -34,8 +34,8 @@ from .keystore import KeyStore, KeyStoreWarning, new_identity, secret_file
 from .serial_transport import open_port
 from .session import IdentityError
 from .status import Capabilities, Status, slot_name
-from .validate import (DeviceArgumentError, VibSpec, check_config_value, check_loops, check_scale, check_segments, check_user_slot,
-                       config_key, loops_byte, slot_number, vib_byte)
+from .validate import (DeviceArgumentError, VibSpec, check_config_value, check_loops, check_scale, check_segments,
+                       check_user_slot, config_key, loops_byte, slot_number, vib_byte)
 
 __all__ = [
     "connect",

@@ -63,13 +63,13 @@ from .connection import END, Connection
 from .cue_health import CueHealth, judge_cues
 from .keystore import KeyStore
 from .requests import RequestLayer
-from .session import REKEY_MARGIN, IdentityError, SessionLayer, _device_id
+from .session import REKEY_MARGIN, IdentityError, SessionLayer
 from .status import Capabilities, Status
 from .streamer import Streamer
 from .transport import Transport
 from .validate import (DeviceArgumentError, VibSpec, check_config_value, check_scale, check_segments,
-                       check_user_slot, check_vibrate, config_key, frame_units, loops_byte, setpoint_units,
-                       slot_number, vib_byte)
+                       check_user_slot, check_vibrate, config_key, device_id_bytes, frame_units, loops_byte,
+                       setpoint_units, slot_number, vib_byte)
 
 __all__ = ["Device", "DeviceArgumentError", "IdentityError", "VibSpec", "config_key", "REKEY_MARGIN",
            "slot_number", "vib_byte"]
@@ -126,7 +126,7 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
         self.key = key
         self.keystore = keystore
         self.require_auth = bool(require_auth)
-        self.device_id = _device_id(device_id)
+        self.device_id = device_id_bytes(device_id)
         self.allow_open = bool(allow_open)
         self._last_reject: Optional[float] = None  # host time of the last rejected setpoint
         self.caps: Optional[Capabilities] = None

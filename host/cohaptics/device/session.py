@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import Any, Optional, Union
+from typing import Any, Optional
 
 import cohaptics_protocol as P
 
@@ -25,7 +25,6 @@ from .auth import AuthError, HostSession
 from .keystore import KeyStore
 from .requests import _reject
 from .status import OP_NAMES, Capabilities
-from .validate import DeviceArgumentError
 
 __all__ = ["IdentityError", "REKEY_MARGIN", "SessionLayer"]
 
@@ -40,20 +39,6 @@ _SESSION_GONE = (P.ERR_NOT_AUTHENTICATED, P.ERR_AUTH_FAILED)
 class IdentityError(AuthError):
     """The device is not the one asked for: open when authentication is
     expected, another id than pinned or met before, or an id without a key."""
-
-
-def _device_id(value: Union[bytes, str, None]) -> Optional[bytes]:
-    if value is None or isinstance(value, bytes):
-        if value is not None and len(value) != P.DEVICE_ID_LEN:
-            raise DeviceArgumentError("device_id must be %d bytes, got %d" % (P.DEVICE_ID_LEN, len(value)))
-        return value
-    try:
-        raw = bytes.fromhex(value)
-    except ValueError:
-        raw = b""
-    if len(raw) != P.DEVICE_ID_LEN:
-        raise DeviceArgumentError("device id must be %d hex digits, got %r" % (2 * P.DEVICE_ID_LEN, value))
-    return raw
 
 
 class SessionLayer:

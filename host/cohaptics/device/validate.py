@@ -19,7 +19,8 @@ from cohaptics.errors import CohapticsError, ConfigError
 
 __all__ = [
     "DeviceArgumentError", "VibSpec", "LOOPS_MAX", "DURATION_MAX_MS", "Segment",
-    "config_key", "check_config_value", "vib_byte", "slot_number", "check_user_slot", "loops_byte", "check_loops",
+    "config_key", "check_config_value", "device_id_bytes", "vib_byte", "slot_number", "check_user_slot",
+    "loops_byte", "check_loops",
     "check_scale", "check_vibrate", "check_segments", "setpoint_units", "frame_units",
 ]
 
@@ -74,6 +75,21 @@ def check_config_value(key: int, value: Any) -> int:
         extra = " and not 0" if key in (P.CFG_S1_DIR, P.CFG_S2_DIR) else ""
         raise ConfigError("%s %d is out of range %d..%d%s" % (row[1], v, row[2], row[3], extra))
     return v
+
+
+def device_id_bytes(value: Union[bytes, str, None]) -> Optional[bytes]:
+    """A pinned device id: 4 bytes, 8 hex digits or None."""
+    if value is None or isinstance(value, bytes):
+        if value is not None and len(value) != P.DEVICE_ID_LEN:
+            raise DeviceArgumentError("device_id must be %d bytes, got %d" % (P.DEVICE_ID_LEN, len(value)))
+        return value
+    try:
+        raw = bytes.fromhex(value)
+    except ValueError:
+        raw = b""
+    if len(raw) != P.DEVICE_ID_LEN:
+        raise DeviceArgumentError("device id must be %d hex digits, got %r" % (2 * P.DEVICE_ID_LEN, value))
+    return raw
 
 
 def vib_byte(vib: VibSpec) -> int:
