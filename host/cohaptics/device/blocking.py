@@ -24,11 +24,10 @@ from __future__ import annotations
 import asyncio
 import queue
 import threading
-import warnings
 from typing import Any, Callable, Dict, Iterator, Optional, Sequence, Union
 
 from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
-from .client import Device
+from .client import Device, _deprecated, _is_frame_setpoint
 from .cue_health import CueHealth
 from .status import Capabilities, Status
 from .validate import VibSpec, frame_units, setpoint_units
@@ -129,7 +128,7 @@ class BlockingDevice:
     # --- streaming -------------------------------------------------------------------------------
     def set_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> None:
         """Post a setpoint in mm (validated here, sent by the SDK thread, latest wins)."""
-        if hasattr(position_mm, "position_units"):
+        if _is_frame_setpoint(position_mm):
             _deprecated("set_setpoint(Setpoint)", "set_frame_setpoint(Setpoint)")
             return self.set_frame_setpoint(position_mm)
         self._loop.call_soon_threadsafe(self._dev._post_setpoint, setpoint_units(position_mm, depth_mm, vib))
@@ -139,7 +138,7 @@ class BlockingDevice:
         self._loop.call_soon_threadsafe(self._dev._post_setpoint, frame_units(setpoint))
 
     def send_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> int:
-        if hasattr(position_mm, "position_units"):
+        if _is_frame_setpoint(position_mm):
             _deprecated("send_setpoint(Setpoint)", "send_frame_setpoint(Setpoint)")
             return self.send_frame_setpoint(position_mm)
         return self._run(self._dev.send_setpoint(position_mm, depth_mm, vib), self._limit(None))
@@ -278,7 +277,3 @@ class BlockingDevice:
 def connect_blocking(target: str = "ble:RecyGlide", **kwargs: Any) -> BlockingDevice:
     """Blocking counterpart of :func:`cohaptics.device.connect`."""
     return BlockingDevice(target, **kwargs)
-
-
-def _deprecated(old: str, new: str) -> None:
-    warnings.warn("%s is deprecated: use %s" % (old, new), DeprecationWarning, stacklevel=3)
