@@ -14,6 +14,18 @@ def _all_closed(links):
     return True
 
 
+def step(device, links, now):
+    """One 100 Hz period at tick time `now`: the device tick, then the status
+    push to every link when it is due. The board's loop and every emulator
+    (cohaptics.emu) call this, so they cannot drift apart. No allocation
+    beyond the status frame the device owns."""
+    device.tick(now)
+    if device.status_due(now):
+        frame = device.status_frame(now)
+        for link in links:
+            link.send(frame)
+
+
 def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
     """Run until every link has closed or until(now) is true."""
     # Bytecode on purpose (what it calls is native): the VM runs scheduled
@@ -25,14 +37,10 @@ def loop(device, links, hal, period_ms=PERIOD_MS, until=None):
         now = hal.ticks_ms()
         late = hal.ticks_diff(now, nxt)
         if late >= 0:
-            device.tick(now)
+            step(device, links, now)
             # Resynchronise after a stall instead of bursting catch-up ticks.
             nxt = (now if late > period_ms else nxt) + period_ms
             nxt &= TICKS_MASK  # keep it a small int (ticks wrap at 2**30)
-            if device.status_due(now):
-                frame = device.status_frame(now)
-                for link in links:
-                    link.send(frame)
             if until is not None and until(now):
                 return
             if links and _all_closed(links):

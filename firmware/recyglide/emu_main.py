@@ -5,28 +5,16 @@
 #   micropython -m recyglide.emu_main [config-dir]
 
 import sys
-import time
 
 from recyglide import app, auth, config
 from recyglide.device import Device
-from recyglide.hal_emu import EmuHal
+from recyglide.hal_emu import WallClockHal
 from recyglide.link_serial import SerialLink
-
-
-class RealClockHal(EmuHal):
-    def ticks_ms(self):
-        return time.ticks_ms()
-
-    def ticks_diff(self, a, b):
-        return time.ticks_diff(a, b)
-
-    def _record(self, kind, index, value):
-        pass  # a long-running emulator keeps only the latest outputs
 
 
 def main(argv):
     root = argv[1] if len(argv) > 1 else ""
-    hal = RealClockHal()
+    hal = WallClockHal()  # no trace: a long-running emulator keeps the latest outputs
     fs = config.FileSystem(root) if root else None
     device = Device(hal, fs, secret=auth.load_secret(fs) if fs else None)
     link = SerialLink(device)

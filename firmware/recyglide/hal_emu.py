@@ -1,7 +1,10 @@
-# Emulated hardware layer: a virtual clock, actuators that record every write
-# into a preallocated trace, and an in-memory filesystem that can be cut
-# (power loss) at any write step. Runs under MicroPython and CPython.
+# Emulated hardware layer: a virtual clock (EmuHal) or the wall clock
+# (WallClockHal), actuators that record every write into a preallocated
+# trace, and an in-memory filesystem that can be cut (power loss) at any
+# write step. Runs under MicroPython and CPython. The one hardware layer of
+# every emulator (host/cohaptics/emu, emu_main.py, the BLE emulator).
 
+import time
 from array import array
 
 from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
@@ -55,7 +58,8 @@ class EmuHal:
     @micropython.native
     def _record(self, kind, index, value):
         if self.n >= self.cap:
-            self.dropped += 1
+            if self.cap:  # capacity 0: no trace at all, nothing is "dropped"
+                self.dropped += 1
             return
         i = self.n << 2
         self.trace[i] = self.now
@@ -90,6 +94,29 @@ class EmuHal:
             out.append((self.trace[i], self.trace[i + 1], self.trace[i + 2], self.trace[i + 3]))
         self.n = 0
         return out
+
+
+_wall_ms = getattr(time, "ticks_ms", None)  # MicroPython; CPython: below
+
+
+def _monotonic_ms():
+    return int(time.monotonic() * 1000.0)
+
+
+class WallClockHal(EmuHal):
+    """EmuHal on the wall clock, plus `skew` ms that a lockstep emulator adds
+    to (the BLE emulator's --lockstep). trace_capacity=0 keeps no trace, only
+    the latest outputs (a long-running emulator)."""
+
+    def __init__(self, trace_capacity=0):
+        EmuHal.__init__(self, 0, trace_capacity)
+        self.skew = 0
+        self._clock = _wall_ms if _wall_ms is not None else _monotonic_ms
+        self.ticks_ms()
+
+    def ticks_ms(self):
+        self.now = (self._clock() + self.skew) & (TICKS_PERIOD - 1)
+        return self.now
 
 
 class PowerCut(Exception):

@@ -24,10 +24,10 @@ from typing import Any, Dict, Optional
 import numpy as np
 import pytest
 
-from cohaptics.device.mp_port import emulator_paths
+from cohaptics.emu.mp_port import emulator_paths
 
 import cohaptics_protocol as P
-from cohaptics.ble.virtual_peripheral import MP_STANDIN_DIR, MicroPythonPeripheral, VirtualPeripheral
+from cohaptics.emu.peripheral import MP_STANDIN_DIR, MicroPythonPeripheral, VirtualPeripheral
 from cohaptics.device.client import Device
 
 ROOT = Path(__file__).resolve().parents[2]

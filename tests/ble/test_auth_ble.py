@@ -8,8 +8,8 @@ from __future__ import annotations
 import pytest
 
 import cohaptics_protocol as P
-from cohaptics.ble.virtual_peripheral import VirtualPeripheral
-from cohaptics.device.emulator import EmulatedRecyGlide
+from cohaptics.emu.peripheral import VirtualPeripheral
+from cohaptics.emu.runner import EmulatedRecyGlide
 from cohaptics.device.keystore import KeyStore
 
 from ble_helpers import CENTRALS, close_sdk, open_sdk, run

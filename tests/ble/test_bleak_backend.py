@@ -13,7 +13,7 @@ from bleak.exc import BleakGATTProtocolError
 
 import cohaptics_protocol as P
 from cohaptics.ble.bleak_bumble_backend import make_backends
-from cohaptics.ble.virtual_peripheral import VirtualPeripheral
+from cohaptics.emu.peripheral import VirtualPeripheral
 
 from ble_helpers import run
 

@@ -12,7 +12,7 @@ import pytest
 
 import cohaptics_protocol as P
 from cohaptics.ble import radio
-from cohaptics.ble.virtual_peripheral import VirtualPeripheral, serve
+from cohaptics.emu.peripheral import VirtualPeripheral, serve
 from cohaptics.device.bumble_transport import BumbleTransport, parse_bumble_target
 from cohaptics.device.client import Device
 from cohaptics.errors import CohapticsError, DeviceNotFoundError
@@ -130,7 +130,7 @@ def test_serve_for_the_command_line(micropython):
 def test_firmware_process_dying_drops_the_link():
     """The MicroPython firmware stops (crash, power loss): the peripheral
     goes silent and the SDK reports the link lost in one line."""
-    from cohaptics.ble.virtual_peripheral import MicroPythonPeripheral
+    from cohaptics.emu.peripheral import MicroPythonPeripheral
 
     async def body():
         per = MicroPythonPeripheral()

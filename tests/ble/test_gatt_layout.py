@@ -17,7 +17,7 @@ from bumble.host import Host
 from bumble.link import LocalLink
 from bumble.transport.common import AsyncPipeSink
 from cohaptics.ble import radio
-from cohaptics.ble.virtual_peripheral import spec_advertising
+from cohaptics.emu.peripheral import spec_advertising
 
 from ble_helpers import PERIPHERALS, run, start_peripheral
 

@@ -224,7 +224,7 @@ def test_standin_and_emulator_entry_compile_with_mpy_cross(tmp_path):
     import subprocess
     import sys
 
-    from cohaptics.ble.virtual_peripheral import MP_STANDIN_DIR
+    from cohaptics.emu.peripheral import MP_STANDIN_DIR
 
     exe = shutil.which("mpy-cross", path=os.path.dirname(sys.executable) + os.pathsep + os.environ.get("PATH", ""))
     assert exe, "mpy-cross is missing: pip install -e '.[test]'"

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 import cohaptics_protocol as P
 from cohaptics.device import BlockingDevice, Device, DeviceArgumentError, connect, parse_target
 from cohaptics.device.connect import BadTargetError
-from cohaptics.device.emulator import KIND_MOTOR, KIND_SERVO, EmulatedRecyGlide, EmuTransport
+from cohaptics.emu import KIND_MOTOR, KIND_SERVO, EmulatedRecyGlide, EmuTransport
 from cohaptics.device.transport import Transport
 from cohaptics.errors import (
     ConfigError,

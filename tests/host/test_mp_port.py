@@ -1,5 +1,5 @@
 """The bytecode fallback for MicroPython ports without a native emitter
-(cohaptics.device.mp_port): the staged copy has no native decorator left,
+(cohaptics.emu.mp_port): the staged copy has no native decorator left,
 keeps every line number, and runs the firmware's hot path under the port."""
 
 import os
@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import cohaptics_protocol as P
-from cohaptics.device.mp_port import (NATIVE_DECORATOR, emulator_paths, find_micropython, firmware_paths,
+from cohaptics.emu.mp_port import (NATIVE_DECORATOR, emulator_paths, find_micropython, firmware_paths,
                                       has_native_emitter, strip_native)
 
 
@@ -81,7 +81,7 @@ def test_a_stage_others_could_write_is_never_run(tmp_path, monkeypatch):
 
 
 def test_a_source_change_gives_a_new_stage(tmp_path, monkeypatch):
-    import cohaptics.device.mp_port as mp
+    import cohaptics.emu.mp_port as mp
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     src = tmp_path / "src.py"

@@ -128,10 +128,10 @@ def make_transport(target: Target, **options: Any) -> Transport:
     """
     if target.kind == "emu":
         if target.value == "micropython":
-            from .pty_emulator import PtyEmulatorTransport
+            from cohaptics.emu.pty import PtyEmulatorTransport
 
             return PtyEmulatorTransport()
-        from .emulator import EmuTransport
+        from cohaptics.emu.inprocess import EmuTransport
 
         return EmuTransport(options.get("emulator"), realtime=target.value != "virtual")
     if target.kind == "serial":

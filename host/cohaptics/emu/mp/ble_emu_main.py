@@ -16,33 +16,15 @@
 # checks); they are not part of the bluetooth API.
 
 import sys
-import time
 
 import bluetooth
 import cohaptics_protocol as P
 from recyglide import app
 from recyglide.device import FW_VERSION, Device
-from recyglide.hal_emu import EmuHal
+from recyglide.hal_emu import WallClockHal
 from recyglide.link_ble import BleLink
 
 from binascii import hexlify, unhexlify
-
-
-class BridgeHal(EmuHal):
-    """Real-time clock plus a skew the lockstep mode adds to; actuator
-    writes go to the EmuHal trace (timestamped with this clock)."""
-
-    def __init__(self, capacity):
-        EmuHal.__init__(self, 0, capacity)
-        self.skew = 0
-        self.now = time.ticks_ms()
-
-    def ticks_ms(self):
-        self.now = time.ticks_add(time.ticks_ms(), self.skew)
-        return self.now
-
-    def ticks_diff(self, a, b):
-        return time.ticks_diff(a, b)
 
 
 class EmuDevice(Device):
@@ -83,7 +65,7 @@ def _args(argv):
 
 def main(argv):
     opts = _args(argv)
-    hal = BridgeHal(opts["trace"])
+    hal = WallClockHal(opts["trace"])  # actuator writes traced, timestamped on this clock
     device = EmuDevice(hal, None)
     device.lockstep = opts["lockstep"]
     for key, value in opts["set"]:

@@ -1,6 +1,6 @@
 # STAND-IN for MicroPython's low-level `bluetooth` module on the unix port,
 # forwarding to a bumble GATT peripheral in a CPython process over
-# stdin/stdout (cohaptics.ble.virtual_peripheral.MicroPythonPeripheral).
+# stdin/stdout (cohaptics.emu.peripheral.MicroPythonPeripheral).
 #
 # Written from MicroPython's documentation (docs/library/bluetooth.rst):
 # the peripheral subset the RecyGlide firmware uses -- BLE() singleton,
