@@ -11,6 +11,7 @@ from cohaptics.device.mp_port import emulator_paths
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE = ROOT / "firmware"
 PROTOCOL = ROOT / "protocol"
+STANDIN_DIR = ROOT / "host" / "cohaptics" / "emu" / "mp"  # the one stand-in `bluetooth` (local mode)
 
 
 def micropython_exe():
@@ -25,7 +26,8 @@ def run_micropython(script, timeout=120, heap="8M"):
     and protocol directories on its path; return stdout, fail on error."""
     env = dict(os.environ)
     exe = micropython_exe()
-    env["MICROPYPATH"] = os.pathsep.join([*emulator_paths(exe), str(ROOT / "tests" / "mp"), ".frozen"])
+    env["MICROPYPATH"] = os.pathsep.join([*emulator_paths(exe), str(ROOT / "tests" / "mp"), str(STANDIN_DIR),
+                                          ".frozen"])
     proc = subprocess.run(
         [exe, "-X", "heapsize=" + heap, "-c", script],
         capture_output=True, text=True, timeout=timeout, env=env, cwd=str(ROOT),

@@ -1,6 +1,7 @@
-"""BLE peripheral link (firmware/recyglide/link_ble.py) against the stand-in
-``bluetooth`` module in tests/mp/bluetooth.py (no radio: a test double
-written from the MicroPython docs). The same session runs under the
+"""BLE peripheral link (firmware/recyglide/link_ble.py) against the one
+stand-in ``bluetooth`` module, host/cohaptics/emu/mp/bluetooth.py, in its
+local mode (no radio, nothing leaves the process: the test plays the
+central with its sim_* methods; written from the MicroPython docs). The same session runs under the
 MicroPython unix port and CPython and must print the same trace; the
 100 Hz part of service() runs under heap_lock in MicroPython.
 
@@ -16,9 +17,9 @@ import uuid
 import pytest
 
 import cohaptics_protocol as P
-from conftest import FIRMWARE, PROTOCOL, ROOT, run_micropython
+from conftest import FIRMWARE, PROTOCOL, ROOT, STANDIN_DIR, run_micropython
 
-MP_DIR = ROOT / "tests" / "mp"
+MP_DIR = STANDIN_DIR
 if str(MP_DIR) not in sys.path:
     sys.path.insert(0, str(MP_DIR))
 
@@ -158,14 +159,15 @@ def test_same_trace_on_micropython_and_cpython(session):
 def test_gatt_layout_and_capabilities(session):
     _, s = session
     assert s["closed"] == "False active False"
-    assert s["active"] == "True name RecyGlide"
+    assert s["active"] == "True name b'RecyGlide'"  # config('gap_name') gives bytes, as on a board
     assert s["service"] == P.SERVICE_UUID
-    # value handles in definition order: command, event, capabilities
-    assert s["handles"] == "3 5 8"
-    assert s["char"] == "8 %s %d" % (P.CAPS_UUID, 0x0002)  # last char line: caps, read only
+    # value handles in definition order: command, event (then its CCCD), capabilities,
+    # after the stack's own GAP and GATT services (handle 10 on, as on NimBLE)
+    assert s["handles"] == "12 14 17"
+    assert s["char"] == "17 %s %d" % (P.CAPS_UUID, 0x0002)  # last char line: caps, read only
     out = session[0]
-    assert "char 3 %s %d" % (P.COMMAND_UUID, 0x0008 | 0x0004) in out
-    assert "char 5 %s %d" % (P.EVENT_UUID, 0x0010) in out
+    assert "char 12 %s %d" % (P.COMMAND_UUID, 0x0008 | 0x0004) in out
+    assert "char 14 %s %d" % (P.EVENT_UUID, 0x0010) in out
     assert s["caps_local"] == "True"
     caps = bytes.fromhex(s["caps_read"])
     assert P.decode_caps_payload(caps)["proto_major"] == P.PROTO_MAJOR
@@ -194,7 +196,8 @@ def test_error_replies_are_notified(session):
     _, s = session
     assert s["queued"] == "0"
     replies = [r.split(" ") for r in eval(s["replies"])]
-    assert all(conn == "5" and h == "5" and in_irq == "False" for conn, h, _, in_irq in replies)
+    event_handle = s["handles"].split(" ")[1]
+    assert all(conn == "5" and h == event_handle and in_irq == "False" for conn, h, _, in_irq in replies)
     events = [P.decode_event(bytes.fromhex(r[2])) for r in replies]
     assert [(e["event"], e["seq"]) for e in events] == [("error", 2), ("error", 3), ("caps", 4), ("error", 5),
                                                         ("error", 0)]

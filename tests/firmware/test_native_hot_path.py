@@ -23,7 +23,7 @@ import sys
 import pytest
 
 import cohaptics_protocol as P
-from conftest import FIRMWARE, PROTOCOL, ROOT, micropython_exe, run_micropython
+from conftest import FIRMWARE, PROTOCOL, ROOT, STANDIN_DIR, micropython_exe, run_micropython
 
 from cohaptics.device.mp_port import emulator_paths, has_native_emitter
 
@@ -33,9 +33,8 @@ from cohaptics.device.mp_port import emulator_paths, has_native_emitter
 needs_native = pytest.mark.skipif(not has_native_emitter(micropython_exe()),
                                   reason="this MicroPython port has no native emitter")
 
-MP_DIR = ROOT / "tests" / "mp"
-if str(MP_DIR) not in sys.path:
-    sys.path.insert(0, str(MP_DIR))  # the bluetooth stand-in, for link_ble under CPython
+if str(STANDIN_DIR) not in sys.path:
+    sys.path.insert(0, str(STANDIN_DIR))  # the bluetooth stand-in, for link_ble under CPython
 
 # (module, attribute path) of every function that must be native.
 HOT = [
@@ -310,7 +309,7 @@ def test_precompiled_mpy_files_run_the_hot_path_without_heap(tmp_path):
         _mpy_cross(f, tmp_path / "fw" / "recyglide" / (f.stem + ".mpy"), arch)
     _mpy_cross(PROTOCOL / "cohaptics_protocol.py", tmp_path / "fw" / "cohaptics_protocol.mpy", arch)
     env = dict(os.environ)
-    env["MICROPYPATH"] = os.pathsep.join([str(tmp_path / "fw"), str(ROOT / "tests" / "mp")])
+    env["MICROPYPATH"] = os.pathsep.join([str(tmp_path / "fw"), str(ROOT / "tests" / "mp"), str(STANDIN_DIR)])
     script = "HOT = %r\n" % HOT + TYPES + HEAP + \
              "\nimport recyglide.device\nprint(recyglide.device.__file__.endswith('.mpy'))\n"
     proc = subprocess.run([exe, "-X", "heapsize=8M", "-c", script], capture_output=True, text=True, timeout=120,

@@ -64,6 +64,7 @@ def _args(argv):
 
 
 def main(argv):
+    bluetooth._bridge.forward()  # the stand-in talks to MicroPythonPeripheral over stdin/stdout
     opts = _args(argv)
     hal = WallClockHal(opts["trace"])  # actuator writes traced, timestamped on this clock
     device = EmuDevice(hal, None)

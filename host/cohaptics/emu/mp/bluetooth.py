@@ -1,6 +1,13 @@
-# STAND-IN for MicroPython's low-level `bluetooth` module on the unix port,
-# forwarding to a bumble GATT peripheral in a CPython process over
-# stdin/stdout (cohaptics.emu.peripheral.MicroPythonPeripheral).
+# STAND-IN for MicroPython's low-level `bluetooth` module on the unix port
+# (and CPython): the one stand-in of the project. Two bridge modes:
+# - local (the default): nothing leaves the process; the bridge lines are
+#   recorded in _bridge.capture and a test plays the central with the sim_*
+#   methods (tests/firmware/test_link_ble.py, the heap checks), or feeds
+#   bridge lines itself (tests/ble/test_standin_bluetooth.py);
+# - forward(): the lines go over stdin/stdout to a bumble GATT peripheral in
+#   a CPython process (cohaptics.emu.peripheral.MicroPythonPeripheral, via
+#   ble_emu_main.py).
+# A real board's built-in module always wins (this file is never deployed).
 #
 # Written from MicroPython's documentation (docs/library/bluetooth.rst):
 # the peripheral subset the RecyGlide firmware uses -- BLE() singleton,
@@ -18,8 +25,10 @@
 #   then clears the value); a local gatts_write grows it;
 # - gatts_notify sends whether or not the client subscribed; with data=None
 #   it sends the local value, else the data without storing it;
-# - gap_advertise(None) stops; adv_data / resp_data None reuse the previous
-#   payload, b'' clears it; a payload over 31 bytes is refused;
+# - gap_advertise(interval_us, adv_data=None, *, resp_data=None,
+#   connectable=True): None stops; adv_data / resp_data None reuse the
+#   previous payload, b'' clears it; a payload over 31 bytes is refused;
+# - a central connecting ends connectable advertising (NimBLE behaviour);
 # - IRQ data tuples: the addr memoryview points into this module's own
 #   buffer and is only valid while the handler runs (it is overwritten
 #   afterwards: copy it with bytes(addr) to keep it).
@@ -70,6 +79,7 @@ _IRQ_GATTS_WRITE = 3
 _IRQ_GATTS_INDICATE_DONE = 20
 _IRQ_MTU_EXCHANGED = 21
 
+_EPERM = 1
 _ENODEV = 19  # radio not active (ERRNO_BLUETOOTH_NOT_ACTIVE in the ports)
 _EBUSY = 16
 _EINVAL = 22
@@ -128,6 +138,9 @@ class UUID:
     def __hash__(self):
         return hash(self._le)
 
+    def __str__(self):
+        return self.text()
+
     def __repr__(self):
         if len(self._le) == 2:
             return "UUID(0x%04x)" % (self._le[0] | self._le[1] << 8)
@@ -143,7 +156,9 @@ class UUID:
 
 class _Value:
     # The stack's copy of one attribute value.
-    def __init__(self):
+    def __init__(self, uuid, flags):
+        self.uuid = uuid
+        self.flags = flags
         self.data = bytearray()
         self.cap = DEFAULT_BUFFER
         self.append = False
@@ -154,7 +169,7 @@ class _Bridge:
     them (unit tests), and then no reader thread is started."""
 
     def __init__(self):
-        self.capture = None
+        self.capture = []  # local mode until forward()
         self.tx = None
         self.queue = []
         self.lock = _thread.allocate_lock() if _thread else None
@@ -174,6 +189,10 @@ class _Bridge:
         self.tx.write((line + "\n").encode())
         if hasattr(self.tx, "flush"):
             self.tx.flush()
+
+    def forward(self):
+        """Send the lines over stdout and read the host's from stdin."""
+        self.capture = None
 
     def start_reader(self):
         if self.reader or self.capture is not None or _thread is None:
@@ -293,9 +312,16 @@ class BLE:
         self._handler = None
         self._values = {}
         self._next = FIRST_HANDLE
-        self._adv_on = False
-        self._adv = b""
-        self._resp = b""
+        self.advertising = False
+        self.adv_data = b""
+        self.resp_data = b""
+        self.adv_interval_us = None
+        self.connectable = True
+        self.adv_log = []  # (interval_us, adv_data, resp_data) per start
+        self.services = []  # [(UUID, [(value handle, UUID, flags), ...])]
+        self.notified = []  # local mode: (conn, handle, data, in_irq) per notify
+        self.in_irq = False  # True while the IRQ handler runs
+        self.irq_count = 0
         self._conns = {}  # conn_handle -> (addr_type, addr bytes)
         self._addr = bytearray(6)  # the 'ringbuffer' addr memoryviews point into
         self._config = {"gap_name": b"MPY BLE", "mtu": 256, "rxbuf": 1024, "addr_mode": 1,
@@ -314,8 +340,9 @@ class BLE:
                 if not on:
                     # The stack forgets services, advertising and connections.
                     self._values = {}
+                    self.services = []
                     self._next = FIRST_HANDLE
-                    self._adv_on = False
+                    self.advertising = False
                     self._conns = {}
                 _bridge.send("act", 1 if on else 0)
                 if on:
@@ -356,9 +383,10 @@ class BLE:
     # --- GATT server ------------------------------------------------------------
     def gatts_register_services(self, services_definition):
         self._need_active()
-        if self._adv_on:
+        if self.advertising:
             raise OSError(_EBUSY)  # advertising must be stopped first
         self._values = {}
+        self.services = []
         h = FIRST_HANDLE
         result = []
         items = []
@@ -367,22 +395,26 @@ class BLE:
             items.append("S:%s:%d" % (UUID(suuid).text(), h))
             h += 1
             handles = []
+            listing = []
             for ch in chars:
-                cuuid, flags = ch[0], ch[1]
+                cuuid, flags = UUID(ch[0]), ch[1]
                 # declaration, then the value
                 vh = h + 1
                 h += 2
-                self._values[vh] = _Value()
+                self._values[vh] = _Value(cuuid, flags)
                 handles.append(vh)
-                items.append("C:%s:%d:%d" % (UUID(cuuid).text(), flags, vh))
+                listing.append((vh, cuuid, flags))
+                items.append("C:%s:%d:%d" % (cuuid.text(), flags, vh))
                 if flags & (FLAG_NOTIFY | FLAG_INDICATE):
                     h += 1  # the stack adds the CCCD
                 descs = ch[2] if len(ch) > 2 else ()
                 for d in descs:
-                    self._values[h] = _Value()
+                    self._values[h] = _Value(UUID(d[0]), d[1])
                     handles.append(h)
+                    listing.append((h, UUID(d[0]), d[1]))
                     items.append("D:%s:%d:%d" % (UUID(d[0]).text(), d[1], h))
                     h += 1
+            self.services.append((UUID(suuid), listing))
             result.append(tuple(handles))
         self._next = h
         _bridge.send("reg", " ".join(items) if items else "-")
@@ -410,6 +442,9 @@ class BLE:
         if len(v.data) > v.cap:
             v.cap = len(v.data)  # a local write grows the buffer
         _bridge.send("wr", value_handle, _hex(v.data), 1 if send_update else 0)
+        if send_update:
+            for conn in self._conns:
+                self._local_note(conn, value_handle, v.data)
 
     def gatts_set_buffer(self, value_handle, length, append=False):
         self._need_active()
@@ -425,32 +460,44 @@ class BLE:
         if conn_handle not in self._conns:
             raise OSError(_ENOTCONN)
         v = self._value(value_handle)
-        _bridge.send("ntf", conn_handle, value_handle, _hex(v.data if data is None else data))
+        out = v.data if data is None else data
+        _bridge.send("ntf", conn_handle, value_handle, _hex(out))
+        self._local_note(conn_handle, value_handle, out)
+
+    def _local_note(self, conn_handle, value_handle, data):
+        if _bridge.capture is not None:  # local mode: the test's central receives it
+            self.notified.append((conn_handle, value_handle, bytes(data), self.in_irq))
 
     def gatts_indicate(self, conn_handle, value_handle, data=None):
         self._need_active()
         if conn_handle not in self._conns:
             raise OSError(_ENOTCONN)
         v = self._value(value_handle)
-        _bridge.send("ind", conn_handle, value_handle, _hex(v.data if data is None else data))
+        out = v.data if data is None else data
+        _bridge.send("ind", conn_handle, value_handle, _hex(out))
+        self._local_note(conn_handle, value_handle, out)
 
     # --- GAP -----------------------------------------------------------------------
-    def gap_advertise(self, interval_us, adv_data=None, resp_data=None, connectable=True):
+    def gap_advertise(self, interval_us, adv_data=None, *, resp_data=None, connectable=True):
         self._need_active()
         if interval_us is None:
-            self._adv_on = False
+            self.advertising = False
+            self.adv_interval_us = None
             _bridge.send("adv", "-")
             return
         if adv_data is not None:
             if len(adv_data) > ADV_MAX:
                 raise OSError(_EINVAL)
-            self._adv = bytes(adv_data)
+            self.adv_data = bytes(adv_data)
         if resp_data is not None:
             if len(resp_data) > ADV_MAX:
                 raise OSError(_EINVAL)
-            self._resp = bytes(resp_data)
-        self._adv_on = True
-        _bridge.send("adv", int(interval_us), _hex(self._adv), _hex(self._resp), 1 if connectable else 0)
+            self.resp_data = bytes(resp_data)
+        self.advertising = True
+        self.adv_interval_us = int(interval_us)
+        self.connectable = bool(connectable)
+        self.adv_log.append((self.adv_interval_us, self.adv_data, self.resp_data))
+        _bridge.send("adv", int(interval_us), _hex(self.adv_data), _hex(self.resp_data), 1 if connectable else 0)
 
     def gap_disconnect(self, conn_handle):
         self._need_active()
@@ -468,27 +515,33 @@ class BLE:
     # --- events from the host (main thread, scheduled) -------------------------------
     def _irq_call(self, event, data):
         h = self._handler
-        if h is not None:
-            h(event, data)
+        if h is None:
+            return None
+        self.in_irq = True
+        self.irq_count += 1
+        try:
+            return h(event, data)
+        finally:
+            self.in_irq = False
 
     def _with_addr(self, event, conn_handle, addr_type, addr):
         buf = self._addr
         for i in range(6):
             buf[i] = addr[i] if i < len(addr) else 0
         try:
-            self._irq_call(event, (conn_handle, addr_type, memoryview(buf)))
+            return self._irq_call(event, (conn_handle, addr_type, memoryview(buf)))
         finally:
             for i in range(6):
                 buf[i] = _STALE  # the view is only valid inside the handler
 
     def _remote_connect(self, conn_handle, addr_type, addr):
         self._conns[conn_handle] = (addr_type, bytes(addr))
-        self._adv_on = False  # a connection ends connectable advertising
-        self._with_addr(_IRQ_CENTRAL_CONNECT, conn_handle, addr_type, addr)
+        self.advertising = False  # a connection ends connectable advertising
+        return self._with_addr(_IRQ_CENTRAL_CONNECT, conn_handle, addr_type, addr)
 
     def _remote_disconnect(self, conn_handle, addr_type, addr):
         self._conns.pop(conn_handle, None)
-        self._with_addr(_IRQ_CENTRAL_DISCONNECT, conn_handle, addr_type, addr)
+        return self._with_addr(_IRQ_CENTRAL_DISCONNECT, conn_handle, addr_type, addr)
 
     def _remote_write(self, conn_handle, value_handle, data):
         v = self._values.get(value_handle)
@@ -500,7 +553,48 @@ class BLE:
                 v.data.extend(data[:room])
         else:
             v.data = bytearray(data[:v.cap])  # truncated to the buffer
-        self._irq_call(_IRQ_GATTS_WRITE, (conn_handle, value_handle))
+        return self._irq_call(_IRQ_GATTS_WRITE, (conn_handle, value_handle))
+
+    # --- the central, played by a test in local mode (not in the real module) ---------
+    # Each runs the IRQ handler at once, as a stack with synchronous events does.
+    def sim_connect(self, conn_handle=0, addr_type=0, addr=b"\x11\x22\x33\x44\x55\x66"):
+        self._need_active()
+        if not (self.advertising and self.connectable):
+            raise OSError(_EPERM)  # nobody to connect to
+        return self._remote_connect(conn_handle, addr_type, addr)
+
+    def sim_disconnect(self, conn_handle=0, addr_type=0, addr=b"\x11\x22\x33\x44\x55\x66"):
+        self._need_active()
+        if conn_handle not in self._conns:
+            raise OSError(_ENOTCONN)
+        return self._remote_disconnect(conn_handle, addr_type, addr)
+
+    def sim_write(self, conn_handle, value_handle, data):
+        """A central writes (truncated to the value buffer), then the IRQ."""
+        v = self._remote_value(conn_handle, value_handle, FLAG_WRITE | FLAG_WRITE_NO_RESPONSE)
+        return self._remote_write(conn_handle, value_handle, bytes(data)) if v else None
+
+    def sim_read(self, conn_handle, value_handle):
+        """A central reads a value (the stack answers; no IRQ on ESP32)."""
+        return bytes(self._remote_value(conn_handle, value_handle, FLAG_READ).data)
+
+    def sim_find(self, uuid):
+        """(value handle, flags) of the characteristic with this UUID."""
+        u = UUID(uuid)
+        for _, listing in self.services:
+            for vh, cu, flags in listing:
+                if cu == u:
+                    return vh, flags
+        raise KeyError(str(u))
+
+    def _remote_value(self, conn_handle, value_handle, need):
+        self._need_active()
+        if conn_handle not in self._conns:
+            raise OSError(_ENOTCONN)
+        v = self._value(value_handle)
+        if not v.flags & need:
+            raise OSError(_EPERM)  # ATT: not permitted
+        return v
 
 
 def configure(mac=None, addr_type=1):
