@@ -7,9 +7,13 @@
   emulation: :mod:`cohaptics.emu.peripheral` (:class:`VirtualPeripheral`,
   :class:`MicroPythonPeripheral`). Its names are still importable from here
   and from ``cohaptics.ble.virtual_peripheral`` for one release.
+* :mod:`cohaptics.ble.central` -- the one bumble central core (connect with
+  the MTU exchange, disconnect, drop watch) under both clients:
 * :mod:`cohaptics.ble.bleak_bumble_backend` -- bleak backend classes on
-  bumble, so the SDK's bleak transport runs end to end without an OS stack.
-* the SDK's ``bumble:`` transport is :mod:`cohaptics.device.bumble_transport`.
+  bumble, so the SDK's bleak transport runs end to end without an OS stack;
+* the SDK's ``bumble:`` transport, :mod:`cohaptics.device.bumble_transport`
+  (it imports this package lazily: bumble is the optional ``ble`` extra;
+  only the deprecated virtual_peripheral re-export reaches ``cohaptics.emu``).
 
 Tested with the bumble the ``ble`` extra pins (:data:`cohaptics.ble.radio.BUMBLE_VERSION`)
 and bleak 3.1; bumble is the ``ble`` extra (also in ``test``).

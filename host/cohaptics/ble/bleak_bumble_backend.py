@@ -38,13 +38,13 @@ from bleak.backends.scanner import AdvertisementData, AdvertisementDataCallback,
 from bleak.backends.service import BleakGATTService, BleakGATTServiceCollection
 from bleak.exc import BleakDeviceNotFoundError, BleakError, BleakGATTProtocolError
 
-from . import radio
+from . import central, radio
+from .central import REQUEST_MTU
 
 __all__ = ["BumbleRadio", "make_backends", "CLIENT_BACKEND", "SCANNER_BACKEND", "HCI_ENV"]
 
 log = logging.getLogger("cohaptics.ble.bleak")
 HCI_ENV = "COHAPTICS_BUMBLE_HCI"
-REQUEST_MTU = 247
 
 
 class BumbleRadio:
@@ -180,25 +180,22 @@ class BumbleClientBase(BaseBleakClient):
         return self._conn is not None
 
     async def connect(self, pair: bool, **kwargs: Any) -> None:
-        from bumble.device import Peer
-
         if pair:
             log.info("pairing is not used by this backend (RecyGlide security is at the application layer)")
         dev = await self.radio.get()
         target = self._details if self._details is not None else self.radio.lookup(self.address)
         timeout = kwargs.get("timeout", self._timeout)
         try:
-            conn = await dev.connect(target, timeout=timeout)
-        except Exception as e:
-            if "timeout" in type(e).__name__.lower() or isinstance(e, asyncio.TimeoutError):
-                raise asyncio.TimeoutError() from None
+            conn = await central.connect(dev, target, timeout)
+        except central.ConnectTimeout:
+            raise asyncio.TimeoutError() from None
+        except central.ConnectFailed as e:
             raise BleakDeviceNotFoundError(self.address, "could not connect: %s" % e) from None
         self._conn = conn
         self._leaving = False
-        conn.on("disconnection", lambda reason, c=conn: self._on_disconnection(c, reason))
+        central.on_drop(conn, self._on_disconnection)
         try:
-            peer = Peer(conn)
-            await peer.request_mtu(REQUEST_MTU)  # like the OS stacks, exchange the MTU on connect
+            peer = await central.open_peer(conn, REQUEST_MTU)  # like the OS stacks: the MTU on connect
             self.services = await self._discover(peer)
             self._peer = peer
         except BaseException:
@@ -236,10 +233,7 @@ class BumbleClientBase(BaseBleakClient):
         if conn is None:
             return
         self._leaving = True
-        try:
-            await asyncio.wait_for(conn.disconnect(), 5.0)
-        except Exception:
-            pass
+        await central.disconnect(conn, 5.0)
         self._conn = None
         self._peer = None
         self._subscribers = {}

@@ -53,7 +53,7 @@ from .transport import Transport
 
 __all__ = ["BumbleTransport", "parse_bumble_target", "REQUEST_MTU"]
 
-REQUEST_MTU = 247  # asked for at connect; 23 (the minimum) is enough for every frame
+REQUEST_MTU = 247  # asked for at connect; 23 (the minimum) is enough for every frame (= ble.central's)
 ATT_HEADER = 3
 _MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}(/P)?$")
 _REQUIRED = (
@@ -134,9 +134,8 @@ class BumbleTransport(Transport):
     async def open(self, timeout: float) -> None:
         if self._open:
             return
-        from bumble.device import Peer
-
-        from cohaptics.ble import radio
+        # bumble is the optional ble extra: the bumble core is imported on use.
+        from cohaptics.ble import central, radio
 
         self.attempts += 1
         loop = asyncio.get_running_loop()
@@ -164,20 +163,18 @@ class BumbleTransport(Transport):
         target = found[0].address
         self._target = target
         try:
-            conn = await dev.connect(target, timeout=max(0.05, deadline - loop.time()))
-        except asyncio.CancelledError:
-            raise
-        except Exception as e:
-            if "timeout" in type(e).__name__.lower() or isinstance(e, asyncio.TimeoutError):
-                raise DeviceTimeoutError("BLE connection to %s on %s timed out: is it advertising?"
-                                         % (target.to_string(False), self.spec)) from None
+            conn = await central.connect(dev, target, max(0.05, deadline - loop.time()))
+        except central.ConnectTimeout:
+            raise DeviceTimeoutError("BLE connection to %s on %s timed out: is it advertising?"
+                                     % (target.to_string(False), self.spec)) from None
+        except central.ConnectFailed as e:
             raise DeviceNotFoundError("could not connect to %s on %s: %s"
-                                      % (target.to_string(False), self.spec, _one_line(e))) from None
+                                      % (target.to_string(False), self.spec, e)) from None
         self.connection = conn
         self._closing = False
-        conn.on("disconnection", lambda reason, c=conn: self._on_disconnection(c, reason))
+        central.on_drop(conn, self._on_disconnection)
         try:
-            await asyncio.wait_for(self._setup(Peer(conn)), max(0.05, deadline - loop.time()))
+            await asyncio.wait_for(self._setup(conn), max(0.05, deadline - loop.time()))
         except BaseException as e:
             await self._drop_connection()
             if isinstance(e, asyncio.TimeoutError):
@@ -187,11 +184,11 @@ class BumbleTransport(Transport):
             raise DeviceNotFoundError("GATT setup with %s failed: %s" % (target.to_string(False), _one_line(e))) from None
         self._open = True
 
-    async def _setup(self, peer: Any) -> None:
-        from cohaptics.ble import radio
+    async def _setup(self, conn: Any) -> None:
+        from cohaptics.ble import central, radio
 
-        self.peer = peer
-        self.att_mtu = await peer.request_mtu(self.request_mtu)
+        peer = self.peer = await central.open_peer(conn, self.request_mtu)
+        self.att_mtu = int(conn.att_mtu)
         if self.mtu < P.MAX_FRAME:
             raise DeviceNotFoundError("ATT MTU %d is below the 23 bytes BLE guarantees" % self.att_mtu)
         services = await peer.discover_service(P.SERVICE_UUID)
@@ -226,21 +223,19 @@ class BumbleTransport(Transport):
         self._cmd = self._event = self._caps = None
         self.peer = None
         if conn is not None:
+            from cohaptics.ble import central
+
             self._closing = True
-            try:
-                await asyncio.wait_for(conn.disconnect(), 2.0)
-            except Exception:
-                pass
+            await central.disconnect(conn, 2.0)
 
     def _on_disconnection(self, conn: Any, reason: int) -> None:
         if conn is not self.connection and self.connection is not None:
             return
         self.connection = None
         self._cmd = self._event = self._caps = None
-        from bumble import hci
+        from cohaptics.ble import central
 
-        self._lost("BLE link to %s dropped (%s)" % (conn.peer_address.to_string(False),
-                                                     hci.HCI_Constant.error_name(reason)))
+        self._lost("BLE link to %s dropped (%s)" % (conn.peer_address.to_string(False), central.reason_name(reason)))
 
     # --- data ---------------------------------------------------------------------------------
     async def read_caps(self, timeout: float) -> Optional[bytes]:
@@ -272,5 +267,6 @@ class BumbleTransport(Transport):
 
 
 def _one_line(e: BaseException) -> str:
-    text = str(e).strip().splitlines()
-    return text[0] if text else type(e).__name__
+    from cohaptics.ble.central import one_line
+
+    return one_line(e)

@@ -456,26 +456,24 @@ class BLE:
         _bridge.send("buf", value_handle, v.cap, 1 if v.append else 0)
 
     def gatts_notify(self, conn_handle, value_handle, data=None):
+        self._push("ntf", conn_handle, value_handle, data)
+
+    def gatts_indicate(self, conn_handle, value_handle, data=None):
+        self._push("ind", conn_handle, value_handle, data)
+
+    def _push(self, kind, conn_handle, value_handle, data):
+        # A notification or an indication: the given data, else the local value.
         self._need_active()
         if conn_handle not in self._conns:
             raise OSError(_ENOTCONN)
         v = self._value(value_handle)
         out = v.data if data is None else data
-        _bridge.send("ntf", conn_handle, value_handle, _hex(out))
+        _bridge.send(kind, conn_handle, value_handle, _hex(out))
         self._local_note(conn_handle, value_handle, out)
 
     def _local_note(self, conn_handle, value_handle, data):
         if _bridge.capture is not None:  # local mode: the test's central receives it
             self.notified.append((conn_handle, value_handle, bytes(data), self.in_irq))
-
-    def gatts_indicate(self, conn_handle, value_handle, data=None):
-        self._need_active()
-        if conn_handle not in self._conns:
-            raise OSError(_ENOTCONN)
-        v = self._value(value_handle)
-        out = v.data if data is None else data
-        _bridge.send("ind", conn_handle, value_handle, _hex(out))
-        self._local_note(conn_handle, value_handle, out)
 
     # --- GAP -----------------------------------------------------------------------
     def gap_advertise(self, interval_us, adv_data=None, *, resp_data=None, connectable=True):
