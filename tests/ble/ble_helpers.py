@@ -49,8 +49,8 @@ def micropython_exe() -> str:
 
 
 def run_standin(script: str, timeout: float = 60.0) -> str:
-    """Run a script under the MicroPython unix port with the forwarding
-    stand-in ``bluetooth`` first on the path (not tests/mp's test double)."""
+    """Run a script under the MicroPython unix port with the project's one
+    stand-in ``bluetooth`` (cohaptics/emu/mp) first on the path."""
     env = dict(os.environ)
     exe = micropython_exe()
     env["MICROPYPATH"] = os.pathsep.join([MP_STANDIN_DIR, *emulator_paths(exe), ".frozen"])

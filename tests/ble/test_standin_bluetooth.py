@@ -1,4 +1,4 @@
-"""The forwarding stand-in `bluetooth` module (cohaptics/ble/mp_bluetooth)
+"""The one stand-in `bluetooth` module (cohaptics/emu/mp/bluetooth.py)
 checked against MicroPython's documentation (docs/library/bluetooth.rst),
 under the real MicroPython unix port. The bridge is put in capture mode:
 lines it would send to the bumble side are recorded, lines from the bumble
@@ -171,6 +171,60 @@ try:
     fail('32-byte advertisement accepted')
 except OSError:
     pass
+print('ok')
+""")
+    assert out.strip() == "ok"
+
+
+def test_gap_advertise_resp_data_and_connectable_are_keyword_only():
+    # docs: gap_advertise(interval_us, adv_data=None, *, resp_data=None, connectable=True)
+    out = mp(r"""
+ble.active(True)
+try:
+    ble.gap_advertise(100000, b'\x02\x01\x06', b'\x03\x09ab')
+    fail('resp_data accepted by position')
+except TypeError:
+    pass
+assert sent('adv') == [], sent('adv')
+ble.gap_advertise(100000, b'\x02\x01\x06', resp_data=b'\x03\x09ab', connectable=False)
+assert sent('adv') == ['adv 100000 020106 03096162 0'], sent('adv')
+print('ok')
+""")
+    assert out.strip() == "ok"
+
+
+def test_local_mode_central_needs_connectable_advertising_and_permissions():
+    # The default (local) mode: a test plays the central; nothing is written to stdout.
+    out = run_standin(r"""
+import bluetooth
+ble = bluetooth.BLE()
+ble.active(True)
+seen = []
+ble.irq(lambda event, data: seen.append((event, ble.in_irq)))
+((r, w),) = ble.gatts_register_services(((bluetooth.UUID(0x1234), (
+    (bluetooth.UUID(0x1235), bluetooth.FLAG_READ), (bluetooth.UUID(0x1236), bluetooth.FLAG_WRITE))),))
+for call in (lambda: ble.sim_connect(1), lambda: (ble.gap_advertise(100000, b'', connectable=False),
+                                                   ble.sim_connect(1))):
+    try:
+        call()
+        raise AssertionError('connected without connectable advertising')
+    except OSError as e:
+        assert e.args[0] == 1, e.args          # EPERM: nobody to connect to
+ble.gap_advertise(100000, b'')
+ble.sim_connect(1)
+assert not ble.advertising and ble.sim_find(0x1236) == (w, bluetooth.FLAG_WRITE)
+ble.gatts_write(r, b'hi')
+assert ble.sim_read(1, r) == b'hi'
+for bad in (lambda: ble.sim_write(1, r, b'x'), lambda: ble.sim_read(1, w)):
+    try:
+        bad()
+        raise AssertionError('ATT permission ignored')
+    except OSError as e:
+        assert e.args[0] == 1, e.args
+ble.sim_write(1, w, b'ok')
+ble.gatts_notify(1, r)
+assert seen == [(1, True), (3, True)], seen
+assert ble.notified == [(1, r, b'hi', False)], ble.notified
 print('ok')
 """)
     assert out.strip() == "ok"

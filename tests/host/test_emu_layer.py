@@ -1,0 +1,135 @@
+"""The emulation layer (cohaptics.emu): one step function shared with the
+board's main loop, one wall-clock hardware layer, and the package layering
+(device and ble do not reach into emu or each other from inside functions)."""
+
+from __future__ import annotations
+
+import ast
+import time
+from pathlib import Path
+
+import cohaptics_protocol as P
+from recyglide import app
+from recyglide.hal_emu import KIND_SERVO, TICKS_PERIOD, WallClockHal
+
+from cohaptics.emu import EmulatedRecyGlide
+from conftest import ROOT, run_micropython
+
+HOST = ROOT / "host" / "cohaptics"
+
+
+def test_emulator_runs_the_board_loops_own_step(monkeypatch):
+    calls = []
+    real = app.step
+
+    def spy(device, links, now):
+        calls.append(now)
+        return real(device, links, now)
+
+    monkeypatch.setattr(app, "step", spy)
+    emu = EmulatedRecyGlide({"status_period_ms": 20})
+    emu.handle(P.encode_setpoint(1, 3000, 20, P.VIB_OFF))
+    pushed = emu.advance(100)
+    assert calls == [10, 20, 30, 40, 50, 60, 70, 80, 90, 100]  # one step per 10 ms tick, on tick times
+    assert len(pushed) == 5 and all(P.decode_event(f)["event"] == "status" for f in pushed)
+
+
+def test_step_ticks_then_pushes_the_due_status_to_every_link():
+    emu = EmulatedRecyGlide({"status_period_ms": 10})
+
+    class Sink:
+        def __init__(self):
+            self.frames = []
+
+        def send(self, frame):
+            self.frames.append(bytes(frame))
+
+    a, b = Sink(), Sink()
+    dev = emu.device
+    dev.handle(bytearray(P.encode_setpoint(1, 3000, 20, P.VIB_OFF)), 6)
+    app.step(dev, [a, b], 10)
+    assert a.frames == b.frames and len(a.frames) == 1
+    assert P.decode_event(a.frames[0])["state"] == P.STATE_ACTIVE
+    assert any(r[1] == KIND_SERVO for r in emu.hal.drain())  # the tick drove the servos
+
+
+def test_wall_clock_hal_follows_the_monotonic_clock_plus_skew_and_keeps_no_trace():
+    hal = WallClockHal()
+    before = int(time.monotonic() * 1000.0)
+    t = hal.ticks_ms()
+    after = int(time.monotonic() * 1000.0)
+    mask = TICKS_PERIOD - 1
+    assert (before & mask) <= t <= (after & mask) or before & mask > after & mask  # (a wrap in between)
+    hal.skew = 1000
+    assert hal.ticks_diff(hal.ticks_ms(), t) >= 1000
+    hal.servo(0, 1500000)
+    hal.motor(1, 40)
+    assert (hal.n, hal.dropped, hal.servo_ns[0], hal.motor_pct[1]) == (0, 0, 1500000, 40)
+
+
+def test_wall_clock_hal_under_micropython_uses_ticks_ms():
+    out = run_micropython(r"""
+import time
+from recyglide.hal_emu import WallClockHal
+hal = WallClockHal(8)
+a = time.ticks_ms()
+t = hal.ticks_ms()
+b = time.ticks_ms()
+print(time.ticks_diff(t, a) >= 0 and time.ticks_diff(b, t) >= 0, hal.now == t)
+hal.skew = 500
+print(time.ticks_diff(hal.ticks_ms(), t) >= 500)
+hal.servo(1, 1200000)
+print(hal.n, hal.dropped)
+""")
+    assert out.split() == ["True", "True", "True", "1", "0"]
+
+
+def _imports(path: Path) -> list[tuple[str, bool]]:
+    """(module imported, inside a function?) for every import in a file."""
+    tree = ast.parse(path.read_text())
+    out = []
+
+    def walk(node: ast.AST, in_def: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            inside = in_def or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
+            if isinstance(child, ast.ImportFrom) and child.module:
+                mod = child.module if child.level == 0 else "cohaptics.%s.%s" % (path.parent.name, child.module)
+                out.append((mod, inside))
+            elif isinstance(child, ast.Import):
+                out.extend((a.name, inside) for a in child.names)
+            walk(child, inside)
+
+    walk(tree, False)
+    return out
+
+
+DEPRECATED = {"device/emulator.py", "device/pty_emulator.py", "device/mp_port.py", "ble/virtual_peripheral.py"}
+
+
+def _is_reexport(path: Path) -> bool:
+    """A one-release re-export of a moved module: says so, and defines nothing."""
+    tree = ast.parse(path.read_text())
+    doc = ast.get_docstring(tree) or ""
+    return doc.startswith("Deprecated path") and not any(
+        isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) for n in tree.body)
+
+
+def test_layering_device_and_ble_do_not_reach_into_emu_or_each_other():
+    bad = []
+    for path in sorted(HOST.glob("device/*.py")) + sorted(HOST.glob("ble/*.py")):
+        rel = str(path.relative_to(HOST))
+        if rel in DEPRECATED and _is_reexport(path):
+            continue  # one-release re-exports of the moved modules
+        for mod, inside in _imports(path):
+            if rel.startswith("device/") and mod.startswith("cohaptics.emu") and rel != "device/connect.py":
+                bad.append((rel, mod))  # only connect()'s lazy transport table may
+            if rel.startswith("ble/") and mod.startswith("cohaptics.device"):
+                bad.append((rel, mod))  # ble is below device's SDK: never the other way round
+            if rel.startswith("ble/") and mod.startswith("cohaptics.emu") and rel != "ble/__init__.py":
+                bad.append((rel, mod))  # (ble/__init__: the lazy one-release re-export of the peripheral)
+    assert bad == []
+
+
+def test_one_bluetooth_stand_in():
+    stand_ins = [p for p in ROOT.rglob("bluetooth.py") if ".git" not in p.parts and "site-packages" not in p.parts]
+    assert [str(p.relative_to(ROOT)) for p in stand_ins] == ["host/cohaptics/emu/mp/bluetooth.py"]
