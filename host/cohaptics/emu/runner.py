@@ -90,6 +90,8 @@ class EmulatedRecyGlide:
         self._rendered: Optional[Rendered] = None  # rendered(): last record and its inputs
         self._rendered_key: tuple = ()
         self.boots = 0
+        self._sink = _StatusSink(self)
+        self._links = [self._sink]  # app.step's links: the emulator's one status sink
         self._boot()
         if config:
             for name, value in config.items():
@@ -133,8 +135,9 @@ class EmulatedRecyGlide:
         """Run up to emulated time ``t_ms`` (no-op if it is in the past)."""
         dev = self.device
         hal = self.hal
-        sink = _StatusSink(self)
-        links = [sink]
+        sink = self._sink
+        sink.frames = pushed = []  # a fresh list per call: the caller keeps it
+        links = self._links
         step = fw_app.step
         nt = self._next_tick
         while nt <= t_ms:
@@ -149,7 +152,7 @@ class EmulatedRecyGlide:
         if t_ms > self._t:
             self._t = t_ms
         hal.now = self._t & _MASK
-        return sink.frames
+        return pushed
 
     @property
     def next_tick_ms(self) -> int:

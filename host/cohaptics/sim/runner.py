@@ -157,35 +157,87 @@ class InProcessDevice(DeviceLink):
 
 
 class MicroPythonDevice(DeviceLink):
-    """The firmware under the MicroPython unix port on a pseudo-terminal,
-    through the SDK's serial transport (``emu:micropython``). Real time: the
-    firmware runs on its own clock, so :meth:`advance` waits for the wall
-    clock. The renderer's SETPOINT frame is decoded by the protocol codec and
-    posted to the SDK, which encodes it again with its own sequence number
-    and streams it at 100 Hz; what the worker feels is the device's status
-    report (contact setpoint the firmware commands, pattern intensities),
-    pushed every 10 ms."""
+    """The firmware under the MicroPython unix port on a pseudo-terminal
+    (the emulation layer's pty front-end, ``emu:micropython``). Real time:
+    the firmware runs on its own clock, so :meth:`advance` waits for the wall
+    clock. The renderer's SETPOINT frames go to the firmware as they are
+    (raw bytes through the serial transport, one per control step, so they
+    also feed its link watchdog); what the worker feels is the device's
+    status report (contact setpoint the firmware commands, pattern
+    intensities), pushed every 10 ms."""
 
     name = "micropython"
     realtime = True
 
     def __init__(self, status_period_ms: int = 10) -> None:
-        from cohaptics.device import BlockingDevice
+        import asyncio
+        import threading
 
-        self.dev = BlockingDevice("emu:micropython")
-        self.dev.set_config("status_period_ms", int(status_period_ms))
+        from cohaptics.device import Status
+        from cohaptics.emu.pty import PtyEmulatorTransport
+
         self.frames = 0
         self.errors: list[dict] = []
+        self.status: Status | None = None  # the last status the device pushed
+        self._status_from = Status.from_event  # the SDK's one conversion to mm
+        self._reject_t: float | None = None
+        self._period_s = status_period_ms / 1000.0
+        self._acks: dict[int, dict] = {}
+        self._acked = threading.Condition()
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop.run_forever, name="sim-micropython-link", daemon=True)
+        self._thread.start()
+        self.link = PtyEmulatorTransport()
+        self.link.on_frame = self._on_frame
+        try:
+            self._call(self.link.open(10.0), 30.0)
+            self._command(P.encode_command(P.OP_SET_CONFIG, 1, P.CONFIG_BY_NAME["status_period_ms"][0],
+                                           int(status_period_ms)), 1)
+        except BaseException:
+            self.close()
+            raise
         self._t0 = time.perf_counter()
         self._ms = 0
 
+    def _call(self, coro: Any, timeout: float) -> Any:
+        import asyncio
+
+        return asyncio.run_coroutine_threadsafe(coro, self._loop).result(timeout)
+
+    def _command(self, frame: bytes, seq: int, timeout: float = 5.0) -> None:
+        """Send a command and wait for its ACK (a refusal is a one-line error)."""
+        self._loop.call_soon_threadsafe(self.link.send_nowait, frame)
+        with self._acked:
+            if not self._acked.wait_for(lambda: seq in self._acks, timeout):
+                raise CohapticsError("the MicroPython emulator did not acknowledge its configuration")
+            ev = self._acks.pop(seq)
+        if ev.get("event") != "ack":
+            raise CohapticsError("the MicroPython emulator refused its configuration: %s"
+                                 % P.ERROR_NAMES.get(ev.get("code"), ev))
+
+    def _on_frame(self, frame: bytes) -> None:  # in the link's event loop thread
+        try:
+            ev = P.decode_event(frame)
+        except P.ProtocolError:
+            return  # not a frame of ours (the envelope's CRC passed): nothing to feel
+        kind = ev.get("event")
+        if kind == "status":
+            self.status = self._status_from(ev, time.monotonic())
+        elif kind in ("ack", "error"):
+            if kind == "error" and ev.get("op") == P.OP_SETPOINT:
+                self.errors.append(ev)
+                self._reject_t = time.monotonic()
+            with self._acked:
+                self._acks[ev.get("seq", -1)] = ev
+                self._acked.notify_all()
+
     def send(self, frame: bytes) -> None:
-        op, _, args = P.decode_command(bytes(frame))
-        if op != P.OP_SETPOINT:
-            raise CohapticsError("the simulation only streams SETPOINT frames, got opcode 0x%02x" % op)
+        frame = bytes(frame)
+        if not frame or frame[0] != P.OP_SETPOINT:
+            raise CohapticsError("the simulation only streams SETPOINT frames, got opcode 0x%02x"
+                                 % (frame[0] if frame else 0))
         self.frames += 1
-        vib = "off" if args[2] == P.VIB_OFF else ("keep" if args[2] == P.VIB_KEEP else args[2])
-        self.dev.set_setpoint(args[0] / 100.0, args[1] / 10.0, vib)
+        self._loop.call_soon_threadsafe(self.link.send_nowait, frame)
 
     def advance(self, ms: int) -> None:
         self._ms += int(ms)
@@ -194,16 +246,30 @@ class MicroPythonDevice(DeviceLink):
             time.sleep(wait)
 
     def rendered(self) -> Percept:
-        st = self.dev.status
+        st = self.status
         if st is None:
             return Percept()
         return Percept(float(st.position_mm), float(st.depth_mm), float(st.m1), float(st.m2))
 
     def cue_health(self) -> CueHealth:
-        return self.dev.cue_health()
+        st, now = self.status, time.monotonic()
+        return judge_cues(connected=self.link.is_open, needs_session=False, in_session=False,
+                          status_flags=st.flags if st else None, status_state=st.state_code if st else None,
+                          status_age_s=now - st.received if st else None, status_period_s=self._period_s,
+                          reject_age_s=None if self._reject_t is None else now - self._reject_t)
 
     def close(self) -> None:
-        self.dev.close()
+        if self._loop.is_closed():
+            return
+        try:
+            self._call(self.link.close(), 5.0)
+            self._call(self.link.release(), 10.0)
+        except Exception:
+            pass  # closing: the emulator process is stopped either way
+        finally:
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(5.0)
+            self._loop.close()
 
 
 def open_device(kind: str = "in-process") -> DeviceLink:
