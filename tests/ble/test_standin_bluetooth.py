@@ -8,7 +8,18 @@ from __future__ import annotations
 
 from ble_helpers import run_standin
 
-PRELUDE = r"""
+REFUSED = r"""
+def fail(what):
+    raise AssertionError(what)
+def refused(what, call, exc=OSError, errno=None):
+    try:
+        call()
+    except exc as e:
+        assert errno is None or e.args[0] == errno, (what, e.args)
+        return
+    fail(what)
+"""
+PRELUDE = REFUSED + r"""
 import bluetooth, time, _thread
 from binascii import hexlify
 br = bluetooth._bridge
@@ -19,8 +30,6 @@ def irq(event, data):
     events.append((event, tuple(bytes(x) if isinstance(x, memoryview) else x for x in data)))
 def sent(prefix):
     return [l for l in br.capture if l.startswith(prefix)]
-def fail(what):
-    raise AssertionError(what)
 """
 
 
@@ -34,19 +43,11 @@ assert bluetooth.BLE() is ble
 assert ble.active() is False
 for call in (lambda: ble.gatts_register_services(()), lambda: ble.gap_advertise(100000, b''),
              lambda: ble.gatts_write(10, b'x'), lambda: ble.config('mac')):
-    try:
-        call()
-        fail('worked while inactive')
-    except OSError as e:
-        assert e.args[0] == 19, e.args   # ENODEV, as the ports' ERRNO_BLUETOOTH_NOT_ACTIVE
+    refused('worked while inactive', call, errno=19)  # ENODEV, as the ports' ERRNO_BLUETOOTH_NOT_ACTIVE
 ble.config(gap_name='RecyGlide')  # configuration works at any time
 assert ble.config('gap_name') == b'RecyGlide'
 assert ble.active(True) is True and sent('act') == ['act 1']
-try:
-    ble.config('nonsense')
-    fail('unknown param accepted')
-except ValueError:
-    pass
+refused('unknown param accepted', lambda: ble.config('nonsense'), ValueError)
 print('ok')
 """)
     assert out.strip() == "ok"
@@ -77,11 +78,8 @@ def test_services_only_registered_while_not_advertising():
     out = mp(r"""
 ble.active(True)
 ble.gap_advertise(100000, b'\x02\x01\x06')
-try:
-    ble.gatts_register_services(((bluetooth.UUID(0x180F), ((bluetooth.UUID(0x2A19), bluetooth.FLAG_READ),)),))
-    fail('registered while advertising')
-except OSError:
-    pass
+refused('registered while advertising', lambda: ble.gatts_register_services(
+    ((bluetooth.UUID(0x180F), ((bluetooth.UUID(0x2A19), bluetooth.FLAG_READ),)),)))
 ble.gap_advertise(None)
 ((h,),) = ble.gatts_register_services(((bluetooth.UUID(0x180F), ((bluetooth.UUID(0x2A19), bluetooth.FLAG_READ),)),))
 print('ok')
@@ -140,11 +138,7 @@ def test_notify_sends_regardless_of_subscription_and_local_value_when_no_data():
     out = mp(r"""
 ble.active(True)
 ((n,),) = ble.gatts_register_services(((bluetooth.UUID(0x1234), ((bluetooth.UUID(0x1235), bluetooth.FLAG_NOTIFY),)),))
-try:
-    ble.gatts_notify(3, n, b'x')
-    fail('notified a handle that is not connected')
-except OSError:
-    pass
+refused('notified a handle that is not connected', lambda: ble.gatts_notify(3, n, b'x'))
 br.feed('conn 3 0 000000000001'); br.pump()   # nobody subscribed (no CCCD write)
 ble.gatts_notify(3, n, b'\x81\x02')
 ble.gatts_write(n, b'\x05\x06')
@@ -166,11 +160,7 @@ ble.gap_advertise(100000, b'')
 ble.gap_advertise(None)
 assert sent('adv') == ['adv 100000 020106 03096162 1', 'adv 250000 020106 03096162 1',
                        'adv 100000 - 03096162 1', 'adv -'], sent('adv')
-try:
-    ble.gap_advertise(100000, bytes(32))
-    fail('32-byte advertisement accepted')
-except OSError:
-    pass
+refused('32-byte advertisement accepted', lambda: ble.gap_advertise(100000, bytes(32)))
 print('ok')
 """)
     assert out.strip() == "ok"
@@ -180,11 +170,8 @@ def test_gap_advertise_resp_data_and_connectable_are_keyword_only():
     # docs: gap_advertise(interval_us, adv_data=None, *, resp_data=None, connectable=True)
     out = mp(r"""
 ble.active(True)
-try:
-    ble.gap_advertise(100000, b'\x02\x01\x06', b'\x03\x09ab')
-    fail('resp_data accepted by position')
-except TypeError:
-    pass
+refused('resp_data accepted by position', lambda: ble.gap_advertise(100000, b'\x02\x01\x06', b'\x03\x09ab'),
+        TypeError)
 assert sent('adv') == [], sent('adv')
 ble.gap_advertise(100000, b'\x02\x01\x06', resp_data=b'\x03\x09ab', connectable=False)
 assert sent('adv') == ['adv 100000 020106 03096162 0'], sent('adv')
@@ -195,9 +182,10 @@ print('ok')
 
 def test_local_mode_central_needs_connectable_advertising_and_permissions():
     # The default (local) mode: a test plays the central; nothing is written to stdout.
-    out = run_standin(r"""
+    out = run_standin(REFUSED + r"""
 import bluetooth
 ble = bluetooth.BLE()
+assert bluetooth._bridge.capture == []  # local mode by default: nothing is written to stdout
 ble.active(True)
 seen = []
 ble.irq(lambda event, data: seen.append((event, ble.in_irq)))
@@ -205,22 +193,14 @@ ble.irq(lambda event, data: seen.append((event, ble.in_irq)))
     (bluetooth.UUID(0x1235), bluetooth.FLAG_READ), (bluetooth.UUID(0x1236), bluetooth.FLAG_WRITE))),))
 for call in (lambda: ble.sim_connect(1), lambda: (ble.gap_advertise(100000, b'', connectable=False),
                                                    ble.sim_connect(1))):
-    try:
-        call()
-        raise AssertionError('connected without connectable advertising')
-    except OSError as e:
-        assert e.args[0] == 1, e.args          # EPERM: nobody to connect to
+    refused('connected without connectable advertising', call, errno=1)  # EPERM: nobody to connect to
 ble.gap_advertise(100000, b'')
 ble.sim_connect(1)
 assert not ble.advertising and ble.sim_find(0x1236) == (w, bluetooth.FLAG_WRITE)
 ble.gatts_write(r, b'hi')
 assert ble.sim_read(1, r) == b'hi'
 for bad in (lambda: ble.sim_write(1, r, b'x'), lambda: ble.sim_read(1, w)):
-    try:
-        bad()
-        raise AssertionError('ATT permission ignored')
-    except OSError as e:
-        assert e.args[0] == 1, e.args
+    refused('ATT permission ignored', bad, errno=1)
 ble.sim_write(1, w, b'ok')
 ble.gatts_notify(1, r)
 assert seen == [(1, True), (3, True)], seen
@@ -236,11 +216,7 @@ U = bluetooth.UUID
 assert U(0x2A37) == U('2A37') and U('6e400001-b5a3-f393-e0a9-e50e24dcca9e') == U('6E400001-B5A3-F393-E0A9-E50E24DCCA9E')
 assert U(U(0x180D)) == U(0x180D) and U(0x180D) != U(0x180F)
 for bad in (0x10000, 'xyz', -1):
-    try:
-        U(bad)
-        fail('accepted %r' % (bad,))
-    except ValueError:
-        pass
+    refused('accepted %r' % (bad,), lambda: U(bad), ValueError)
 print('ok')
 """)
     assert out.strip() == "ok"
