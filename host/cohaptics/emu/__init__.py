@@ -5,6 +5,7 @@ One firmware runner and thin front-ends:
 * :mod:`cohaptics.emu.runner` -- :class:`EmulatedRecyGlide`, the firmware's
   device core on the emulated hardware layer (``recyglide.hal_emu``),
   stepped by the board loop's own ``recyglide.app.step``; virtual clock.
+* :mod:`cohaptics.emu.clock` -- the wall-clock policy (:class:`WallClock`).
 * :mod:`cohaptics.emu.inprocess` -- :class:`EmuTransport` (``emu:`` on the
   wall clock, ``emu:virtual`` on the virtual one).
 * :mod:`cohaptics.emu.pty` -- :class:`PtyEmulator`: the firmware's serial
@@ -23,6 +24,8 @@ transport table. The old paths (``cohaptics.device.emulator``,
 """
 
 from .runner import KIND_MOTOR, KIND_SERVO, TICK_MS, EmulatedRecyGlide, Rendered
-from .inprocess import EmuTransport, WallClock
+from .clock import WallClock, run_on_wall_clock
+from .inprocess import EmuTransport
 
-__all__ = ["EmulatedRecyGlide", "Rendered", "EmuTransport", "WallClock", "TICK_MS", "KIND_SERVO", "KIND_MOTOR"]
+__all__ = ["EmulatedRecyGlide", "Rendered", "EmuTransport", "WallClock", "run_on_wall_clock", "TICK_MS",
+           "KIND_SERVO", "KIND_MOTOR"]

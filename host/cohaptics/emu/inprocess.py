@@ -2,10 +2,10 @@
 ``connect("emu:")`` (wall clock) and ``connect("emu:virtual")`` (virtual
 clock), in front of an :class:`~cohaptics.emu.runner.EmulatedRecyGlide`.
 
-Clock policy: ``virtual`` -- emulated time moves only when you call
-``transport.emulator.advance(ms)``; ``wall`` -- :class:`WallClock` keeps the
-emulated clock on the event loop's clock and an asyncio task runs the 10 ms
-ticks as they fall due.
+Clock policy (:mod:`cohaptics.emu.clock`): ``virtual`` -- emulated time
+moves only when you call ``transport.emulator.advance(ms)``; ``wall`` -- a
+:class:`~cohaptics.emu.clock.WallClock` task runs the 10 ms ticks as they
+fall due.
 """
 
 from __future__ import annotations
@@ -15,25 +15,10 @@ from typing import Optional
 
 from cohaptics.device.transport import Transport
 from cohaptics.errors import DeviceDisconnectedError
+from .clock import WallClock, run_on_wall_clock
 from .runner import EmulatedRecyGlide
 
-__all__ = ["EmuTransport", "WallClock"]
-
-
-class WallClock:
-    """Emulated ms on the event loop's clock, from the moment it is made."""
-
-    def __init__(self, loop: asyncio.AbstractEventLoop, emu_ms: int) -> None:
-        self.loop = loop
-        self._t0_wall = loop.time()
-        self._t0_emu = emu_ms
-
-    def now_ms(self) -> int:
-        return self._t0_emu + int((self.loop.time() - self._t0_wall) * 1000.0)
-
-    def seconds_until(self, emu_ms: int) -> float:
-        """Wall seconds from now until emulated time ``emu_ms`` (>= 0)."""
-        return max(0.0, (emu_ms - self._t0_emu) / 1000.0 + self._t0_wall - self.loop.time())
+__all__ = ["EmuTransport"]
 
 
 class EmuTransport(Transport):
@@ -64,7 +49,7 @@ class EmuTransport(Transport):
         self._open = True
         if self.realtime:
             self._clock = WallClock(self._loop, self.emulator.now_ms)
-            self._task = self._loop.create_task(self._ticker())
+            self._task = self._loop.create_task(run_on_wall_clock(self.emulator, self._clock, lambda: self._open))
 
     async def close(self) -> None:
         self._open = False
@@ -88,14 +73,6 @@ class EmuTransport(Transport):
     def _wall_ms(self) -> int:
         assert self._clock is not None
         return self._clock.now_ms()
-
-    async def _ticker(self) -> None:
-        emu = self.emulator
-        clock = self._clock
-        assert clock is not None
-        while self._open:
-            emu.advance_to(clock.now_ms())
-            await asyncio.sleep(clock.seconds_until(emu.next_tick_ms))
 
     def _on_event(self, frame: bytes) -> None:
         if self._open:

@@ -63,7 +63,8 @@ from recyglide.device import FW_VERSION
 from cohaptics.ble import radio
 from cohaptics.errors import CohapticsError
 from .mp_port import emulator_paths, find_micropython
-from .runner import EmulatedRecyGlide
+from .clock import WallClock, run_on_wall_clock
+from .runner import TICK_MS, EmulatedRecyGlide
 
 __all__ = [
     "SPEC_GATT", "spec_advertising", "BumblePeripheral", "VirtualPeripheral", "MicroPythonPeripheral",
@@ -408,19 +409,16 @@ class VirtualPeripheral(BumblePeripheral):
             self.emulator.device.caps = P.encode_caps_payload(FW_VERSION, flags, tuple(proto))
         self.tick_per_setpoint = tick_per_setpoint
         self.adv_interval_ms = adv_interval_ms
-        self._skew = 0
-        self._t0_wall = 0.0
-        self._t0_emu = 0
+        self._clock: Optional[WallClock] = None
 
     async def start(self) -> "VirtualPeripheral":
         await super().start()
         ((self.k_cmd, self.k_event, self.k_caps),) = self.register(SPEC_GATT)
         self.set_value(self.k_caps, self.emulator.device.caps)
         loop = asyncio.get_running_loop()
-        self._t0_wall = loop.time()
-        self._t0_emu = self.emulator.now_ms
+        self._clock = WallClock(loop, self.emulator.now_ms)
         self.emulator.on_event = self._push
-        self._tasks.append(loop.create_task(self._ticker()))
+        self._tasks.append(loop.create_task(run_on_wall_clock(self.emulator, self._clock)))
         adv, resp = spec_advertising(self.name)
         self.want_advertising(self.adv_interval_ms, adv, resp)
         await self._apply_advertising()
@@ -440,15 +438,8 @@ class VirtualPeripheral(BumblePeripheral):
         self.emulator.clear_trace()
 
     def _target_ms(self) -> int:
-        loop = asyncio.get_running_loop()
-        return self._t0_emu + int((loop.time() - self._t0_wall) * 1000.0) + self._skew
-
-    async def _ticker(self) -> None:
-        emu = self.emulator
-        while True:
-            emu.advance_to(self._target_ms())
-            wait_ms = emu._next_tick - self._target_ms()
-            await asyncio.sleep(max(0.0, wait_ms / 1000.0))
+        assert self._clock is not None
+        return self._clock.now_ms()
 
     def _push(self, frame: bytes) -> None:
         self.notify(self.k_event, frame)  # status every status_period_ms, like BleLink.send
@@ -463,7 +454,8 @@ class VirtualPeripheral(BumblePeripheral):
         if reply is not None:
             self.notify(self.k_event, reply, conn)
         elif self.tick_per_setpoint:
-            self._skew += 10
+            assert self._clock is not None
+            self._clock.skew_ms += TICK_MS
             emu.advance_to(self._target_ms())
 
     def on_connect(self, conn: Any) -> None:
