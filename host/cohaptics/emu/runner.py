@@ -24,8 +24,7 @@ Two ways to drive it:
   without a frame, so send setpoints (or ``heartbeat()``) as you advance.
 
 * **real time** (interactive): ``await connect("emu:")`` runs an asyncio task
-  that keeps the emulated clock on the wall clock (:class:`WallClock`,
-  in :mod:`cohaptics.emu.inprocess`).
+  that keeps the emulated clock on the wall clock (:mod:`cohaptics.emu.clock`).
 """
 
 from __future__ import annotations
