@@ -73,11 +73,13 @@ __all__ = [
 
 log = logging.getLogger("cohaptics.ble")
 
-FLAG_READ = 0x0002
-FLAG_WRITE_NO_RESPONSE = 0x0004
-FLAG_WRITE = 0x0008
-FLAG_NOTIFY = 0x0010
-FLAG_INDICATE = 0x0020
+# GATT characteristic property bits: MicroPython's bluetooth.FLAG_* are the spec's, as are bumble's.
+_PROPS = gatt.Characteristic.Properties
+FLAG_READ = int(_PROPS.READ)
+FLAG_WRITE_NO_RESPONSE = int(_PROPS.WRITE_WITHOUT_RESPONSE)
+FLAG_WRITE = int(_PROPS.WRITE)
+FLAG_NOTIFY = int(_PROPS.NOTIFY)
+FLAG_INDICATE = int(_PROPS.INDICATE)
 
 #: The spec's GATT table: (service UUID, ((characteristic UUID, property flags), ...)).
 SPEC_GATT = (
