@@ -58,8 +58,7 @@ class EmuHal:
     @micropython.native
     def _record(self, kind, index, value):
         if self.n >= self.cap:
-            if self.cap:  # capacity 0: no trace at all, nothing is "dropped"
-                self.dropped += 1
+            self.dropped += 1
             return
         i = self.n << 2
         self.trace[i] = self.now
@@ -117,6 +116,10 @@ class WallClockHal(EmuHal):
     def ticks_ms(self):
         self.now = (self._clock() + self.skew) & (TICKS_PERIOD - 1)
         return self.now
+
+    def _record(self, kind, index, value):
+        if self.cap:  # capacity 0: no trace at all (nothing counts as dropped)
+            EmuHal._record(self, kind, index, value)
 
 
 class PowerCut(Exception):
