@@ -133,3 +133,29 @@ def test_layering_device_and_ble_do_not_reach_into_emu_or_each_other():
 def test_one_bluetooth_stand_in():
     stand_ins = [p for p in ROOT.rglob("bluetooth.py") if ".git" not in p.parts and "site-packages" not in p.parts]
     assert [str(p.relative_to(ROOT)) for p in stand_ins] == ["host/cohaptics/emu/mp/bluetooth.py"]
+
+
+def test_sim_micropython_link_sends_the_renderers_frames_as_they_are():
+    # The simulator's MicroPython DeviceLink on the emulation layer's pty:
+    # the renderer's SETPOINT bytes reach the firmware unchanged (its own
+    # sequence number comes back in the status), nothing is re-encoded.
+    import pytest
+
+    from cohaptics.errors import CohapticsError
+    from cohaptics.sim.runner import MicroPythonDevice
+
+    dev = MicroPythonDevice()
+    try:
+        with pytest.raises(CohapticsError, match="only streams SETPOINT"):
+            dev.send(P.encode_command(P.OP_GET_STATUS, 9))
+        assert dev.frames == 0
+        for _ in range(300):  # at most 3 s of real time: status every 10 ms
+            dev.send(P.encode_setpoint(77, 3000, 20, P.VIB_OFF))
+            dev.advance(10)
+            st = dev.status
+            if st is not None and st.seq == 77 and st.position_mm == 30.0:
+                break
+        assert st is not None and (st.seq, st.position_mm, st.depth_mm) == (77, 30.0, 2.0)
+        assert dev.errors == [] and dev.cue_health() is not None
+    finally:
+        dev.close()
