@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import subprocess
 
-from cohaptics.device.mp_port import emulator_paths, find_micropython
+from cohaptics.emu.mp_port import emulator_paths, find_micropython
 
 from .common import Row, speedup
 

@@ -33,7 +33,7 @@ import tty
 
 import cohaptics_protocol as P
 from cohaptics.device import connect
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 
 from .common import Row, median, p99
 

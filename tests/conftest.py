@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from cohaptics.device.mp_port import emulator_paths
+from cohaptics.emu.mp_port import emulator_paths
 
 ROOT = Path(__file__).resolve().parent.parent
 FIRMWARE = ROOT / "firmware"

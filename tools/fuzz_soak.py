@@ -62,7 +62,7 @@ def micropython_exe() -> str:
 
 
 def mp_env() -> dict[str, str]:
-    from cohaptics.device.mp_port import emulator_paths
+    from cohaptics.emu.mp_port import emulator_paths
 
     env = dict(os.environ)
     env["MICROPYPATH"] = os.pathsep.join([*emulator_paths(micropython_exe()), str(MP_DIR), ".frozen"])

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from conftest import ROOT
 from cohaptics.cli.flash import EMULATOR_ONLY, firmware_sources
-from cohaptics.device.mp_port import find_micropython, has_native_emitter, strip_native
+from cohaptics.emu.mp_port import find_micropython, has_native_emitter, strip_native
 from recyglide.device import FW_VERSION
 
 PACKAGE_JSON = ROOT / "package.json"

@@ -25,10 +25,10 @@ import pytest
 import cohaptics_protocol as P
 from conftest import FIRMWARE, PROTOCOL, ROOT, STANDIN_DIR, micropython_exe, run_micropython
 
-from cohaptics.device.mp_port import emulator_paths, has_native_emitter
+from cohaptics.emu.mp_port import emulator_paths, has_native_emitter
 
 # On a port without a native emitter (e.g. arm64) the emulators run a
-# bytecode copy of the firmware (cohaptics.device.mp_port); these tests
+# bytecode copy of the firmware (cohaptics.emu.mp_port); these tests
 # are about the native build and need the emitter.
 needs_native = pytest.mark.skipif(not has_native_emitter(micropython_exe()),
                                   reason="this MicroPython port has no native emitter")

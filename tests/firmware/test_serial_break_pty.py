@@ -8,7 +8,7 @@ import select
 import time
 
 import cohaptics_protocol as P
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 
 REPRO_PLAY = bytes.fromhex("03010464011111111111")
 

@@ -39,7 +39,7 @@ from bleak.backends.service import BleakGATTService, BleakGATTServiceCollection
 from bleak.exc import BleakError
 
 import cohaptics_protocol as P
-from cohaptics.device.emulator import EmulatedRecyGlide, EmuTransport
+from cohaptics.emu import EmulatedRecyGlide, EmuTransport
 
 PROPS = {
     P.COMMAND_UUID: ["write", "write-without-response"],

@@ -15,9 +15,9 @@ import pytest
 import cohaptics_protocol as P
 from cohaptics.device import connect
 from cohaptics.device.auth import AuthError
-from cohaptics.device.emulator import EmulatedRecyGlide
+from cohaptics.emu import EmulatedRecyGlide
 from cohaptics.device.keystore import KeyStore, new_identity, secret_file
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.errors import ConfigError, DeviceRejectedError
 
 DEV_ID, SECRET = bytes.fromhex("c0ffee01"), bytes(range(32))

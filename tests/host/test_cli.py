@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 import cohaptics_protocol as P
-from cohaptics.device.pty_emulator import PtyEmulator, find_micropython
+from cohaptics.emu.pty import PtyEmulator, find_micropython
 from cohaptics.device.serial_transport import open_port
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -235,7 +235,7 @@ def test_info_with_a_tiny_timeout_over_serial_is_one_line_at_most():
     """22 GET_CONFIG requests with a 1 ms timeout over a real pty: the first
     timeout is the error; the requests still in flight must not surface as
     asyncio shutdown tracebacks."""
-    from cohaptics.device.pty_emulator import PtyEmulator
+    from cohaptics.emu.pty import PtyEmulator
 
     with PtyEmulator("cpython") as emu:
         proc = subprocess.run([sys.executable, "-m", "cohaptics", "info", "-d", "serial:" + emu.path,

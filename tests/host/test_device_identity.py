@@ -21,9 +21,9 @@ import fake_bleak_backend as fake
 from cohaptics.device import connect
 from cohaptics.device.client import IdentityError
 from cohaptics.device.connect import BadTargetError, parse_target
-from cohaptics.device.emulator import EmulatedRecyGlide
+from cohaptics.emu import EmulatedRecyGlide
 from cohaptics.device.keystore import KeyStore, secret_file
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 
 DEV_ID, SECRET = bytes.fromhex("c0ffee04"), bytes(range(96, 128))
 OTHER_ID = bytes.fromhex("0badcafe")

@@ -126,7 +126,7 @@ def test_upload_pattern_and_the_deprecated_define_pattern_form():
 
 def test_cli_imports_only_the_public_device_api():
     # The emulation modules are the emulation layer's (moving to cohaptics.emu).
-    allowed = {"cohaptics.device", "cohaptics.device.pty_emulator", "cohaptics.device.mp_port"}
+    allowed = {"cohaptics.device", "cohaptics.emu.pty", "cohaptics.emu.mp_port"}
     bad = []
     for path in sorted(CLI.glob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):

@@ -14,8 +14,8 @@ import pytest
 import cohaptics_protocol as P
 from cohaptics.control import APFConfig, APFController, Goal
 from cohaptics.device import connect
-from cohaptics.device.emulator import EmulatedRecyGlide, EmuTransport
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu import EmulatedRecyGlide, EmuTransport
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.guard import SampleGuard
 from cohaptics.mocap.sources import PoseSample

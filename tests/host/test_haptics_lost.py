@@ -21,7 +21,7 @@ from cohaptics.device import connect
 from cohaptics.device.client import REKEY_MARGIN
 from cohaptics.device.cue_health import CueHealth, judge_cues
 from cohaptics.device.keystore import KeyStore, secret_file
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.live import GoalCycler, LiveStats, default_goals, open_tracker, run_live
 from cohaptics.robot.sim import SimRobot
 

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from cohaptics.device import connect
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
 
 

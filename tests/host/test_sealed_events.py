@@ -14,9 +14,9 @@ import pytest
 import cohaptics_protocol as P
 from cohaptics.device.auth import AuthError, HostSession
 from cohaptics.device.client import Device
-from cohaptics.device.emulator import EmulatedRecyGlide, EmuTransport
+from cohaptics.emu import EmulatedRecyGlide, EmuTransport
 from cohaptics.device.keystore import KeyStore, secret_file
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.device.serial_transport import SerialTransport
 from cohaptics.device.transport import Transport
 from cohaptics.errors import DeviceTimeoutError

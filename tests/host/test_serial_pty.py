@@ -13,7 +13,7 @@ import pytest
 
 import cohaptics_protocol as P
 from cohaptics.device import connect
-from cohaptics.device.pty_emulator import PtyEmulator
+from cohaptics.emu.pty import PtyEmulator
 from cohaptics.device.serial_transport import PortBusyError
 from cohaptics.errors import DeviceDisconnectedError, DeviceNotFoundError, DeviceTimeoutError
 

@@ -239,7 +239,7 @@ def test_rendered_follows_pulses_motors_and_servo_map():
     # rendered() hands back the same record while nothing moved; it must
     # still follow every change of the pulses, the motor duties and the
     # servo map (a config change replaces it).
-    from cohaptics.device.emulator import EmulatedRecyGlide
+    from cohaptics.emu import EmulatedRecyGlide
 
     emu = EmulatedRecyGlide()
 

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     _require_extras(args)
     if getattr(args, "ble", None):
         return run_ble(args)
-    from cohaptics.device.pty_emulator import PtyEmulator
+    from cohaptics.emu.pty import PtyEmulator
 
     backend = "micropython" if args.micropython else "cpython"
     emu = PtyEmulator(backend, config_dir=args.config_dir, link=args.link)
@@ -99,7 +99,7 @@ def _require_extras(args: argparse.Namespace) -> None:
     if getattr(args, "ble", None):
         require("bumble", BLE, "cohaptics emulate --ble")
     if args.micropython:
-        from cohaptics.device.mp_port import find_micropython
+        from cohaptics.emu.mp_port import find_micropython
 
         find_micropython()
 
@@ -108,7 +108,7 @@ def run_ble(args: argparse.Namespace) -> int:
     """--ble: a virtual RecyGlide GATT peripheral on bumble until Ctrl-C."""
     import asyncio
 
-    from cohaptics.ble.virtual_peripheral import serve
+    from cohaptics.emu.peripheral import serve
 
     signal.signal(signal.SIGTERM, _on_term)
     try:

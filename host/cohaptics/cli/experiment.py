@@ -88,7 +88,7 @@ def _check(args: argparse.Namespace) -> None:
 def _check_micropython(args: argparse.Namespace) -> None:
     """--emulator micropython needs the unix port: say which extra installs
     it, and that dropping the option runs the in-process emulator."""
-    from cohaptics.device.mp_port import find_micropython
+    from cohaptics.emu.mp_port import find_micropython
 
     if args.emulator != "micropython":
         return

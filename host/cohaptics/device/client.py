@@ -164,7 +164,7 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
 
     @property
     def emulator(self) -> Any:
-        """The in-process :class:`~cohaptics.device.emulator.EmulatedRecyGlide`, if any."""
+        """The in-process :class:`~cohaptics.emu.EmulatedRecyGlide`, if any."""
         return getattr(self.transport, "emulator", None)
 
     async def open(self) -> "Device":

@@ -14,7 +14,7 @@ One control step (100 Hz, dt = 10 ms) of experiments 2 and 3:
    position/depth from the servo pulses, motor duties) and moves its hand.
 
 Device links: ``in-process`` (default) runs the firmware in this process on a
-virtual clock (:class:`cohaptics.device.emulator.EmulatedRecyGlide`), so a run
+virtual clock (:class:`cohaptics.emu.EmulatedRecyGlide`), so a run
 is deterministic and much faster than real time. ``micropython`` runs the
 firmware under the MicroPython unix port in a subprocess on a
 pseudo-terminal, reached through the SDK's serial transport; that firmware
@@ -41,7 +41,7 @@ from cohaptics.control import APFController, Branch, Goal, HapticRenderer, Rende
 from cohaptics.device.cue_health import CueHealth, judge_cues
 from cohaptics.control.ssm import SSMLayer
 from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
-from cohaptics.device.emulator import EmulatedRecyGlide
+from cohaptics.emu import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
 from cohaptics.robot import SimRobot
 from cohaptics.robot.kinematics import dls_solve
