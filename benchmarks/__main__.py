@@ -30,8 +30,8 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "results.json"
 def _group(name: str, quick: bool) -> list[Row]:
     # Imported per group so that one row's missing piece names itself.
     if name == "firmware":
-        from . import firmware_path
-        return firmware_path.rows(quick)
+        from . import firmware_boot, firmware_path
+        return firmware_path.rows(quick) + firmware_boot.rows(quick)
     if name == "protocol":
         from . import protocol_size
         return protocol_size.rows(quick)

@@ -29,6 +29,7 @@ package(
         "link_ble.py",
         "link_serial.py",
         "patterns.py",
+        "ticks.py",
     ),
 )
 module("cohaptics_protocol.py", base_path="../protocol")

@@ -13,13 +13,13 @@ from cohaptics_protocol import micropython  # the real module, or the CPython st
 from recyglide import config
 from recyglide.fivebar import ServoMap
 from recyglide.patterns import USER_DEFAULT_LOOPS, PatternBank, Player, threshold_map
+from recyglide.ticks import TICKS_MASK, ticks_add  # noqa: F401 (TICKS_MASK: app.loop imports it from here)
 
 FW_VERSION = (0, 2, 0)
 MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
 # Token bucket for commands that rebuild the servo table or write flash, so a
 # flood of them cannot starve the 100 Hz path.
 HEAVY_BURST = 8
-TICKS_MASK = (1 << 30) - 1  # MicroPython ticks_ms wraps here on every port
 HEAVY_REFILL_MS = 100
 
 _GEOMETRY_KEYS = (
@@ -297,7 +297,7 @@ class Device:
             self.direct[1] = args[1]
             self.direct_on = True
             self.direct_timed = args[2] > 0
-            self.direct_until = (now + args[2]) & TICKS_MASK  # stay a small int across the wrap
+            self.direct_until = ticks_add(now, args[2])  # stays a small int across the wrap
         elif op == P.OP_PLAY:
             loops = -1 if args[2] == P.LOOPS_DEFAULT else args[2]
             err = self.player.play(args[0], args[1], loops, now)

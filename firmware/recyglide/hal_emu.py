@@ -5,23 +5,11 @@
 from array import array
 
 from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
-
-TICKS_PERIOD = 1 << 30  # MicroPython's time.ticks_ms() wraps here
-TICKS_HALF = TICKS_PERIOD >> 1
+from recyglide.ticks import TICKS_PERIOD, ticks_diff  # defined once there; importers use these names
 
 KIND_SERVO = 1
 KIND_MOTOR = 2
 KIND_WDT = 3
-
-
-@micropython.native
-def ticks_diff(a, b):
-    # Same semantics as MicroPython's time.ticks_diff on wrapped ticks.
-    return ((a - b + TICKS_HALF) & (TICKS_PERIOD - 1)) - TICKS_HALF
-
-
-def ticks_add(a, d):
-    return (a + d) & (TICKS_PERIOD - 1)
 
 
 class EmuHal:

@@ -83,28 +83,13 @@ from cohaptics_protocol import (
     USER_SLOT_LAST,
 )
 from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+from recyglide.ticks import ticks_diff as _ticks_diff  # Player's default
 
 const = micropython.const
 
 DUR_MAX = const(65535)  # u16 segment duration, ms
 LOOPS_MAX = const(65535)  # storage limit; the wire format may allow fewer
 USER_DEFAULT_LOOPS = const(1)
-
-# ticks arithmetic, MicroPython time.ticks_* semantics. Every intermediate
-# stays a small int on a 32-bit port (|x| < 2**30), so no bigint is made.
-_TICKS_MASK = const(0x3FFFFFFF)  # 2**30 - 1
-_TICKS_HALF = const(0x20000000)  # 2**29
-
-
-def ticks_diff(a, b):
-    """Signed a - b for tick values that wrap at 2**30, in [-2**29, 2**29)."""
-    d = (a - b) & _TICKS_MASK
-    if d >= _TICKS_HALF:
-        d = d - _TICKS_MASK - 1
-    return d
-
-
-_ticks_diff = ticks_diff  # Player's default (its argument shadows the name)
 
 
 @micropython.native

@@ -57,6 +57,8 @@ HOT = [
     ("recyglide.patterns", "PatternBank.count"),
     ("recyglide.patterns", "Player.ensure"),
     ("recyglide.patterns", "Player.tick"),
+    ("recyglide.ticks", "ticks_diff"),
+    ("recyglide.ticks", "ticks_add"),
     ("recyglide.hal_emu", "ticks_diff"),
     ("recyglide.hal_emu", "EmuHal.ticks_ms"),
     ("recyglide.hal_emu", "EmuHal.ticks_diff"),
