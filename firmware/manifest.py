@@ -4,7 +4,7 @@
 #        FROZEN_MANIFEST=/path/to/cohaptics/firmware/manifest.py
 #
 # Frozen: the recyglide package (minus the emulator-only files) and the
-# protocol codec, as bytecode plus the @micropython.native machine code
+# protocol's device core (not the host extras), as bytecode plus the @micropython.native machine code
 # (the port's build passes its own -march to mpy-cross). Not frozen, by
 # design: main.py and secret.key stay on the board's filesystem, so
 # `cohaptics flash` (or `mpremote cp firmware/main.py :main.py`) still
@@ -32,4 +32,4 @@ package(
         "ticks.py",
     ),
 )
-module("cohaptics_protocol.py", base_path="../protocol")
+module("cohaptics_protocol_core.py", base_path="../protocol")

@@ -4,8 +4,8 @@
 # allocate nothing. A failed proof, or a session ended after P.MAX_BAD_TAGS
 # bad tags, is a strike: hellos are refused for P.lockout_ms(strikes).
 
-import cohaptics_protocol as P
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+import cohaptics_protocol_core as P
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 
 SECRET_FILE = "secret.key"  # JSON {"id": 8 hex digits, "key": 64 hex digits}
 LOCKOUT_MS = P.LOCKOUT_MS  # first lockout; it doubles per strike (P.lockout_ms)

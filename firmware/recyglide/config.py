@@ -6,7 +6,7 @@
 
 import json
 
-import cohaptics_protocol as P
+import cohaptics_protocol_core as P
 
 ENOENT = 2  # errno on every MicroPython port and on POSIX
 

@@ -4,12 +4,12 @@
 # motor(i, pct), feed(), battery_pct()). The hot path, handle() of a valid
 # SETPOINT plus tick(), allocates nothing: tests run it under heap_lock().
 # Its functions are @micropython.native: a bytecode frame above 11 words
-# would come from the heap at every call (see cohaptics_protocol).
+# would come from the heap at every call (see cohaptics_protocol_core).
 
 from array import array
 
-import cohaptics_protocol as P
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+import cohaptics_protocol_core as P
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 from recyglide import config
 from recyglide.fivebar import ServoMap
 from recyglide.patterns import USER_DEFAULT_LOOPS, PatternBank, Player, threshold_map

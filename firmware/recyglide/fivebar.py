@@ -33,7 +33,7 @@
 import math
 from array import array
 
-from cohaptics_protocol import (
+from cohaptics_protocol_core import (
     CONFIG_KEYS,
     POS_MAX,
     DEPTH_MAX,
@@ -56,7 +56,7 @@ from cohaptics_protocol import (
     CFG_HOME_LIFT,
     CFG_US_PER_90,
 )
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 
 const = micropython.const
 

@@ -4,7 +4,7 @@
 
 from array import array
 
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 from recyglide.ticks import TICKS_PERIOD, ticks_diff  # defined once there; importers use these names
 
 KIND_SERVO = 1

@@ -17,8 +17,8 @@
 
 import bluetooth
 
-import cohaptics_protocol as P
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+import cohaptics_protocol_core as P
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 
 const = micropython.const
 

@@ -9,8 +9,8 @@
 
 import sys
 
-import cohaptics_protocol as P
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+import cohaptics_protocol_core as P
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 
 MAX_ENVELOPE = P.MAX_ENVELOPE  # frame + CRC + COBS overhead, delimiter not counted
 BREAK_IDLE_MS = 50  # an envelope arrives in one burst; mpremote waits far longer

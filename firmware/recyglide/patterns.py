@@ -60,7 +60,7 @@ stops).
 
 from array import array
 
-from cohaptics_protocol import (
+from cohaptics_protocol_core import (
     ERR_BAD_SLOT,
     ERR_OUT_OF_RANGE,
     ERR_PATTERN_ORDER,
@@ -82,7 +82,7 @@ from cohaptics_protocol import (
     USER_SLOT_FIRST,
     USER_SLOT_LAST,
 )
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 from recyglide.ticks import ticks_diff as _ticks_diff  # Player's default
 
 const = micropython.const

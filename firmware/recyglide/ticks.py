@@ -4,7 +4,7 @@
 # so no bigint is made; both functions are native (the 100 Hz path calls
 # ticks_diff) and allocate nothing.
 
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
 
 const = micropython.const
 

@@ -3,7 +3,7 @@ real MicroPython unix port with micropython.heap_lock(), every command that
 needs the heap is answered INTERNAL (18) from a preallocated frame, counted,
 and changes nothing; the setpoint hot path still runs."""
 
-import cohaptics_protocol as P
+import cohaptics_protocol_core as P  # the module the firmware calls (the test patches it)
 from conftest import run_micropython
 from recyglide.device import Device
 from recyglide.hal_emu import EmuHal, MemFS

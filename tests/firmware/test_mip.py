@@ -33,7 +33,7 @@ def board_files():
     `cohaptics flash` deploys them (main.py and the secret aside)."""
     pkg, files, proto, _ = firmware_sources()
     out = {"recyglide/" + f: Path(pkg) / f for f in files}
-    out["cohaptics_protocol.py"] = Path(proto)
+    out["cohaptics_protocol_core.py"] = Path(proto)
     return out
 
 
@@ -85,6 +85,9 @@ def _run_installed(exe, lib, tmp_path):
     hal_dir = tmp_path / "hal"
     hal_dir.mkdir()
     hal_dir.joinpath("emu_hal.py").write_text((ROOT / "firmware" / "recyglide" / "hal_emu.py").read_text())
+    # The host side of the script (encoder, event decoder): the protocol's
+    # host extras, which the board does not get; the firmware finds only lib.
+    hal_dir.joinpath("cohaptics_protocol.py").write_text((ROOT / "protocol" / "cohaptics_protocol.py").read_text())
     script = (
         "import cohaptics_protocol as P\n"
         "from recyglide import app, auth, config, fivebar, link_serial, patterns\n"

@@ -39,10 +39,10 @@ if str(MP_DIR) not in sys.path:
 
 # (module, attribute path) of every function that must be native.
 HOT = [
-    ("cohaptics_protocol", "decode_setpoint_into"),
-    ("cohaptics_protocol", "crc16"),
-    ("cohaptics_protocol", "cobs_decode_into"),
-    ("cohaptics_protocol", "Cmac.tag_into"),
+    ("cohaptics_protocol_core", "decode_setpoint_into"),
+    ("cohaptics_protocol_core", "crc16"),
+    ("cohaptics_protocol_core", "cobs_decode_into"),
+    ("cohaptics_protocol_core", "Cmac.tag_into"),
     ("recyglide.device", "Device.handle"),
     ("recyglide.device", "Device._apply_setpoint"),
     ("recyglide.device", "Device.tick"),
@@ -310,6 +310,8 @@ def test_precompiled_mpy_files_run_the_hot_path_without_heap(tmp_path):
     (tmp_path / "fw" / "recyglide").mkdir(parents=True)
     for f in sorted((FIRMWARE / "recyglide").glob("*.py")):
         _mpy_cross(f, tmp_path / "fw" / "recyglide" / (f.stem + ".mpy"), arch)
+    _mpy_cross(PROTOCOL / "cohaptics_protocol_core.py", tmp_path / "fw" / "cohaptics_protocol_core.mpy", arch)
+    # the host extras are not deployed; the script's host side (auth_host) needs them
     _mpy_cross(PROTOCOL / "cohaptics_protocol.py", tmp_path / "fw" / "cohaptics_protocol.mpy", arch)
     env = dict(os.environ)
     env["MICROPYPATH"] = os.pathsep.join([str(tmp_path / "fw"), str(ROOT / "tests" / "mp")])
@@ -325,8 +327,8 @@ def test_precompiled_mpy_files_run_the_hot_path_without_heap(tmp_path):
 def test_mpy_cross_emits_esp32_native_code(tmp_path, module):
     # .mpy header: b"M", version, arch << 2 | sub-version, small-int bits;
     # arch 10 = xtensawin, 0 = bytecode only (the decorator was not seen).
-    if module == "cohaptics_protocol":
-        src = PROTOCOL / "cohaptics_protocol.py"
+    if module == "cohaptics_protocol_core":
+        src = PROTOCOL / "cohaptics_protocol_core.py"
     else:
         src = FIRMWARE / "recyglide" / (module.split(".")[1] + ".py")
     out = tmp_path / "x.mpy"

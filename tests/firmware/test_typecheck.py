@@ -93,7 +93,7 @@ def typecheck(stubs: Path, fw: Path, proto: Path, work: Path) -> subprocess.Comp
     cfg = work / "mypy.ini"
     cfg.write_text(CONFIG)
     cmd = [sys.executable, "-m", "mypy", "--config-file", str(cfg), "--custom-typeshed-dir", str(stubs),
-           "--cache-dir", str(work / "cache"), *map(str, board_sources(fw)), str(proto / "cohaptics_protocol.py")]
+           "--cache-dir", str(work / "cache"), *map(str, board_sources(fw)), str(proto / "cohaptics_protocol_core.py")]
     env = dict(os.environ, MYPYPATH=os.pathsep.join([str(stubs), str(fw), str(proto)]))
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=str(work))
 

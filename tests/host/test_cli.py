@@ -206,7 +206,9 @@ def test_flash_end_to_end_on_a_virtual_board(tmp_path):
         assert "provisioned device id %s" % board_secret["id"] in out
         files = set(os.listdir(tmp_path / "flash" / "recyglide"))
         assert {"device.mpy", "fivebar.mpy", "link_serial.mpy"} <= files and "device.py" not in files
-        assert (tmp_path / "flash" / "cohaptics_protocol.mpy").exists()
+        # the board gets the protocol's device core only, not the host extras
+        assert (tmp_path / "flash" / "cohaptics_protocol_core.mpy").exists()
+        assert not {"cohaptics_protocol.mpy", "cohaptics_protocol.py"} & set(os.listdir(tmp_path / "flash"))
         assert (tmp_path / "flash" / "serial_link").exists() and board.phase == "firmware"
     finally:
         board.close()

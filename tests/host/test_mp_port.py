@@ -35,7 +35,7 @@ def test_bytecode_copy_has_no_native_code_and_runs_the_hot_path(tmp_path, monkey
     staged = sorted(Path(fw).rglob("*.py"))
     src_fw, src_proto = firmware_paths()
     assert {p.name for p in staged} == ({p.name for p in (Path(src_fw) / "recyglide").glob("*.py")}
-                                        | {"cohaptics_protocol.py"})
+                                        | {"cohaptics_protocol_core.py", "cohaptics_protocol.py"})
     for p in staged:
         assert NATIVE_DECORATOR not in [ln.strip() for ln in p.read_text().split("\n")]
         # mpy-cross without -march refuses native code: these compile.

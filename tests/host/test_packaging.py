@@ -79,8 +79,8 @@ def _cli(wheel_venv, *args):
 @pytest.mark.slowish
 def test_wheel_installs_the_cli_with_everything_it_needs(wheel_venv):
     bin_dir, env, work, site = wheel_venv
-    out = _run([str(bin_dir / "python"), "-c", "import cohaptics, recyglide, cohaptics_protocol as P; "
-                "print(cohaptics.__file__); print(recyglide.__file__); print(P.__file__)"], work, env)
+    out = _run([str(bin_dir / "python"), "-c", "import cohaptics, recyglide, cohaptics_protocol as P, cohaptics_protocol_core as C; "
+                "print(cohaptics.__file__); print(recyglide.__file__); print(P.__file__); print(C.__file__)"], work, env)
     assert out.returncode == 0, out.stderr
     assert all(line.startswith(str(site)) for line in out.stdout.split()), out.stdout  # not the checkout
 

@@ -5,7 +5,7 @@ serial port). At power-up it runs the MicroPython unix port's REPL in that
 directory, which mpremote can drive (raw REPL, `resume` mode). A
 ``machine.reset()`` (what `mpremote reset` calls) ends the REPL; the board
 then "boots" the firmware files deployed into its flash: the deployed
-``recyglide`` package and ``cohaptics_protocol`` run under the unix port with
+``recyglide`` package and ``cohaptics_protocol_core`` run under the unix port with
 the emulated HAL (``emu_main.py`` and ``hal_emu.py``, copied in at boot)
 standing in for the ESP32 HAL, and speak the protocol on the same pty if the
 ``serial_link`` flag file was deployed. What this does NOT exercise: esptool,

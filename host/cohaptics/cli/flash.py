@@ -4,7 +4,8 @@ verify it by reading the capabilities back.
 Steps: (1) send CR Ctrl-C on the port, which makes a running RecyGlide
 reboot into maintenance mode (REPL, no watchdog); (2) optionally precompile
 the firmware with mpy-cross; (3) one mpremote session: remove the old
-firmware files, copy ``recyglide/*``, ``cohaptics_protocol`` and ``main.py``,
+firmware files, copy ``recyglide/*``, ``cohaptics_protocol_core`` (the
+protocol's device core) and ``main.py``,
 set or clear the ``serial_link`` flag, provision a fresh per-device secret
 (``secret.key``; the host keeps it in its key store, mode 0600) and the
 factory envelope (``factory.json``: the hard limits no SET_CONFIG can leave),
@@ -65,6 +66,10 @@ named keep the defaults). --dry-run prints the envelope it would write.
 """
 
 EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
+# The protocol module the board gets: the device core, not the host extras
+# (cohaptics_protocol). A stale cohaptics_protocol.py/.mpy from an older
+# deployment is removed before copying.
+BOARD_PROTOCOL = "cohaptics_protocol_core"
 DEFAULT_MARCH = "xtensawin"  # ESP32 / -S2 / -S3 native code for mpy-cross
 SECRET_FILE = "secret.key"
 ENVELOPE_FILE = P.ENVELOPE_FILE
@@ -100,7 +105,7 @@ def firmware_sources() -> tuple[str, List[str], str, str]:
     """(recyglide package dir, its board files, protocol module path, main.py path).
 
     All four come from the installed package: ``recyglide`` and
-    ``cohaptics_protocol`` are importable modules, main.py is the
+    ``cohaptics_protocol_core`` are importable modules, main.py is the
     ``cohaptics.firmware`` package's (``firmware/main.py`` in a source tree,
     ``cohaptics/firmware/main.py`` in a wheel)."""
     from importlib.util import find_spec
@@ -115,7 +120,7 @@ def firmware_sources() -> tuple[str, List[str], str, str]:
     for place in places:
         main_py = os.path.join(place, "main.py")
         if os.path.isfile(main_py):
-            return pkg, files, os.path.join(proto_dir, "cohaptics_protocol.py"), main_py
+            return pkg, files, os.path.join(proto_dir, BOARD_PROTOCOL + ".py"), main_py
     raise CohapticsError("the firmware's main.py is missing from this cohaptics install (looked in %s): "
                          "the package is incomplete; reinstall it (pip install --force-reinstall cohaptics)"
                          % (", ".join(places) or "cohaptics/firmware"))
@@ -126,8 +131,8 @@ def cleanup_code(serial_link: bool, auth: bool = True) -> str:
     old firmware files (a stale .py would shadow a new .mpy), make sure the
     package directory exists and, unless the serial link is wanted, remove
     its flag file."""
-    singles = (["cohaptics_protocol.py", "cohaptics_protocol.mpy"] + ([] if serial_link else ["serial_link"])
-               + ([] if auth else ["secret.key"]))
+    singles = ([m + e for m in ("cohaptics_protocol", BOARD_PROTOCOL) for e in (".py", ".mpy")]
+               + ([] if serial_link else ["serial_link"]) + ([] if auth else ["secret.key"]))
     return ("import os; L = os.listdir(); "
             "[os.remove(\"recyglide/\" + f) for f in (os.listdir(\"recyglide\") if \"recyglide\" in L else ())]; "
             "\"recyglide\" in L or os.mkdir(\"recyglide\"); "
@@ -146,12 +151,12 @@ def plan(port: str, stage: str, compile_: bool, serial_link: bool,
         for f in files:
             compile_cmds.append(mpy_cross + ["-o", os.path.join(stage, "recyglide", f[:-3] + ".mpy"),
                                              os.path.join(pkg, f)])
-        compile_cmds.append(mpy_cross + ["-o", os.path.join(stage, "cohaptics_protocol.mpy"), proto])
+        compile_cmds.append(mpy_cross + ["-o", os.path.join(stage, BOARD_PROTOCOL + ".mpy"), proto])
     # resume: no soft reset first (the board sits at the maintenance REPL).
     mp = [sys.executable, "-m", "mpremote", "connect", port, "resume",
           "exec", cleanup_code(serial_link, auth),
           "+", "fs", "cp"] + [os.path.join(stage, "recyglide", f[:-3] + ext) for f in files] + [":recyglide/",
-          "+", "fs", "cp", os.path.join(stage, "cohaptics_protocol" + ext), ":cohaptics_protocol" + ext,
+          "+", "fs", "cp", os.path.join(stage, BOARD_PROTOCOL + ext), ":" + BOARD_PROTOCOL + ext,
           "+", "fs", "cp", main_py, ":main.py"]
     if serial_link:
         mp += ["+", "fs", "touch", ":serial_link"]
@@ -168,7 +173,7 @@ def _stage_sources(stage: str, compile_: bool) -> None:
     if not compile_:
         for f in files:
             shutil.copy(os.path.join(pkg, f), os.path.join(stage, "recyglide", f))
-        shutil.copy(proto, os.path.join(stage, "cohaptics_protocol.py"))
+        shutil.copy(proto, os.path.join(stage, BOARD_PROTOCOL + ".py"))
 
 
 def load_envelope(path: Optional[str]) -> dict:

@@ -71,11 +71,12 @@ def strip_native(text: str) -> str:
 
 def _sources() -> list[tuple[str, Path]]:
     """(path relative to the stage, source file) for the firmware package
-    and the protocol module."""
+    and the protocol modules (the device core, and the host extras that the
+    port's host-side scripts import)."""
     fw, proto = firmware_paths()
     pkg = Path(fw) / "recyglide"
     files = [(str(Path("recyglide") / p.relative_to(pkg)), p) for p in sorted(pkg.rglob("*.py"))]
-    return files + [("cohaptics_protocol.py", Path(proto) / "cohaptics_protocol.py")]
+    return files + [(m, Path(proto) / m) for m in ("cohaptics_protocol_core.py", "cohaptics_protocol.py")]
 
 
 def _private_dir(path: Path) -> bool:
