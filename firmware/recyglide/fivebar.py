@@ -7,7 +7,7 @@
 #
 # Angle convention: theta_i is the direction of proximal link i, measured from
 # +x toward +y (i.e. clockwise as seen with y drawn downwards), so 90 deg
-# points straight at the skin. ik() returns th1 in [0, 2pi) and th2 in
+# points straight at the skin. _pose() returns th1 in [0, 2pi) and th2 in
 # (-pi, pi]: with the elbows outward each range is then continuous.
 #
 # Fixed configuration: elbows OUTWARD (for P below the axes, elbow 1 on the
@@ -179,15 +179,6 @@ def _pose(x, y, geom):
         th1 += _TWO_PI
     th2 = math.atan2(e2[1], e2[0] - b)
     return th1, th2, e1[0], e1[1], e2[0], e2[1]
-
-
-def ik(x, y, geom):
-    """Contact point (x, y) mm -> proximal angles (th1, th2) rad, or None if
-    unreachable in the fixed (elbows outward, P below elbows) configuration."""
-    p = _pose(x, y, geom)
-    if p is None:
-        return None
-    return p[0], p[1]
 
 
 def fk(th1, th2, geom):
@@ -447,14 +438,6 @@ class ServoMap:
         Allocation-free for key-range inputs; at least 1."""
         v = slew_deg_s * dt_ms * self.us90 // 90  # deg/s*ms*us/deg/1000*1000
         return v if v > 0 else 1
-
-    def lut_checksum(self):
-        """Order-sensitive checksum of the LUT and home pulses (tests)."""
-        c = 0
-        for v in self._lut:
-            c = (c * 31 + v) % 1000000007
-        c = (c * 31 + self._home1) % 1000000007
-        return (c * 31 + self._home2) % 1000000007
 
     # --- hot path: integers only, no allocation -------------------------------
     @micropython.native

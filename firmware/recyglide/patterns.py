@@ -50,8 +50,8 @@ played with loops > 1 (e.g. PULSE looped forever is a 3.3 Hz pulse train).
 Motor on-times >= 80 ms leave a coin motor time to spin up.
 
 User slots USER_SLOT_FIRST..USER_SLOT_LAST are empty at boot; they are
-written by ``define``, the chunked upload (``begin``/``put``/``put_chunk``)
-or ``from_list`` (persisted config) and default to loops = 1.
+written by the chunked upload (``begin``/``put``/``put_chunk``) or
+``from_list`` (persisted config) and default to loops = 1.
 
 Redefining or clearing a slot while it plays takes effect at the next
 ``tick``: the new pattern starts from its first segment (a cleared slot
@@ -222,7 +222,13 @@ class PatternBank:
         self.gen[slot] = (self.gen[slot] + 1) & 0xFF
 
     def check(self, slot, segments, loops):
-        """Validate without writing; 0 or an ERR_* code (see ``define``)."""
+        """Validate a whole pattern without writing; 0 or an ERR_* code.
+
+        ERR_BAD_SLOT: not a slot number or SLOT_NONE; ERR_READ_ONLY: a
+        built-in; ERR_PATTERN_TOO_LARGE: more than MAX_SEGMENTS segments;
+        ERR_OUT_OF_RANGE: empty pattern, malformed segment, duration,
+        intensity or loops out of range.
+        """
         e = _slot_err(slot)
         if e:
             return e
@@ -239,20 +245,6 @@ class PatternBank:
             if e:
                 return e
         return _loops_err(loops)
-
-    def define(self, slot, segments, loops=USER_DEFAULT_LOOPS):
-        """Write a user slot from a list of 5-tuples; 0 or an ERR_* code.
-
-        ERR_BAD_SLOT: not a slot number or SLOT_NONE; ERR_READ_ONLY: a
-        built-in; ERR_PATTERN_TOO_LARGE: more than MAX_SEGMENTS segments;
-        ERR_OUT_OF_RANGE: empty pattern, malformed segment, duration,
-        intensity or loops out of range. On error nothing changes.
-        """
-        e = self.check(slot, segments, loops)
-        if e:
-            return e
-        self._store(slot, segments, loops)
-        return 0
 
     def clear(self, slot):
         """Empty a user slot; 0 or ERR_BAD_SLOT / ERR_READ_ONLY."""
@@ -371,11 +363,6 @@ class PatternBank:
         self._commit_if_done()
         return 0
 
-    def abort(self):
-        """Drop an unfinished upload (the playable patterns are untouched)."""
-        self._st_slot = -1
-        self._st_next = 0
-
     def pending(self):
         """(slot, segments still expected) of the upload in progress, or (-1, 0)."""
         if self._st_slot < 0:
@@ -390,13 +377,6 @@ class PatternBank:
         if not isinstance(slot, int) or slot < 0 or slot >= N_SLOTS:
             return 0
         return self.n[slot]
-
-    def default_loops(self, slot):
-        return self.loops[slot]
-
-    def length_ms(self, slot):
-        """Length of one pass of ``slot`` in ms."""
-        return self.plen[slot]
 
     def segment(self, slot, i):
         """(duration, m1_start, m1_end, m2_start, m2_end) of segment i."""

@@ -15,6 +15,9 @@ import cohaptics_protocol as P
 from recyglide import fivebar as fb
 
 ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "tests" / "mp"))
+from fw_helpers import ik, lut_checksum  # noqa: E402 (test-only helpers, not on the board)
+
 FIVEBAR = ROOT / "firmware" / "recyglide" / "fivebar.py"
 DEFAULT = fb.geometry_from_config({})
 KEY_RANGE = {k[0]: (k[2], k[3]) for k in P.CONFIG_KEYS}
@@ -49,7 +52,7 @@ def test_default_workspace_reachable_with_design_travel_and_transmission():
     th1, th2, mus, gammas = [], [], [], []
     for pos, depth in grid(25, 1):
         x, y = target(pos, depth)
-        a = fb.ik(x, y, DEFAULT)
+        a = ik(x, y, DEFAULT)
         assert a is not None, (pos, depth)
         th1.append(math.degrees(a[0]))
         th2.append(math.degrees(a[1]))
@@ -101,7 +104,7 @@ def test_ik_fk_round_trip_whole_workspace():
     worst = 0.0
     for pos, depth in grid(10, 1):
         x, y = target(pos, depth)
-        a = fb.ik(x, y, DEFAULT)
+        a = ik(x, y, DEFAULT)
         p = fb.fk(a[0], a[1], DEFAULT)
         worst = max(worst, math.hypot(p[0] - x, p[1] - y))
     assert worst < 0.01
@@ -114,7 +117,7 @@ def test_ik_fk_round_trip_whole_workspace():
 )
 def test_ik_fk_round_trip_any_geometry(sep, l1, l2, x, y):
     g = fb.Geometry(sep, l1, l2, 45)
-    a = fb.ik(x, y, g)
+    a = ik(x, y, g)
     if a is None:
         return
     assert 0 <= a[0] < 2 * math.pi and -math.pi <= a[1] <= math.pi
@@ -124,11 +127,11 @@ def test_ik_fk_round_trip_any_geometry(sep, l1, l2, x, y):
 
 
 def test_ik_rejects_unreachable_points():
-    assert fb.ik(0, 80, DEFAULT) is None  # beyond l1 + l2 from both axes
-    assert fb.ik(200, 45, DEFAULT) is None
-    assert fb.ik(0, 0, DEFAULT) is None  # closer than l2 - l1
-    assert fb.ik(0, -25, DEFAULT) is None  # legs reach, but P above the elbow line
-    assert fb.ik(float("nan"), 45, DEFAULT) is None
+    assert ik(0, 80, DEFAULT) is None  # beyond l1 + l2 from both axes
+    assert ik(200, 45, DEFAULT) is None
+    assert ik(0, 0, DEFAULT) is None  # closer than l2 - l1
+    assert ik(0, -25, DEFAULT) is None  # legs reach, but P above the elbow line
+    assert ik(float("nan"), 45, DEFAULT) is None
     assert fb.fk(math.pi, 0.0, fb.Geometry(20, 25, 20, 45)) is None  # elbows 70 mm apart > 2 * l2
 
 
@@ -313,7 +316,7 @@ def test_pulses_follow_documented_servo_model(cfg):
         exact = sm.solve(x, y)
         if exact is None:
             continue
-        th = fb.ik(x, y, sm.geom)
+        th = ik(x, y, sm.geom)
         assert exact[0] == pytest.approx(expected_ns(th[0], cfg, 0), abs=1)
         assert exact[1] == pytest.approx(expected_ns(th[1], cfg, 1), abs=1)
         t1, t2 = sm.angles_from_pulses(*exact)
@@ -391,6 +394,7 @@ import math
 from array import array
 import cohaptics_protocol as P
 from recyglide import fivebar as fb
+from fw_helpers import ik, lut_checksum
 """
 
 
@@ -411,7 +415,7 @@ n = 0
 for pos in range(0, P.POS_MAX + 1, 25):
     for depth in range(0, P.DEPTH_MAX + 1, 2):
         x, y = fb.stroke_to_xy(pos / 100.0, depth / 10.0, g)
-        a = fb.ik(x, y, g)
+        a = ik(x, y, g)
         p = fb.fk(a[0], a[1], g)
         e = math.sqrt((p[0] - x) ** 2 + (p[1] - y) ** 2)
         if e > worst:
@@ -481,6 +485,6 @@ for cfg in ({}, {P.CFG_S1_PULSE_MIN: 1200, P.CFG_S1_PULSE_MAX: 1700},
 @pytest.mark.parametrize("cfg", [{}, {P.CFG_S1_PULSE_MIN: 1200, P.CFG_S2_TRIM: 77, P.CFG_HOME_POS: 5000},
                                  {P.CFG_CONTACT_Y: 200000}])
 def test_mp_and_cpython_build_identical_luts(mp, cfg):
-    res = mp(MP_PRELUDE + "sm = fb.ServoMap(%r)\nprint(sm.lut_checksum(), sm.clamped_nodes)\n" % (cfg,))
+    res = mp(MP_PRELUDE + "sm = fb.ServoMap(%r)\nprint(lut_checksum(sm), sm.clamped_nodes)\n" % (cfg,))
     sm = fb.ServoMap(cfg)
-    assert res.split() == [str(sm.lut_checksum()), str(sm.clamped_nodes)]
+    assert res.split() == [str(lut_checksum(sm)), str(sm.clamped_nodes)]

@@ -25,6 +25,9 @@ from recyglide.patterns import BUILTINS, PatternBank, Player, threshold_map
 
 from conftest import ROOT, run_micropython
 
+sys.path.insert(0, str(ROOT / "tests" / "mp"))
+from fw_helpers import abort, define  # noqa: E402 (test-only helpers, not on the board)
+
 SRC = ROOT / "firmware" / "recyglide" / "patterns.py"
 U = P.USER_SLOT_FIRST
 WRAP = 1 << 30
@@ -62,7 +65,7 @@ def trace(player, instants):
 
 def player_for(segs, loops=1, scale=100, t0=0, slot=U):
     bank = PatternBank()
-    assert bank.define(slot, segs, loops) == 0
+    assert define(bank, slot, segs, loops) == 0
     pl = Player(bank)
     assert pl.play(slot, scale, loops, t0) == 0
     return bank, pl
@@ -218,7 +221,7 @@ def test_custom_ticks_diff_and_backwards_time():
 
     segs = [(10, 0, 100, 0, 0)]
     bank = PatternBank()
-    bank.define(U, segs, 1)
+    define(bank, U, segs, 1)
     pl = Player(bank, td)
     pl.play(U, 100, 1, 100)
     out = bytearray(2)
@@ -276,27 +279,27 @@ def test_builtins_match_spec():
     assert [b[0] for b in BUILTINS] == list(range(1, P.BUILTIN_SLOTS + 1))
     for slot, loops, segs in BUILTINS:
         assert bank.segments(slot) == [tuple(s) for s in segs]
-        assert bank.default_loops(slot) == loops
-        assert bank.length_ms(slot) == sum(s[0] for s in segs)
+        assert bank.loops[slot] == loops
+        assert bank.plen[slot] == sum(s[0] for s in segs)
     pl = Player(bank)
     out = bytearray(2)
     for slot, exp in ((P.SLOT_SLIDE, (0, 0)), (P.SLOT_NEAR, (40, 0)), (P.SLOT_CRITICAL, (70, 70))):
-        assert bank.default_loops(slot) == 0  # continuous
+        assert bank.loops[slot] == 0  # continuous
         pl.play(slot, 100, None, 0)
         for t in (0, 999, 1000, 123457):
             pl.tick(t, out)
             assert tuple(out) == exp and pl.active
     for slot in (P.SLOT_PULSE, P.SLOT_DOUBLE_PULSE, P.SLOT_RAMP, P.SLOT_LINK_LOST):
-        assert bank.default_loops(slot) == 1  # alerts play once
+        assert bank.loops[slot] == 1  # alerts play once
         pl.play(slot, 100, None, 0)
-        end = bank.length_ms(slot)
+        end = bank.plen[slot]
         assert trace(pl, [0, end - 1, end]) == [
             ref_at(bank.segments(slot), 1, 100, t) for t in (0, end - 1, end)
         ]
         assert not pl.active
     # link lost: exactly three pulses
     segs = bank.segments(P.SLOT_LINK_LOST)
-    on = [ref_at(segs, 1, 100, t)[0] > 0 for t in range(bank.length_ms(P.SLOT_LINK_LOST))]
+    on = [ref_at(segs, 1, 100, t)[0] > 0 for t in range(bank.plen[P.SLOT_LINK_LOST])]
     rises = sum(1 for a, b in zip([False] + on, on) if b and not a)
     assert rises == 3
     assert bank.count(P.SLOT_NONE) == 0
@@ -306,12 +309,12 @@ def test_builtins_read_only():
     bank = PatternBank()
     before = bank.to_list(), [bank.segments(s) for s in range(1, 8)]
     for slot in range(1, P.BUILTIN_SLOTS + 1):
-        assert bank.define(slot, [(10, 1, 1, 1, 1)], 1) == P.ERR_READ_ONLY
+        assert define(bank, slot, [(10, 1, 1, 1, 1)], 1) == P.ERR_READ_ONLY
         assert bank.begin(slot, 1) == P.ERR_READ_ONLY
         assert bank.put(slot, 0, 10, 1, 1, 1, 1) == P.ERR_READ_ONLY
         assert bank.clear(slot) == P.ERR_READ_ONLY
     for slot in (P.SLOT_NONE, -1, P.N_SLOTS, 99, None, "8"):
-        assert bank.define(slot, [(10, 1, 1, 1, 1)], 1) == P.ERR_BAD_SLOT
+        assert define(bank, slot, [(10, 1, 1, 1, 1)], 1) == P.ERR_BAD_SLOT
         assert bank.begin(slot, 1) == P.ERR_BAD_SLOT
         assert bank.clear(slot) == P.ERR_BAD_SLOT
     assert (bank.to_list(), [bank.segments(s) for s in range(1, 8)]) == before
@@ -332,7 +335,7 @@ def old_trace_ok(bank, slot=U):
 
 def bank_with_old():
     bank = PatternBank()
-    assert bank.define(U, OLD, 2) == 0
+    assert define(bank, U, OLD, 2) == 0
     assert old_trace_ok(bank)
     return bank
 
@@ -357,15 +360,15 @@ def bank_with_old():
 )
 def test_define_errors_change_nothing(segs, loops, err):
     bank = bank_with_old()
-    assert bank.define(U, segs, loops) == err
-    assert bank.segments(U) == OLD and bank.default_loops(U) == 2
+    assert define(bank, U, segs, loops) == err
+    assert bank.segments(U) == OLD and bank.loops[U] == 2
     assert old_trace_ok(bank)
 
 
 def test_define_max_segments_ok_and_clear():
     bank = PatternBank()
     segs = [(i + 1, i, 100 - i, 2 * i, 3 * i) for i in range(P.MAX_SEGMENTS)]
-    assert bank.define(P.USER_SLOT_LAST, segs, 7) == 0
+    assert define(bank, P.USER_SLOT_LAST, segs, 7) == 0
     assert bank.segments(P.USER_SLOT_LAST) == segs
     assert bank.count(P.USER_SLOT_LAST) == P.MAX_SEGMENTS
     assert bank.clear(P.USER_SLOT_LAST) == 0
@@ -390,7 +393,7 @@ def test_chunked_upload_commits_on_last_segment():
     assert bank.put(U, 1, *NEW[1]) == 0
     assert bank.segments(U) == OLD and old_trace_ok(bank)  # not yet
     assert bank.put(U, 2, *NEW[2]) == 0
-    assert bank.segments(U) == NEW and bank.default_loops(U) == 4
+    assert bank.segments(U) == NEW and bank.loops[U] == 4
     assert bank.pending() == (-1, 0)
     assert bank.put(U, 3, 1, 1, 1, 1, 1) == P.ERR_PATTERN_ORDER  # upload over
 
@@ -416,12 +419,12 @@ def test_upload_errors_change_nothing():
     assert bank.put(U, 2, *NEW[2]) == P.ERR_PATTERN_ORDER  # gap
     assert bank.segments(U) == OLD and old_trace_ok(bank)
     # aborted / restarted uploads never reach the playable slot
-    bank.abort()
+    abort(bank)
     assert bank.put(U, 1, *NEW[1]) == P.ERR_PATTERN_ORDER
     assert bank.begin(U, 3) == 0 and bank.put(U, 0, *NEW[0]) == 0
     assert bank.begin(U + 1, 1) == 0  # a new begin drops the old upload
     assert bank.put(U, 1, *NEW[1]) == P.ERR_PATTERN_ORDER
-    assert bank.segments(U) == OLD and bank.default_loops(U) == 2
+    assert bank.segments(U) == OLD and bank.loops[U] == 2
     assert old_trace_ok(bank)
     # and the resend after an error completes normally
     assert bank.begin(U, 3, 1) == 0
@@ -547,12 +550,12 @@ def test_tick_writes_into_array_too():
 
 def test_to_list_from_list_roundtrip_json():
     bank = PatternBank()
-    bank.define(U, OLD, 2)
-    bank.define(P.USER_SLOT_LAST, NEW, 0)
+    define(bank, U, OLD, 2)
+    define(bank, P.USER_SLOT_LAST, NEW, 0)
     data = json.loads(json.dumps(bank.to_list()))
     assert data == [[U, 2, [list(s) for s in OLD]], [P.USER_SLOT_LAST, 0, [list(s) for s in NEW]]]
     other = PatternBank()
-    other.define(U + 1, NEW, 1)  # replaced by from_list
+    define(other, U + 1, NEW, 1)  # replaced by from_list
     assert other.from_list(data) == 0
     assert other.to_list() == data
     assert other.count(U + 1) == 0
@@ -583,10 +586,11 @@ def test_from_list_errors_change_nothing(data, err):
 HEAP_SCRIPT = r"""
 import micropython
 from recyglide.patterns import PatternBank, Player, threshold_map
+from fw_helpers import define
 import cohaptics_protocol as P
 
 bank = PatternBank()
-bank.define(P.USER_SLOT_FIRST, [(7, 0, 100, 100, 0), (13, 50, 50, 0, 90), (1, 100, 0, 0, 0)], 0)
+define(bank, P.USER_SLOT_FIRST, [(7, 0, 100, 100, 0), (13, 50, 50, 0, 90), (1, 100, 0, 0, 0)], 0)
 pl = Player(bank)
 out = bytearray(2)
 frame = bytearray(b'\x04\x00\x05\x00\x10\x20\x30\x40\x06\x00\x01\x02\x03\x04')
@@ -637,12 +641,13 @@ def test_hot_path_does_not_allocate_under_micropython():
 
 TRACE_SCRIPT = r"""
 from recyglide.patterns import PatternBank, Player, threshold_map
+from fw_helpers import define
 import cohaptics_protocol as P
 
 bank = PatternBank()
 U = P.USER_SLOT_FIRST
-print("define", bank.define(U, [(9, 3, 97, 100, 0), (17, 100, 1, 33, 66), (2, 0, 0, 100, 100)], 3))
-print("bad", bank.define(U, [(9, 3, 97, 100, 101)], 3), bank.begin(2, 1), bank.put(U, 1, 5, 5, 5, 5, 5))
+print("define", define(bank, U, [(9, 3, 97, 100, 0), (17, 100, 1, 33, 66), (2, 0, 0, 100, 100)], 3))
+print("bad", define(bank, U, [(9, 3, 97, 100, 101)], 3), bank.begin(2, 1), bank.put(U, 1, 5, 5, 5, 5, 5))
 print("up", bank.begin(U + 1, 2, 0), bank.put(U + 1, 0, 40, 0, 100, 10, 10), bank.put(U + 1, 1, 25, 100, 0, 90, 5))
 pl = Player(bank)
 out = bytearray(2)
@@ -662,7 +667,7 @@ print(bank.to_list())
 
 def test_cpython_and_micropython_traces_identical():
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "firmware"), str(ROOT / "protocol")])
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "firmware"), str(ROOT / "protocol"), str(ROOT / "tests" / "mp")])
     cp = subprocess.run([sys.executable, "-c", TRACE_SCRIPT], capture_output=True, text=True, env=env,
                         cwd=str(ROOT), timeout=120, check=True).stdout
     mp = run_micropython(TRACE_SCRIPT)

@@ -213,7 +213,7 @@ def test_chunked_upload_of_a_loaded_pattern_object(tmp_path):
         dev = await connect("emu:virtual")
         await dev.define_pattern(15, pat)
         bank = dev.emulator.device.bank
-        got = bank.segments(15), bank.default_loops(15)
+        got = bank.segments(15), bank.loops[15]
         await dev.close()
         return got
 

@@ -1049,7 +1049,7 @@ class Fuzzer:
         bank = h.dev.bank
         if clean and valid:
             if acks != len(chunks) or bank.segments(slot) != [tuple(s) for s in segs] \
-                    or bank.default_loops(slot) != loops:
+                    or bank.loops[slot] != loops:
                 h.flag("upload_not_committed", "slot %d %d segs %d acks" % (slot, nseg, acks))
             else:
                 h.uploads_committed += 1

@@ -1,0 +1,42 @@
+# Firmware helpers that only the tests use, kept off the board (issue 13 §4):
+# each is a thin reader or writer over the firmware objects' own state and
+# validation. Runs under CPython and the MicroPython unix port (tests/mp is
+# on MICROPYPATH in run_micropython, and on sys.path in the CPython tests).
+
+from recyglide import fivebar
+from recyglide.patterns import USER_DEFAULT_LOOPS
+
+
+def ik(x, y, geom):
+    """Contact point (x, y) mm -> proximal angles (th1, th2) rad, or None if
+    unreachable in the firmware's fixed configuration (fivebar._pose)."""
+    p = fivebar._pose(x, y, geom)
+    if p is None:
+        return None
+    return p[0], p[1]
+
+
+def lut_checksum(servo_map):
+    """Order-sensitive checksum of a ServoMap's table and home pulses."""
+    c = 0
+    for v in servo_map._lut:
+        c = (c * 31 + v) % 1000000007
+    c = (c * 31 + servo_map._home1) % 1000000007
+    return (c * 31 + servo_map._home2) % 1000000007
+
+
+def define(bank, slot, segments, loops=USER_DEFAULT_LOOPS):
+    """Write a user slot of a PatternBank from a list of 5-tuples in one
+    go, through the bank's own check; 0 or the ERR_* code (nothing changes
+    on error). The firmware itself uploads with begin/put_chunk or load."""
+    e = bank.check(slot, segments, loops)
+    if e:
+        return e
+    bank._store(slot, segments, loops)
+    return 0
+
+
+def abort(bank):
+    """Drop a PatternBank's unfinished upload (its playable slots untouched)."""
+    bank._st_slot = -1
+    bank._st_next = 0
