@@ -23,8 +23,6 @@ SLOT_NAMES = {
     SLOT_RAMP: "ramp",
     SLOT_LINK_LOST: "link-lost",
 }
-
-
 STATE_NAMES = {STATE_IDLE: "idle", STATE_ACTIVE: "active", STATE_SAFE: "safe"}
 
 
@@ -80,13 +78,9 @@ def split_pattern(segments, per_chunk=SEGS_PER_CHUNK):
 # --- event decoders -----------------------------------------------------------------
 STATUS_FIELDS = ("seq", "state", "flags", "position", "depth", "m1", "m2", "slot",
                  "frame_errors", "envelope_errors", "battery", "uptime_ms")
-
-
 CAPS_FIELDS = ("proto_major", "proto_minor", "fw_major", "fw_minor", "fw_patch", "flags",
                "n_slots", "user_slot_first", "max_segments", "stroke", "depth_max",
                "motors", "servos")
-
-
 CAPS_MIN_LEN = 7  # major, minor, firmware version, flags: the part every version has
 
 
@@ -265,12 +259,8 @@ def encode_auth_prove(seq, proof):
 
 # --- sealed events, host half -----------------------------------------------------
 SEALED_STATUS_FORMAT = "<BBBHBBBBBBBI"
-
-
 SEALED_STATUS_FIELDS = ("seq", "flags", "position", "depth", "m1", "m2", "state_slot",
                         "frame_errors", "envelope_errors", "battery", "uptime_ms")
-
-
 UPTIME_HALF = 1 << 31  # sealed uptimes compare modulo 2**32 within this window
 
 
