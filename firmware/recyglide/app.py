@@ -2,7 +2,8 @@
 
 import time
 
-from recyglide.device import TICKS_MASK, Device
+from recyglide.device import Device
+from recyglide.ticks import TICKS_MASK
 
 PERIOD_MS = 10
 

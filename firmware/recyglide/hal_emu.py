@@ -7,24 +7,12 @@
 import time
 from array import array
 
-from cohaptics_protocol import micropython  # the real module, or the CPython stand-in
-
-TICKS_PERIOD = 1 << 30  # MicroPython's time.ticks_ms() wraps here
-TICKS_HALF = TICKS_PERIOD >> 1
+from cohaptics_protocol_core import micropython  # the real module, or the CPython stand-in
+from recyglide.ticks import TICKS_MASK, TICKS_PERIOD, ticks_diff  # defined once there; importers use these names
 
 KIND_SERVO = 1
 KIND_MOTOR = 2
 KIND_WDT = 3
-
-
-@micropython.native
-def ticks_diff(a, b):
-    # Same semantics as MicroPython's time.ticks_diff on wrapped ticks.
-    return ((a - b + TICKS_HALF) & (TICKS_PERIOD - 1)) - TICKS_HALF
-
-
-def ticks_add(a, d):
-    return (a + d) & (TICKS_PERIOD - 1)
 
 
 class EmuHal:
@@ -32,7 +20,7 @@ class EmuHal:
     The device only calls ticks_ms/ticks_diff/servo/motor/feed/battery."""
 
     def __init__(self, start_ms=0, trace_capacity=8192):
-        self.now = start_ms & (TICKS_PERIOD - 1)
+        self.now = start_ms & TICKS_MASK
         self.cap = trace_capacity
         self.trace = array("i", range(4 * trace_capacity))
         self.n = 0
@@ -52,7 +40,7 @@ class EmuHal:
         return ticks_diff(a, b)
 
     def advance(self, ms):
-        self.now = (self.now + ms) & (TICKS_PERIOD - 1)
+        self.now = (self.now + ms) & TICKS_MASK
 
     # actuators (hot path: no allocation) ------------------------------------
     @micropython.native
@@ -114,7 +102,7 @@ class WallClockHal(EmuHal):
         self.ticks_ms()
 
     def ticks_ms(self):
-        self.now = (self._clock() + self.skew) & (TICKS_PERIOD - 1)
+        self.now = (self._clock() + self.skew) & TICKS_MASK
         return self.now
 
     def _record(self, kind, index, value):

@@ -38,7 +38,8 @@ from recyglide import auth as fw_auth
 from recyglide import app as fw_app
 from recyglide.app import PERIOD_MS
 from recyglide.device import Device as FirmwareDevice
-from recyglide.hal_emu import KIND_MOTOR, KIND_SERVO, TICKS_PERIOD, EmuHal, MemFS
+from recyglide.hal_emu import KIND_MOTOR, KIND_SERVO, EmuHal, MemFS
+from recyglide.ticks import TICKS_MASK
 
 from cohaptics.device.keystore import secret_file
 
@@ -46,7 +47,7 @@ __all__ = ["EmulatedRecyGlide", "Rendered", "TICK_MS", "KIND_SERVO", "KIND_MOTOR
 
 TICK_MS = PERIOD_MS  # the firmware's 100 Hz tick
 _HAL_TRACE = 4096  # records in the HAL ring between harvests (4 per tick)
-_MASK = TICKS_PERIOD - 1
+_MASK = TICKS_MASK
 
 
 class Rendered(NamedTuple):
