@@ -91,6 +91,12 @@ __all__ = [
     "ControllerState",
     "apf_step",
     "APFController",
+    "position_control",
+    "acceleration_ramp",
+    "classify",
+    "tangent_direction",
+    "approach_cap",
+    "protective_stop",
 ]
 
 _ZERO3 = np.zeros(3)
@@ -146,7 +152,7 @@ class Goal:
     orientation: Any = None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class ControlOutput:
     """Result of one control step.
 
@@ -190,7 +196,7 @@ class ControlOutput:
         return math.degrees(self.theta_c)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class ControllerState:
     """Everything the controller remembers between steps (explicit, immutable).
 
@@ -209,6 +215,20 @@ class ControllerState:
     tangent: np.ndarray | None = None
     branch: Branch = Branch.POSITION
     steps: int = 0
+
+
+_new = object.__new__
+
+
+def _build(cls: type, values: dict) -> Any:
+    """An instance of a frozen dataclass from a dict naming every field,
+    without the generated __init__ (one object.__setattr__ per field): the
+    step builds an output and a state every 10 ms and this costs a third.
+    The classes have no __post_init__; test_apf checks that the result
+    equals the constructor's and that every field is named."""
+    obj = _new(cls)
+    obj.__dict__.update(values)
+    return obj
 
 
 # --- input normalisation -------------------------------------------------------
@@ -278,6 +298,204 @@ def _cap3(x: float, y: float, z: float, vmax: float) -> tuple[float, float, floa
     return x, y, z
 
 
+# --- the named steps ------------------------------------------------------------
+# 3-vectors are tuples of Python floats here: numpy costs ~1 us per operation
+# on 3 elements, which made up most of the step.
+
+Vec3 = tuple[float, float, float]
+
+
+def position_control(cfg: APFConfig, e: Vec3, xg_dot: Vec3) -> Vec3:
+    """Eq. (1): ``v_PC = xdot_G + k_PC1 tanh(k_PC2 e)`` with ``e = x_G - x_R``
+    (per axis, or along e with ``pc_saturation="radial"``), capped at v_max."""
+    e0, e1, e2 = e
+    f0, f1, f2 = xg_dot
+    k1, k2 = cfg.k_pc1, cfg.k_pc2
+    if cfg.pc_saturation == "componentwise":
+        p0, p1, p2 = f0 + k1 * math.tanh(k2 * e0), f1 + k1 * math.tanh(k2 * e1), f2 + k1 * math.tanh(k2 * e2)
+    else:
+        ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        s = k1 * math.tanh(k2 * ne) / ne if ne > 1e-12 else 0.0
+        p0, p1, p2 = f0 + s * e0, f1 + s * e1, f2 + s * e2
+    return _cap3(p0, p1, p2, cfg.v_max)
+
+
+def acceleration_ramp(cfg: APFConfig, v: Vec3, v_prev: Vec3, dt: float) -> Vec3:
+    """The position branch's ramp: the commanded velocity changes by at most
+    ``a_max * dt`` per step (a_max 0: no ramp)."""
+    if cfg.a_max <= 0.0:
+        return v
+    u0, u1, u2 = v_prev
+    dv0, dv1, dv2 = v[0] - u0, v[1] - u1, v[2] - u2
+    ndv = math.sqrt(dv0 * dv0 + dv1 * dv1 + dv2 * dv2)
+    lim = cfg.a_max * dt
+    if ndv > lim:
+        r = lim / ndv
+        return u0 + dv0 * r, u1 + dv1 * r, u2 + dv2 * r
+    return v
+
+
+def classify(cfg: APFConfig, v_r: Vec3, v_pc: Vec3, n: Vec3) -> tuple[float, int]:
+    """(theta_C, obstacle type 1 or 2). theta_C is the angle between the
+    heading and the nearest point (``n`` points away from it); the heading
+    is the measured TCP velocity, or v_PC when the TCP is (almost) at rest;
+    no heading at all is type 2 (theta_C = pi). With ``classify_with_goal``
+    a v_PC within theta_OBS of the point is type 1 too."""
+    n0, n1, n2 = n
+    h0, h1, h2 = v_r
+    nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    if nh < cfg.heading_min_speed:
+        h0, h1, h2 = v_pc
+        nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    if nh < cfg.heading_min_speed:
+        theta_c = math.pi
+    else:
+        c = -(h0 * n0 + h1 * n1 + h2 * n2) / nh  # cos of angle to (x_O - x_R)
+        theta_c = math.acos(min(1.0, max(-1.0, c)))
+    otype = 1 if theta_c < cfg.theta_obs_rad else 2
+    if otype == 2 and cfg.classify_with_goal:
+        p0, p1, p2 = v_pc
+        npc = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        if npc >= cfg.heading_min_speed and -(p0 * n0 + p1 * n1 + p2 * n2) / npc > math.cos(cfg.theta_obs_rad):
+            otype = 1  # the goal lies behind the hand: still heading at it
+    return theta_c, otype
+
+
+def tangent_direction(cfg: APFConfig, e: Vec3, n: Vec3, previous: Vec3 | None) -> Vec3:
+    """Unit turning direction around the nearest point: the goal direction
+    ``e`` without its part along ``n``. When that is shorter than
+    ``tangent_min`` (goal almost straight behind the point) the previous
+    direction is kept, else the short one, else the horizontal ``z x n``
+    (``x x n`` when n is vertical)."""
+    e0, e1, e2 = e
+    n0, n1, n2 = n
+    ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if ne > 1e-9:
+        en = (e0 * n0 + e1 * n1 + e2 * n2) / ne
+        t0, t1, t2 = e0 / ne - en * n0, e1 / ne - en * n1, e2 / ne - en * n2
+    else:
+        t0 = t1 = t2 = 0.0
+    nt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
+    if nt >= cfg.tangent_min:
+        return t0 / nt, t1 / nt, t2 / nt
+    if previous is not None:
+        c0, c1, c2 = previous
+        cn = c0 * n0 + c1 * n1 + c2 * n2
+        c0, c1, c2 = c0 - cn * n0, c1 - cn * n1, c2 - cn * n2
+        nc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        if nc > 1e-6:
+            return c0 / nc, c1 / nc, c2 / nc
+    if nt > 1e-9:
+        return t0 / nt, t1 / nt, t2 / nt
+    c0, c1, c2 = -n1, n0, 0.0
+    nc = math.sqrt(c0 * c0 + c1 * c1)
+    if nc < 1e-6:
+        c0, c1, c2 = 0.0, -n2, n1
+        nc = math.sqrt(c1 * c1 + c2 * c2)
+    return c0 / nc, c1 / nc, c2 / nc
+
+
+def approach_cap(v: Vec3, v_pc: Vec3, n: Vec3, v_max: float) -> Vec3:
+    """Cap |v| at v_max so that the approach speed towards the nearest point
+    never exceeds the position controller's: if capping would break that,
+    the normal part is restored and the rest shrunk to fit the cap."""
+    v0, v1, v2 = _cap3(v[0], v[1], v[2], v_max)
+    n0, n1, n2 = n
+    a_pc = v_pc[0] * n0 + v_pc[1] * n1 + v_pc[2] * n2
+    a = v0 * n0 + v1 * n1 + v2 * n2
+    if a >= a_pc:
+        return v0, v1, v2
+    q0, q1, q2 = v0 - a * n0, v1 - a * n1, v2 - a * n2
+    budget = math.sqrt(max(v_max * v_max - a_pc * a_pc, 0.0))
+    nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+    if nq > budget:
+        r = budget / nq
+        q0, q1, q2 = q0 * r, q1 * r, q2 * r
+    return a_pc * n0 + q0, a_pc * n1 + q1, a_pc * n2 + q2
+
+
+def protective_stop(cstate: ControllerState, reason: str, x_r: np.ndarray | None = None,
+                    dists: np.ndarray | None = None, i: int | None = None) -> tuple[ControlOutput, ControllerState]:
+    """Zero joint speeds and the new state of a protective stop. ``dists`` /
+    ``i``: the distances and nearest index when the hand sample was valid
+    (the recovery time then keeps counting); the FDCM latch and held
+    orientation survive."""
+    out = _build(ControlOutput, {
+        "qd": _ZERO6.copy(), "v_tcp": _ZERO3.copy(), "omega": _ZERO3.copy(), "branch": Branch.PROTECTIVE_STOP,
+        "free_drive": False, "d_ro": math.nan if dists is None or i is None or i < 0 else float(dists[i]),
+        "nearest": -1 if i is None else i, "theta_c": math.nan, "obstacle_type": 0, "weight": 0.0,
+        "reason": "protective stop: " + reason, "distances": np.zeros(0) if dists is None else dists,
+        "v_pc": _ZERO3.copy(), "tcp_position": np.full(3, math.nan) if x_r is None else x_r.copy(),
+        "joint_scale": 0.0, "sigma_min": math.nan, "damping": 0.0, "singular": (),
+    })
+    valid_time = cstate.valid_time if cstate.protective and dists is not None else 0.0
+    st = replace(cstate, protective=True, valid_time=valid_time, v_prev=np.zeros(3), tangent=None,
+                 branch=Branch.PROTECTIVE_STOP, steps=cstate.steps + 1)
+    return out, st
+
+
+# --- input checks and geometry ----------------------------------------------------
+
+
+def _check_robot_dt(robot: Any, dt: Any) -> tuple[np.ndarray, np.ndarray, float] | str:
+    """(q, qd, dt) if the robot state and dt are sane, else the reason."""
+    try:
+        q = np.asarray(getattr(robot, "q", None), dtype=float)
+        qd_meas = np.asarray(getattr(robot, "qd", None), dtype=float)
+        bad_robot = (q.shape != (6,) or qd_meas.shape != (6,)
+                     or not (all_finite(q) and all_finite(qd_meas)))
+    except (TypeError, ValueError):
+        bad_robot = True
+    try:
+        dt = float(dt)
+        bad_dt = not (math.isfinite(dt) and dt > 0.0)
+    except (TypeError, ValueError):
+        bad_dt = True
+    if bad_robot:
+        return "invalid robot state (q, qd must be 6 finite values)"
+    if bad_dt:
+        return "invalid dt %r" % (dt,)
+    return q, qd_meas, dt
+
+
+def _nearest(P: np.ndarray, x_r: np.ndarray) -> tuple[np.ndarray, int, float, Vec3]:
+    """(all distances, nearest index or -1, its distance, unit n away from it)."""
+    xr0, xr1, xr2 = x_r.tolist()
+    if 0 < P.shape[0] <= _FEW_POINTS:
+        # A few points: plain floats beat numpy's per-call overhead.
+        # x * x, not x ** 2: float ** raises OverflowError on huge (finite) input.
+        dl = [math.sqrt((xr0 - a) * (xr0 - a) + (xr1 - b) * (xr1 - b) + (xr2 - c) * (xr2 - c))
+              for a, b, c in P.tolist()]
+        d = min(dl)
+        i = dl.index(d)
+        dists = np.array(dl)
+    elif P.shape[0]:
+        diff = x_r - P
+        with np.errstate(over="ignore"):  # absurd points are just far away (inf)
+            dists = np.sqrt((diff * diff).sum(axis=1))
+        i = int(np.argmin(dists))
+        d = float(dists[i])
+    else:  # allow_empty: nobody in the cell
+        return np.zeros(0), -1, math.inf, (0.0, 0.0, 1.0)
+    if d > 1e-9:
+        a, b, c = P[i].tolist()
+        return dists, i, d, ((xr0 - a) / d, (xr1 - b) / d, (xr2 - c) / d)
+    return dists, i, d, (0.0, 0.0, 1.0)  # on the point: push up
+
+
+def _others_repulsion(cfg: APFConfig, dists: np.ndarray, i: int, x_r: np.ndarray, P: np.ndarray) -> Vec3:
+    """Sum of the normal repulsions of every other point inside d_AT
+    (vectorised: a cell may track many skeleton points)."""
+    others = (dists <= cfg.d_at) & (dists > 1e-9)
+    others[i] = False
+    if not others.any():
+        return 0.0, 0.0, 0.0
+    dj = dists[others]
+    gj = np.clip((cfg.d_at - dj) / (cfg.d_at - cfg.d_act), 0.0, 1.0)
+    a0, a1, a2 = ((np.exp(-cfg.tau * dj) * (cfg.k_normal * gj / dj)) @ (x_r - P[others])).tolist()
+    return a0, a1, a2
+
+
 # --- the step -------------------------------------------------------------------
 
 
@@ -298,24 +516,13 @@ def apf_step(
     modified. Bad input (robot state, hand, goal, dt) never raises: it is a
     protective stop whose reason names the fault."""
     # Robot state and dt must be sane before anything else is trusted.
-    try:
-        q = np.asarray(getattr(robot, "q", None), dtype=float)
-        qd_meas = np.asarray(getattr(robot, "qd", None), dtype=float)
-        bad_robot = (q.shape != (6,) or qd_meas.shape != (6,)
-                     or not (all_finite(q) and all_finite(qd_meas)))
-    except (TypeError, ValueError):
-        bad_robot = True
-    try:
-        dt = float(dt)
-        bad_dt = not (math.isfinite(dt) and dt > 0.0)
-    except (TypeError, ValueError):
-        bad_dt = True
-    if bad_robot or bad_dt:
-        why = "invalid robot state (q, qd must be 6 finite values)" if bad_robot else "invalid dt %r" % (dt,)
-        return _protective(cstate, why, None, None, None)
+    checked = _check_robot_dt(robot, dt)
+    if isinstance(checked, str):
+        return protective_stop(cstate, checked)
+    q, qd_meas, dt = checked
     g = _goal(goal)
     if isinstance(g, str):
-        return _protective(cstate, "invalid goal: " + g, None, None, None)
+        return protective_stop(cstate, "invalid goal: " + g)
     xg, xg_dot, R_goal = g
 
     if getattr(robot, "kinematics", None) is kin and getattr(robot, "jacobian", None) is not None:
@@ -324,214 +531,113 @@ def apf_step(
         T, J = kin.fk_jacobian(q)
     x_r = T[:3, 3]
     R = T[:3, :3]
-    v_r = J[:3] @ qd_meas
     hold_R = R_goal if R_goal is not None else (cstate.hold_R if cstate.hold_R is not None else R.copy())
 
     P, why = _hand_points(hand, cfg.allow_empty)
     if P is None:
-        return _protective(replace(cstate, hold_R=hold_R), why, x_r, None, None)
-
-    xr0, xr1, xr2 = x_r.tolist()
-    if 0 < P.shape[0] <= _FEW_POINTS:
-        # A few points: plain floats beat numpy's per-call overhead.
-        # x * x, not x ** 2: float ** raises OverflowError on huge (finite) input.
-        dl = [math.sqrt((xr0 - a) * (xr0 - a) + (xr1 - b) * (xr1 - b) + (xr2 - c) * (xr2 - c))
-              for a, b, c in P.tolist()]
-        d = min(dl)
-        i = dl.index(d)
-        dists = np.array(dl)
-    elif P.shape[0]:
-        diff = x_r - P
-        with np.errstate(over="ignore"):  # absurd points are just far away (inf)
-            dists = np.sqrt((diff * diff).sum(axis=1))
-        i = int(np.argmin(dists))
-        d = float(dists[i])
-    else:  # allow_empty: nobody in the cell
-        dists, i, d = np.zeros(0), -1, math.inf
-    if d > 1e-9 and i >= 0:
-        a, b, c = P[i].tolist()
-        n0, n1, n2 = (xr0 - a) / d, (xr1 - b) / d, (xr2 - c) / d
-    else:
-        n0, n1, n2 = 0.0, 0.0, 1.0  # on the point (or none): push up
+        return protective_stop(replace(cstate, hold_R=hold_R), why, x_r)
+    dists, i, d, n = _nearest(P, x_r)
 
     # Recovery from a protective stop.
-    protective = cstate.protective
     valid_time = cstate.valid_time
-    if protective:
+    if cstate.protective:
         valid_time += dt
         if valid_time + 1e-12 < cfg.protective_release_s:
             st = replace(cstate, hold_R=hold_R, valid_time=valid_time)
-            return _protective(st, "tracking valid again for %.3f s of %.3f s: still stopped"
-                               % (valid_time, cfg.protective_release_s), x_r, dists, i)
-        protective = False
-
+            return protective_stop(st, "tracking valid again for %.3f s of %.3f s: still stopped"
+                                   % (valid_time, cfg.protective_release_s), x_r, dists, i)
     # FDCM latch with hysteresis.
-    fdcm = cstate.fdcm
-    if fdcm:
-        fdcm = d <= cfg.d_dct
-    elif d <= cfg.d_act:
-        fdcm = True
-    if fdcm:
-        reason = ("d_RO=%.3f m <= d_ACT=%.2f m: free drive" % (d, cfg.d_act) if d <= cfg.d_act
-                  else "d_RO=%.3f m <= d_DCT=%.2f m: staying in free drive" % (d, cfg.d_dct))
-        out = ControlOutput(
-            _ZERO6.copy(), _ZERO3.copy(), _ZERO3.copy(), Branch.FDCM, True, d, i, math.nan, 0, 0.0,
-            reason, dists, _ZERO3.copy(), x_r.copy(),
-        )
-        st = ControllerState(True, False, valid_time, hold_R, np.zeros(3), None, Branch.FDCM, cstate.steps + 1)
-        return out, st
+    if d <= (cfg.d_dct if cstate.fdcm else cfg.d_act):
+        return _free_drive(cfg, cstate, d, i, dists, x_r, valid_time, hold_R)
 
-    # From here on the 3-vectors are Python floats: numpy costs ~1 us per
-    # operation on 3 elements, which made up most of the step.
-    vr0, vr1, vr2 = v_r.tolist()
-
-    # Position controller, eq. (1).
+    xr0, xr1, xr2 = x_r.tolist()
     g0, g1, g2 = xg.tolist()
-    f0, f1, f2 = xg_dot.tolist()
-    e0, e1, e2 = g0 - xr0, g1 - xr1, g2 - xr2
-    k1, k2 = cfg.k_pc1, cfg.k_pc2
-    if cfg.pc_saturation == "componentwise":
-        p0, p1, p2 = f0 + k1 * math.tanh(k2 * e0), f1 + k1 * math.tanh(k2 * e1), f2 + k1 * math.tanh(k2 * e2)
-    else:
-        ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        s = k1 * math.tanh(k2 * ne) / ne if ne > 1e-12 else 0.0
-        p0, p1, p2 = f0 + s * e0, f1 + s * e1, f2 + s * e2
-    p0, p1, p2 = _cap3(p0, p1, p2, cfg.v_max)
-
-    tangent = None
-    theta_c = math.nan
-    otype = 0
-    w = 0.0
+    e = (g0 - xr0, g1 - xr1, g2 - xr2)
+    v_pc = position_control(cfg, e, tuple(xg_dot.tolist()))
     if d > cfg.d_at:
-        branch = Branch.POSITION
-        v0, v1, v2 = p0, p1, p2
-        if cfg.a_max > 0.0:
-            u0, u1, u2 = cstate.v_prev.tolist()
-            dv0, dv1, dv2 = v0 - u0, v1 - u1, v2 - u2
-            ndv = math.sqrt(dv0 * dv0 + dv1 * dv1 + dv2 * dv2)
-            lim = cfg.a_max * dt
-            if ndv > lim:
-                r = lim / ndv
-                v0, v1, v2 = u0 + dv0 * r, u1 + dv1 * r, u2 + dv2 * r
+        v = acceleration_ramp(cfg, v_pc, tuple(cstate.v_prev.tolist()), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
+        avoid = (Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
     else:
-        # Obstacle type from theta_C.
-        h0, h1, h2 = vr0, vr1, vr2
-        nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
-        if nh < cfg.heading_min_speed:
-            h0, h1, h2 = p0, p1, p2
-            nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
-        if nh < cfg.heading_min_speed:
-            theta_c = math.pi
-        else:
-            c = -(h0 * n0 + h1 * n1 + h2 * n2) / nh  # cos of angle to (x_O - x_R)
-            theta_c = math.acos(min(1.0, max(-1.0, c)))
-        otype = 1 if theta_c < cfg.theta_obs_rad else 2
-        if otype == 2 and cfg.classify_with_goal:
-            npc = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-            if npc >= cfg.heading_min_speed and -(p0 * n0 + p1 * n1 + p2 * n2) / npc > math.cos(cfg.theta_obs_rad):
-                otype = 1  # the goal lies behind the hand: still heading at it
-        w = math.exp(-cfg.tau * d)
-        gd = min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
-        kn = cfg.k_normal * gd
-        r0, r1, r2 = kn * n0, kn * n1, kn * n2
-        if otype == 1:
-            branch = Branch.COLLISION_I
-            ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            if ne > 1e-9:
-                en = (e0 * n0 + e1 * n1 + e2 * n2) / ne
-                t0, t1, t2 = e0 / ne - en * n0, e1 / ne - en * n1, e2 / ne - en * n2
-            else:
-                t0 = t1 = t2 = 0.0
-            nt = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
-            tang = None
-            if nt >= cfg.tangent_min:
-                tang = (t0 / nt, t1 / nt, t2 / nt)
-            else:
-                if cstate.tangent is not None:
-                    c0, c1, c2 = cstate.tangent.tolist()
-                    cn = c0 * n0 + c1 * n1 + c2 * n2
-                    c0, c1, c2 = c0 - cn * n0, c1 - cn * n1, c2 - cn * n2
-                    nc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-                    if nc > 1e-6:
-                        tang = (c0 / nc, c1 / nc, c2 / nc)
-                if tang is None and nt > 1e-9:
-                    tang = (t0 / nt, t1 / nt, t2 / nt)
-                if tang is None:
-                    # Horizontal turning direction z x n (x x n if n is vertical).
-                    c0, c1, c2 = -n1, n0, 0.0
-                    nc = math.sqrt(c0 * c0 + c1 * c1)
-                    if nc < 1e-6:
-                        c0, c1, c2 = 0.0, -n2, n1
-                        nc = math.sqrt(c1 * c1 + c2 * c2)
-                    tang = (c0 / nc, c1 / nc, c2 / nc)
-            tangent = np.array(tang)
-            kt, kb = cfg.k_tangential, cfg.k_brake
-            r0 += kt * tang[0] - kb * vr0
-            r1 += kt * tang[1] - kb * vr1
-            r2 += kt * tang[2] - kb * vr2
-            reason = ("d_RO=%.3f m, theta_C=%.1f deg < %.0f: type 1" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
-                      if theta_c < cfg.theta_obs_rad else
-                      "d_RO=%.3f m, theta_C=%.1f deg but v_PC heads at the hand: type 1" % (d, math.degrees(theta_c)))
-        else:
-            branch = Branch.COLLISION_II
-            tangent = cstate.tangent  # keep the turning sense through type changes
-            reason = "d_RO=%.3f m, theta_C=%.1f deg >= %.0f: type 2" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
-        wc = 1.0 - w
-        v0, v1, v2 = wc * p0 + w * r0, wc * p1 + w * r1, wc * p2 + w * r2
-        # Every other point inside d_AT adds its own normal repulsion
-        # (vectorised: a cell may track many skeleton points).
-        if dists.shape[0] > 1:
-            others = (dists <= cfg.d_at) & (dists > 1e-9)
-            others[i] = False
-            if others.any():
-                dj = dists[others]
-                gj = np.clip((cfg.d_at - dj) / (cfg.d_at - cfg.d_act), 0.0, 1.0)
-                a0, a1, a2 = ((np.exp(-cfg.tau * dj) * (cfg.k_normal * gj / dj)) @ (x_r - P[others])).tolist()
-                v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
-        # Speed cap that never lets the approach speed exceed the PC's.
-        v0, v1, v2 = _cap3(v0, v1, v2, cfg.v_max)
-        a_pc = p0 * n0 + p1 * n1 + p2 * n2
-        a = v0 * n0 + v1 * n1 + v2 * n2
-        if a < a_pc:
-            q0, q1, q2 = v0 - a * n0, v1 - a * n1, v2 - a * n2
-            budget = math.sqrt(max(cfg.v_max * cfg.v_max - a_pc * a_pc, 0.0))
-            nq = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
-            if nq > budget:
-                r = budget / nq
-                q0, q1, q2 = q0 * r, q1 * r, q2 * r
-            v0, v1, v2 = a_pc * n0 + q0, a_pc * n1 + q1, a_pc * n2 + q2
-    v = np.array((v0, v1, v2))
-    v_pc = np.array((p0, p1, p2))
+        v_r = tuple((J[:3] @ qd_meas).tolist())
+        avoid = _avoid(cfg, cstate, d, n, e, v_pc, v_r, dists, i, x_r, P)
+    return _command(cfg, kin, cstate, q, J, R, hold_R, x_r, d, i, dists, v_pc, valid_time, avoid)
 
-    # Orientation hold and inverse kinematics.
-    rot_err = orientation_error(hold_R, R)
-    o0, o1, o2 = rot_err.tolist()
-    ko = cfg.k_orient
-    o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)
-    omega = np.array((o0, o1, o2))
-    res = dls_solve(J, np.array((v0, v1, v2, o0, o1, o2)), cfg.dls_lambda_max, cfg.dls_eps)
-    qd, scale = scale_joint_speeds(res.qd, kin.model.qd_max)
-    sing = singularity(kin.model, q, sigma_min=res.sigma_min).near
-    out = ControlOutput(
-        qd, v, omega, branch, False, d if i >= 0 else math.inf, i, theta_c, otype, w, reason, dists,
-        v_pc, x_r.copy(), scale, res.sigma_min, res.damping, sing,
-    )
-    st = ControllerState(False, protective, valid_time, hold_R, v.copy(), tangent, branch, cstate.steps + 1)
+
+def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists: np.ndarray,
+                x_r: np.ndarray, valid_time: float, hold_R: np.ndarray) -> tuple[ControlOutput, ControllerState]:
+    reason = ("d_RO=%.3f m <= d_ACT=%.2f m: free drive" % (d, cfg.d_act) if d <= cfg.d_act
+              else "d_RO=%.3f m <= d_DCT=%.2f m: staying in free drive" % (d, cfg.d_dct))
+    out = _build(ControlOutput, {
+        "qd": _ZERO6.copy(), "v_tcp": _ZERO3.copy(), "omega": _ZERO3.copy(), "branch": Branch.FDCM,
+        "free_drive": True, "d_ro": d, "nearest": i, "theta_c": math.nan, "obstacle_type": 0, "weight": 0.0,
+        "reason": reason, "distances": dists, "v_pc": _ZERO3.copy(), "tcp_position": x_r.copy(),
+        "joint_scale": 1.0, "sigma_min": math.nan, "damping": 0.0, "singular": (),
+    })
+    st = _build(ControllerState, {
+        "fdcm": True, "protective": False, "valid_time": valid_time, "hold_R": hold_R, "v_prev": np.zeros(3),
+        "tangent": None, "branch": Branch.FDCM, "steps": cstate.steps + 1,
+    })
     return out, st
 
 
-def _protective(cstate: ControllerState, reason: str, x_r, dists, i) -> tuple[ControlOutput, ControllerState]:
-    out = ControlOutput(
-        _ZERO6.copy(), _ZERO3.copy(), _ZERO3.copy(), Branch.PROTECTIVE_STOP, False,
-        math.nan if dists is None or i is None or i < 0 else float(dists[i]),
-        -1 if i is None else i, math.nan, 0, 0.0, "protective stop: " + reason,
-        np.zeros(0) if dists is None else dists, _ZERO3.copy(),
-        np.full(3, math.nan) if x_r is None else x_r.copy(), 0.0,
-    )
-    valid_time = cstate.valid_time if cstate.protective and dists is not None else 0.0
-    st = replace(cstate, protective=True, valid_time=valid_time, v_prev=np.zeros(3), tangent=None,
-                 branch=Branch.PROTECTIVE_STOP, steps=cstate.steps + 1)
+def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, v_pc: Vec3, v_r: Vec3,
+           dists: np.ndarray, i: int, x_r: np.ndarray, P: np.ndarray) -> tuple:
+    """The collision branches (eqs. 2 and 3): (branch, v, tangent, theta_C,
+    type, w, reason)."""
+    theta_c, otype = classify(cfg, v_r, v_pc, n)
+    w = math.exp(-cfg.tau * d)
+    kn = cfg.k_normal * min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
+    n0, n1, n2 = n
+    r0, r1, r2 = kn * n0, kn * n1, kn * n2
+    if otype == 1:
+        branch = Branch.COLLISION_I
+        prev = None if cstate.tangent is None else tuple(cstate.tangent.tolist())
+        tang = tangent_direction(cfg, e, n, prev)
+        tangent = np.array(tang)
+        kt, kb = cfg.k_tangential, cfg.k_brake
+        r0 += kt * tang[0] - kb * v_r[0]
+        r1 += kt * tang[1] - kb * v_r[1]
+        r2 += kt * tang[2] - kb * v_r[2]
+        reason = ("d_RO=%.3f m, theta_C=%.1f deg < %.0f: type 1" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
+                  if theta_c < cfg.theta_obs_rad else
+                  "d_RO=%.3f m, theta_C=%.1f deg but v_PC heads at the hand: type 1" % (d, math.degrees(theta_c)))
+    else:
+        branch = Branch.COLLISION_II
+        tangent = cstate.tangent  # keep the turning sense through type changes
+        reason = "d_RO=%.3f m, theta_C=%.1f deg >= %.0f: type 2" % (d, math.degrees(theta_c), cfg.theta_obs_deg)
+    wc = 1.0 - w
+    p0, p1, p2 = v_pc
+    v0, v1, v2 = wc * p0 + w * r0, wc * p1 + w * r1, wc * p2 + w * r2
+    if dists.shape[0] > 1:
+        a0, a1, a2 = _others_repulsion(cfg, dists, i, x_r, P)
+        v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
+    return branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason
+
+
+def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, q: np.ndarray, J: np.ndarray,
+             R: np.ndarray, hold_R: np.ndarray, x_r: np.ndarray, d: float, i: int, dists: np.ndarray,
+             v_pc: Vec3, valid_time: float, avoid: tuple) -> tuple[ControlOutput, ControllerState]:
+    """Orientation hold, inverse kinematics and joint-speed limits for the
+    TCP velocity ``v`` of a moving branch; the output and new state."""
+    branch, (v0, v1, v2), tangent, theta_c, otype, w, reason = avoid
+    o0, o1, o2 = orientation_error(hold_R, R).tolist()
+    ko = cfg.k_orient
+    o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)
+    res = dls_solve(J, np.array((v0, v1, v2, o0, o1, o2)), cfg.dls_lambda_max, cfg.dls_eps)
+    qd, scale = scale_joint_speeds(res.qd, kin.model.qd_max)
+    v = np.array((v0, v1, v2))
+    out = _build(ControlOutput, {
+        "qd": qd, "v_tcp": v, "omega": np.array((o0, o1, o2)), "branch": branch, "free_drive": False,
+        "d_ro": d if i >= 0 else math.inf, "nearest": i, "theta_c": theta_c, "obstacle_type": otype, "weight": w,
+        "reason": reason, "distances": dists, "v_pc": np.array(v_pc), "tcp_position": x_r.copy(),
+        "joint_scale": scale, "sigma_min": res.sigma_min, "damping": res.damping,
+        "singular": singularity(kin.model, q, sigma_min=res.sigma_min).near,
+    })
+    st = _build(ControllerState, {
+        "fdcm": False, "protective": False, "valid_time": valid_time, "hold_R": hold_R, "v_prev": v.copy(),
+        "tangent": tangent, "branch": branch, "steps": cstate.steps + 1,
+    })
     return out, st
 
 
