@@ -32,14 +32,13 @@ import numpy as np
 from cohaptics.control import APFConfig, APFController, Goal
 from cohaptics.control.renderer import HapticRenderer, RenderConfig
 from cohaptics.errors import CohapticsError
-from cohaptics.mocap import HandTracker
-from cohaptics.mocap.calibration import RigidFit
-from cohaptics.mocap.pose_auth import TrackerKey
-from cohaptics.mocap.sources import open_source
-from cohaptics.robot.base import RobotBackend
-from cohaptics.robot.sim import SimRobot
+from cohaptics.mocap import HandTracker, open_tracker
+from cohaptics.robot import RobotBackend, open_robot
 
-__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "GoalCycler", "run_live", "ControllerClock"]
+# open_robot and open_tracker live beside their back-ends; re-exported here
+# because the live loop is where callers look for them.
+__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "open_tracker", "GoalCycler", "run_live",
+           "ControllerClock"]
 
 SLOW_FRACTION = 0.25  # default share of the controller's speed while haptics are lost
 
@@ -138,18 +137,6 @@ class ControllerClock:
         return self.now
 
 
-def open_robot(spec: str) -> RobotBackend:
-    """``sim`` (kinematic UR10) or ``ur:HOST`` (ur_rtde, optional extra)."""
-    kind, _, rest = spec.partition(":")
-    if kind == "sim":
-        return SimRobot()
-    if kind == "ur" and rest:
-        from cohaptics.robot.rtde import URRTDEBackend
-
-        return URRTDEBackend(rest)
-    raise LiveError("bad robot %r: use sim or ur:HOST (e.g. ur:192.168.1.10)" % spec)
-
-
 class GoalCycler:
     """Cycles the TCP through via-points, moving on when within tol (m)."""
 
@@ -207,7 +194,7 @@ class _HapticsGuard:
 
 async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, goals: GoalCycler,
                    config: APFConfig | None = None, render: RenderConfig | None = None,
-                   rate_hz: float = 100.0, duration: float | None = None,
+                   rate_hz: float | None = None, duration: float | None = None,
                    clock: Callable[[], float] = time.monotonic,
                    on_cycle: Callable[[Any], None] | None = None,
                    haptics_lost: "str | HapticsLostPolicy" = HapticsLostPolicy.SLOW,
@@ -217,18 +204,18 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
     """Run the loop until ``duration`` seconds have passed or ``stop`` is set
     (neither: until cancelled). ``device`` is a connected
     :class:`cohaptics.device.Device` (or None to drive the robot without
-    haptics). ``haptics_lost`` / ``slow_fraction``: the policy while cues are
-    not confirmed (module docstring); ``on_haptics(lost, reason)`` is called
-    when that changes."""
-    if not rate_hz > 0:
+    haptics). ``rate_hz``: the loop's rate, by default the config's
+    ``rate_hz``. ``haptics_lost`` / ``slow_fraction``: the policy while cues
+    are not confirmed (module docstring); ``on_haptics(lost, reason)`` is
+    called when that changes."""
+    if rate_hz is not None and not rate_hz > 0:
         raise LiveError("rate must be > 0 Hz, got %r" % (rate_hz,))
     cfg = config or APFConfig()
+    period = cfg.dt if rate_hz is None else 1.0 / rate_hz
     ctrl = APFController(cfg, robot.kinematics)
     renderer = HapticRenderer(render or RenderConfig.from_apf(cfg))
     stats = LiveStats()
     guard = _HapticsGuard(HapticsLostPolicy.parse(haptics_lost), slow_fraction, stats, on_haptics)
-    period = 1.0 / rate_hz
-    sim = isinstance(robot, SimRobot)
     t0 = clock()
     next_t = t0
     try:
@@ -244,8 +231,7 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
             out = ctrl.step(state, hand, goals.goal(state.tcp_position), period)
             qd, halt = guard.step(_cue_health(device), out.qd, out.protective_stop, period)
             robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
-            if sim and (out.free_drive or halt):
-                robot.advance(period)
+            robot.after_apply(period)
             if device is not None:
                 device.set_setpoint(renderer.render_output(out))
             stats.cycles += 1
@@ -274,26 +260,3 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
                 except CohapticsError:
                     pass
     return stats
-
-
-def open_tracker(spec: str, calibration: Optional[str] = None,
-                 sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
-                 insecure_unauthenticated: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> HandTracker:
-    """Open a pose source behind the guard, calibration and 1€ filter. A
-    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
-    ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
-    a UDP source binds loopback only, unless ``insecure_unauthenticated``.
-    In-process sources (sim, replay) read ``clock``: pass the loop's
-    :class:`ControllerClock` so they share the controller's time."""
-    kind = spec.partition(":")[0].strip().lower()
-    if kind == "sim" and sim_center is not None and tracker_key is None:
-        from cohaptics.mocap.sources import SimulatedHandSource
-
-        source = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center), clock=clock)
-    elif kind in ("sim", "replay"):
-        source = open_source(spec, clock=clock)
-    else:
-        source = open_source(spec, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
-    fit = RigidFit.load(calibration) if calibration else RigidFit.identity()
-    return HandTracker(source, fit)

@@ -81,3 +81,83 @@ def test_bad_robot_spec():
 
     with pytest.raises(CohapticsError, match="use sim or ur:HOST"):
         open_robot("kuka")
+
+
+def test_sim_clock_keeps_the_loop_pace_through_stops_via_after_apply():
+    """The loop no longer special-cases SimRobot: after_apply lets a cycle
+    that sent no speeds (protective stop here: no hand) pass on the
+    simulated clock, and a moving cycle is not counted twice."""
+    from cohaptics.mocap import HandTracker
+
+    class Nothing:
+        def read(self):
+            return None
+
+        def close(self):
+            pass
+
+    robot = SimRobot()
+    points = default_goals(robot)
+    stats = asyncio.run(run_live(robot, HandTracker(Nothing()), None, goals=GoalCycler(points), duration=0.1,
+                                 clock=_fake_clock()))
+    assert stats.protective_stops == stats.cycles > 0
+    assert robot.t == pytest.approx(stats.cycles * 0.01)
+    r = SimRobot()
+    r.apply(np.full(6, 0.01), 0.01)
+    r.after_apply(0.01)  # speeds were sent: speedj already advanced the clock
+    r.apply(np.zeros(6), 0.01, stop=True)
+    r.after_apply(0.01)  # none were sent: the period passes anyway
+    assert r.t == pytest.approx(0.02)
+
+
+def test_run_live_takes_its_period_from_the_config_by_default():
+    from cohaptics.control import APFConfig
+    from cohaptics.mocap import HandTracker
+
+    periods = []
+
+    class Recording(SimRobot):
+        def after_apply(self, dt):
+            periods.append(dt)
+            super().after_apply(dt)
+
+    class Far:
+        def __init__(self):
+            self.t = 1.0
+
+        def read(self):
+            from cohaptics.mocap.sources import PoseSample
+            self.t += 0.0025
+            return PoseSample(t=self.t, position=np.array([5.0, 5.0, 5.0]))
+
+        def close(self):
+            pass
+
+    robot = Recording()
+    asyncio.run(run_live(robot, HandTracker(Far()), None, goals=GoalCycler(default_goals(robot)), duration=0.1,
+                         config=APFConfig(rate_hz=50.0), clock=_fake_clock()))
+    assert periods and set(periods) == {0.02}
+
+
+def test_open_robot_and_open_tracker_live_beside_their_back_ends():
+    import cohaptics.live as live
+    import cohaptics.mocap as mocap
+    import cohaptics.robot as robot_pkg
+    from cohaptics.robot.base import RobotError
+
+    assert live.open_robot is robot_pkg.open_robot and live.open_tracker is mocap.open_tracker
+    assert isinstance(robot_pkg.open_robot("sim"), SimRobot)
+    with pytest.raises(RobotError, match="use sim or ur:HOST"):
+        robot_pkg.open_robot("ur:")
+    assert "SimRobot" not in open(live.__file__).read()  # no back-end special case in the loop
+
+
+def test_one_control_period_on_each_side():
+    """The host's period (cohaptics.timing) and the firmware's tick agree."""
+    from recyglide.app import PERIOD_MS
+
+    from cohaptics.control import APFConfig
+    from cohaptics.timing import PERIOD_S, RATE_HZ
+
+    assert PERIOD_S == 1.0 / RATE_HZ and PERIOD_S * 1000.0 == PERIOD_MS
+    assert APFConfig().dt == PERIOD_S

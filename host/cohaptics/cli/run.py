@@ -6,6 +6,8 @@ import argparse
 import asyncio
 import sys
 
+from cohaptics.timing import RATE_HZ
+
 from ._args import MAX_RATE_HZ, positive
 from ._device import add_identity_options, identity_kwargs, interrupted, quiet_bumble, stop_event
 
@@ -46,8 +48,8 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--calibration", help="tracker->base calibration JSON from 'cohaptics calibrate'")
     p.add_argument("--device", default="emu:", help="haptic device: emu:, serial:PATH, ble:NAME, or 'none'")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)")
-    p.add_argument("--rate", type=float, default=100.0,
-                   help="control rate, Hz (default 100, at most %g)" % MAX_RATE_HZ)
+    p.add_argument("--rate", type=float, default=RATE_HZ,
+                   help="control rate, Hz (default %g, at most %g)" % (RATE_HZ, MAX_RATE_HZ))
     p.add_argument("--haptics-lost", default="slow", choices=("slow", "stop", "ignore-unsafe"),
                    help="robot policy while the device does not confirm cues (default: slow)")
     p.add_argument("--slow-fraction", type=float, default=0.25, metavar="F",
@@ -98,8 +100,9 @@ def run(args: argparse.Namespace) -> int:
 
 async def _run(args: argparse.Namespace) -> int:
     from cohaptics.device.connect import connect
-    from cohaptics.live import (ControllerClock, GoalCycler, check_slow_fraction, default_goals, open_robot,
-                                open_tracker, run_live)
+    from cohaptics.live import ControllerClock, GoalCycler, check_slow_fraction, default_goals, run_live
+    from cohaptics.mocap import open_tracker
+    from cohaptics.robot import open_robot
 
     check_slow_fraction(args.slow_fraction)  # before anything is opened
     if args.insecure_unauthenticated_poses:

@@ -17,6 +17,7 @@ from dataclasses import dataclass, fields
 
 from cohaptics.errors import ConfigError
 from cohaptics.params import DictParams
+from cohaptics.timing import RATE_HZ
 
 __all__ = ["APFConfig"]
 
@@ -30,7 +31,7 @@ class APFConfig(DictParams):
     """
 
     # --- behaviour-tree thresholds (paper) -------------------------------------
-    rate_hz: float = 100.0  # control rate; informative, the step takes dt
+    rate_hz: float = RATE_HZ  # control rate: run_live's default (the step itself takes dt)
     d_at: float = 0.30  # avoidance threshold: collision controllers inside
     d_act: float = 0.10  # enter Free Drive Control Mode at d <= d_act
     d_dct: float = 0.15  # leave FDCM only at d > d_dct. OUR CHOICE: the paper
@@ -110,5 +111,5 @@ class APFConfig(DictParams):
 
     @property
     def dt(self) -> float:
-        """Nominal control period 1/rate_hz."""
+        """Nominal control period 1/rate_hz, s: the live loop's period."""
         return 1.0 / self.rate_hz

@@ -19,7 +19,9 @@ False: there is no stale "last known" position to mistake for the hand.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 
@@ -60,6 +62,7 @@ __all__ = [
     "encode_packet",
     "fit_rigid",
     "open_source",
+    "open_tracker",
 ]
 
 
@@ -110,3 +113,25 @@ class HandTracker:
 
     def close(self) -> None:
         self.source.close()
+
+
+def open_tracker(spec: str, calibration: Optional[str] = None,
+                 sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
+                 insecure_unauthenticated: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> HandTracker:
+    """Open a pose source behind the guard, calibration and 1€ filter. A
+    simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
+    ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
+    a UDP source binds loopback only, unless ``insecure_unauthenticated``.
+    In-process sources (sim, replay) read ``clock``: pass the loop's
+    :class:`cohaptics.live.ControllerClock` so they share the controller's time."""
+    kind = spec.partition(":")[0].strip().lower()
+    if kind == "sim" and sim_center is not None and tracker_key is None:
+        source: PoseSource = SimulatedHandSource(spec.partition(":")[2] or "walk", center=tuple(sim_center),
+                                                 clock=clock)
+    elif kind in ("sim", "replay"):
+        source = open_source(spec, clock=clock)
+    else:
+        source = open_source(spec, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
+    fit = RigidFit.load(calibration) if calibration else RigidFit.identity()
+    return HandTracker(source, fit)

@@ -27,6 +27,7 @@ from .kinematics import (
     singularity,
     tcp_offset,
 )
+from .open import open_robot
 from .sim import HOME_Q, SimRobot
 
 __all__ = [
@@ -51,6 +52,7 @@ __all__ = [
     "get_model",
     "jacobian",
     "matrix_to_pose",
+    "open_robot",
     "orientation_error",
     "pose_to_matrix",
     "scale_joint_speeds",

@@ -10,6 +10,7 @@ communication watchdog every cycle, whatever the branch::
             state = robot.read_state()
             out = controller.step(state, hand, goal, dt)
             robot.apply(out.qd, dt, free_drive=out.free_drive, stop=out.protective_stop)
+            robot.after_apply(dt)
 """
 
 from __future__ import annotations
@@ -120,6 +121,12 @@ class RobotBackend(abc.ABC):
 
     def kick_watchdog(self) -> None:
         """Tell the robot the host loop is alive (no-op where there is none)."""
+
+    def after_apply(self, dt: float) -> None:
+        """The loop calls this once per cycle after :meth:`apply`: the rest of
+        the ``dt`` period passes. A real arm needs nothing (its time runs by
+        itself); a back-end whose time only moves with commands (the
+        simulator) lets it pass when the cycle sent no speeds."""
 
     def apply(self, qd: np.ndarray, dt: float, *, free_drive: bool = False, stop: bool = False) -> None:
         """Carry out one controller output. ``stop`` wins over ``free_drive``

@@ -70,6 +70,7 @@ class SimRobot(RobotBackend):
         self._qdmax_pos = all(v > 0.0 for v in self._qdmax_l)  # else always scale_joint_speeds
         self.limit_hits = 0  # times a joint position limit stopped a joint
         self.commands = 0  # speedj calls accepted
+        self._commands_seen = 0  # commands at the last after_apply
 
     # --- RobotBackend -----------------------------------------------------------
 
@@ -97,6 +98,13 @@ class SimRobot(RobotBackend):
         self._check_dt(dt)
         self.commands += 1
         self._integrate(qd, dt)
+
+    def after_apply(self, dt: float) -> None:
+        """A cycle that sent no speeds (stop, free drive) still lets ``dt``
+        pass, so the simulated clock keeps the loop's pace."""
+        if self.commands == self._commands_seen:
+            self.advance(dt)
+        self._commands_seen = self.commands
 
     def free_drive(self, on: bool) -> None:
         self._check_open()
