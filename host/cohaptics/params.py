@@ -1,5 +1,5 @@
 """Dict round trips for the frozen parameter dataclasses (APFConfig,
-WorkerParams): copy with changes, to a dict, from a dict refusing unknown
+RenderConfig, WorkerParams): copy with changes, to a dict, from a dict refusing unknown
 keys with one line naming them."""
 
 from __future__ import annotations

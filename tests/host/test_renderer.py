@@ -121,3 +121,18 @@ def test_render_output_uses_controller_fields():
     sp = HapticRenderer().render_output(Out())
     assert sp.slot == proto.SLOT_NEAR and sp.position_mm == pytest.approx(67.5)
     assert np.isfinite(sp.position_mm)
+
+
+def test_render_config_dict_round_trip_is_the_shared_one():
+    """RenderConfig uses the DictParams round trip like APFConfig: to_dict,
+    from_dict refusing unknown keys by name, replace validating."""
+    from cohaptics.errors import ConfigError
+    from cohaptics.params import DictParams
+
+    c = RenderConfig.experiment1_case(2)
+    assert isinstance(c, DictParams)
+    assert RenderConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ConfigError, match="unknown RenderConfig key.*windowfar"):
+        RenderConfig.from_dict({"windowfar": 0.3})
+    with pytest.raises(ConfigError, match="window_near < window_far"):
+        c.replace(window_near=0.5)

@@ -30,12 +30,13 @@ of the paper are :data:`EXPERIMENT1_RANGES`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import cohaptics_protocol as proto
 
 from cohaptics.errors import ConfigError
+from cohaptics.params import DictParams
 
 from .apf import Branch
 
@@ -55,7 +56,7 @@ _BRANCH_SLOT = {
 
 
 @dataclass(frozen=True)
-class RenderConfig:
+class RenderConfig(DictParams):
     """Rendering window (m), stroke and depth (mm), mode thresholds (m).
 
     window_far: no cue at or beyond this distance; window_near: full stroke
@@ -114,9 +115,6 @@ class RenderConfig:
     def from_apf(cls, apf_config: Any, **kw: Any) -> "RenderConfig":
         """Same d_AT / d_ACT as an APFConfig."""
         return cls(d_at=apf_config.d_at, d_act=apf_config.d_act, **kw)
-
-    def replace(self, **changes: Any) -> "RenderConfig":
-        return replace(self, **changes)
 
 
 @dataclass(frozen=True)
