@@ -58,8 +58,11 @@ no joint passes its speed limit. The guarantee above is on the Cartesian
 command ``v_tcp``; the uniform joint-speed shrink keeps its direction.
 
 The step is a pure function of (config, kinematics, controller state, robot
-state, hand, goal, dt) -> (output, new state): :func:`apf_step`. The class
-:class:`APFController` just keeps the state between calls.
+state, hand, goal, dt) -> (output, new state): :func:`apf_step`. It is made
+of named steps, each a pure function tested alone: :func:`position_control`
+(eq. 1), :func:`acceleration_ramp`, :func:`classify` (theta_C, type),
+:func:`tangent_direction`, :func:`approach_cap` and :func:`protective_stop`.
+The class :class:`APFController` just keeps the state between calls.
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -226,7 +229,7 @@ def _build(cls: type, values: dict) -> Any:
     step builds an output and a state every 10 ms and this costs a third.
     The classes have no __post_init__; test_apf checks that the result
     equals the constructor's and that every field is named."""
-    obj = _new(cls)
+    obj: Any = _new(cls)
     obj.__dict__.update(values)
     return obj
 
@@ -303,9 +306,10 @@ def _cap3(x: float, y: float, z: float, vmax: float) -> tuple[float, float, floa
 # on 3 elements, which made up most of the step.
 
 Vec3 = tuple[float, float, float]
+Vec3In = Sequence[float]  # a tuple or list of 3 floats (ndarray.tolist(): no tuple() copy on the hot path)
 
 
-def position_control(cfg: APFConfig, e: Vec3, xg_dot: Vec3) -> Vec3:
+def position_control(cfg: APFConfig, e: Vec3In, xg_dot: Vec3In) -> Vec3:
     """Eq. (1): ``v_PC = xdot_G + k_PC1 tanh(k_PC2 e)`` with ``e = x_G - x_R``
     (per axis, or along e with ``pc_saturation="radial"``), capped at v_max."""
     e0, e1, e2 = e
@@ -320,7 +324,7 @@ def position_control(cfg: APFConfig, e: Vec3, xg_dot: Vec3) -> Vec3:
     return _cap3(p0, p1, p2, cfg.v_max)
 
 
-def acceleration_ramp(cfg: APFConfig, v: Vec3, v_prev: Vec3, dt: float) -> Vec3:
+def acceleration_ramp(cfg: APFConfig, v: Vec3, v_prev: Vec3In, dt: float) -> Vec3:
     """The position branch's ramp: the commanded velocity changes by at most
     ``a_max * dt`` per step (a_max 0: no ramp)."""
     if cfg.a_max <= 0.0:
@@ -335,7 +339,7 @@ def acceleration_ramp(cfg: APFConfig, v: Vec3, v_prev: Vec3, dt: float) -> Vec3:
     return v
 
 
-def classify(cfg: APFConfig, v_r: Vec3, v_pc: Vec3, n: Vec3) -> tuple[float, int]:
+def classify(cfg: APFConfig, v_r: Vec3In, v_pc: Vec3In, n: Vec3In) -> tuple[float, int]:
     """(theta_C, obstacle type 1 or 2). theta_C is the angle between the
     heading and the nearest point (``n`` points away from it); the heading
     is the measured TCP velocity, or v_PC when the TCP is (almost) at rest;
@@ -361,12 +365,12 @@ def classify(cfg: APFConfig, v_r: Vec3, v_pc: Vec3, n: Vec3) -> tuple[float, int
     return theta_c, otype
 
 
-def tangent_direction(cfg: APFConfig, e: Vec3, n: Vec3, previous: Vec3 | None) -> Vec3:
+def tangent_direction(cfg: APFConfig, e: Vec3In, n: Vec3In, previous: Any = None) -> Vec3:
     """Unit turning direction around the nearest point: the goal direction
     ``e`` without its part along ``n``. When that is shorter than
     ``tangent_min`` (goal almost straight behind the point) the previous
-    direction is kept, else the short one, else the horizontal ``z x n``
-    (``x x n`` when n is vertical)."""
+    direction (3 floats or an array, converted only then) is kept, else the
+    short one, else the horizontal ``z x n`` (``x x n`` when n is vertical)."""
     e0, e1, e2 = e
     n0, n1, n2 = n
     ne = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
@@ -379,7 +383,7 @@ def tangent_direction(cfg: APFConfig, e: Vec3, n: Vec3, previous: Vec3 | None) -
     if nt >= cfg.tangent_min:
         return t0 / nt, t1 / nt, t2 / nt
     if previous is not None:
-        c0, c1, c2 = previous
+        c0, c1, c2 = np.asarray(previous, dtype=float).tolist()
         cn = c0 * n0 + c1 * n1 + c2 * n2
         c0, c1, c2 = c0 - cn * n0, c1 - cn * n1, c2 - cn * n2
         nc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
@@ -395,7 +399,7 @@ def tangent_direction(cfg: APFConfig, e: Vec3, n: Vec3, previous: Vec3 | None) -
     return c0 / nc, c1 / nc, c2 / nc
 
 
-def approach_cap(v: Vec3, v_pc: Vec3, n: Vec3, v_max: float) -> Vec3:
+def approach_cap(v: Vec3In, v_pc: Vec3In, n: Vec3In, v_max: float) -> Vec3:
     """Cap |v| at v_max so that the approach speed towards the nearest point
     never exceeds the position controller's: if capping would break that,
     the normal part is restored and the rest shrunk to fit the cap."""
@@ -553,13 +557,13 @@ def apf_step(
     xr0, xr1, xr2 = x_r.tolist()
     g0, g1, g2 = xg.tolist()
     e = (g0 - xr0, g1 - xr1, g2 - xr2)
-    v_pc = position_control(cfg, e, tuple(xg_dot.tolist()))
+    v_pc = position_control(cfg, e, xg_dot.tolist())
     if d > cfg.d_at:
-        v = acceleration_ramp(cfg, v_pc, tuple(cstate.v_prev.tolist()), dt)
+        v = acceleration_ramp(cfg, v_pc, cstate.v_prev.tolist(), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
         avoid = (Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
     else:
-        v_r = tuple((J[:3] @ qd_meas).tolist())
+        v_r = (J[:3] @ qd_meas).tolist()
         avoid = _avoid(cfg, cstate, d, n, e, v_pc, v_r, dists, i, x_r, P)
     return _command(cfg, kin, cstate, q, J, R, hold_R, x_r, d, i, dists, v_pc, valid_time, avoid)
 
@@ -581,7 +585,7 @@ def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists
     return out, st
 
 
-def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, v_pc: Vec3, v_r: Vec3,
+def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, v_pc: Vec3, v_r: Vec3In,
            dists: np.ndarray, i: int, x_r: np.ndarray, P: np.ndarray) -> tuple:
     """The collision branches (eqs. 2 and 3): (branch, v, tangent, theta_C,
     type, w, reason)."""
@@ -592,9 +596,8 @@ def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, 
     r0, r1, r2 = kn * n0, kn * n1, kn * n2
     if otype == 1:
         branch = Branch.COLLISION_I
-        prev = None if cstate.tangent is None else tuple(cstate.tangent.tolist())
-        tang = tangent_direction(cfg, e, n, prev)
-        tangent = np.array(tang)
+        tang = tangent_direction(cfg, e, n, cstate.tangent)
+        tangent: np.ndarray | None = np.array(tang)
         kt, kb = cfg.k_tangential, cfg.k_brake
         r0 += kt * tang[0] - kb * v_r[0]
         r1 += kt * tang[1] - kb * v_r[1]
