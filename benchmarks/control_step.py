@@ -27,10 +27,11 @@ from cohaptics.control import APFConfig, APFController, Goal, HapticRenderer
 from cohaptics.robot import HOME_Q
 from cohaptics.robot.base import RobotState
 from cohaptics.robot.kinematics import UR10, DLSResult, Kinematics
+from cohaptics.timing import PERIOD_S
 
 from .common import Row, median, p99, per_call_us
 
-DT = 0.01
+DT = PERIOD_S
 BUDGET_US = DT * 1e6
 
 
