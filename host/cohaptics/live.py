@@ -98,6 +98,17 @@ class LiveStats:
     haptics_lost_s: float = 0.0  # total time under the policy
     haptics_lost_reason: Optional[str] = None  # the last reason
 
+    def count(self, out: Any) -> None:
+        """Book one cycle's controller output."""
+        self.cycles += 1
+        name = out.branch.value
+        self.branches[name] = self.branches.get(name, 0) + 1
+        if out.protective_stop:
+            self.protective_stops += 1
+            self.last_reason = out.reason
+        elif out.d_ro is not None and np.isfinite(out.d_ro):
+            self.min_distance_m = min(self.min_distance_m, float(out.d_ro))
+
     def summary(self) -> str:
         shares = ", ".join("%s %d" % kv for kv in sorted(self.branches.items()))
         d = "%.3f m" % self.min_distance_m if np.isfinite(self.min_distance_m) else "no valid hand sample"
@@ -234,14 +245,7 @@ async def run_live(robot: RobotBackend, tracker: HandTracker, device: Any, *, go
             robot.after_apply(period)
             if device is not None:
                 device.set_setpoint(renderer.render_output(out))
-            stats.cycles += 1
-            name = out.branch.value
-            stats.branches[name] = stats.branches.get(name, 0) + 1
-            if out.protective_stop:
-                stats.protective_stops += 1
-                stats.last_reason = out.reason
-            elif out.d_ro is not None and np.isfinite(out.d_ro):
-                stats.min_distance_m = min(stats.min_distance_m, float(out.d_ro))
+            stats.count(out)
             if on_cycle is not None:
                 on_cycle(out)
             next_t += period
