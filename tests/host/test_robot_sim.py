@@ -435,3 +435,14 @@ def test_speedj_keeps_its_own_copy_of_the_command():
     r.advance(0.01)
     st = r.read_state()
     assert np.all(np.isfinite(st.q)) and np.all(np.isfinite(st.qd))
+
+
+def test_after_apply_sends_nothing_to_a_real_arm(fake_robot):
+    """The live loop's per-cycle hook: a real arm's time runs by itself, so
+    after_apply sends the robot nothing (the simulator's override is tested
+    in test_live)."""
+    b, c, r = fake_robot
+    b.apply(np.zeros(6), 0.01, stop=True)
+    n = len(c.calls)
+    b.after_apply(0.01)
+    assert len(c.calls) == n
