@@ -59,6 +59,7 @@ from typing import Any, AsyncIterator, Callable, Dict, List, Optional, Sequence,
 import cohaptics_protocol as P
 
 from cohaptics.errors import CohapticsError, DeviceDisconnectedError, DeviceRejectedError, DeviceTimeoutError
+from cohaptics.timing import RATE_HZ
 from .connection import END, Connection
 from .cue_health import CueHealth, judge_cues
 from .keystore import KeyStore
@@ -107,7 +108,7 @@ class Device(Connection, SessionLayer, Streamer, RequestLayer):
     """
 
     def __init__(self, transport: Transport, *, timeout: float = 1.0, connect_timeout: float = 5.0,
-                 rate_hz: float = 100.0, reconnect: bool = True, backoff: Tuple[float, float] = (0.1, 5.0),
+                 rate_hz: float = RATE_HZ, reconnect: bool = True, backoff: Tuple[float, float] = (0.1, 5.0),
                  max_attempts: Optional[int] = None, heartbeat: bool = True,
                  dead_after: Optional[float] = None, key: Optional[bytes] = None,
                  keystore: Optional[KeyStore] = None, require_auth: bool = False,

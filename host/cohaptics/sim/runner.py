@@ -43,6 +43,7 @@ from cohaptics.control.ssm import SSMLayer
 from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
 from cohaptics.emu import EmulatedRecyGlide
 from cohaptics.errors import CohapticsError
+from cohaptics.timing import PERIOD_S
 from cohaptics.robot import SimRobot
 from cohaptics.robot.kinematics import dls_solve
 
@@ -79,7 +80,7 @@ __all__ = [
     "default_scenario",
 ]
 
-DT = 0.01  # s, controller and device period (100 Hz)
+DT = PERIOD_S  # s, controller and device period (100 Hz)
 TICK_MS = 10
 NOISE_BLOCK = 1024  # control steps of tracker noise drawn at once
 EMULATORS = ("in-process", "micropython")
