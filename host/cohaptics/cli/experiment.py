@@ -22,7 +22,7 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 from cohaptics.errors import CohapticsError
 
@@ -165,33 +165,46 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _prepare(args: argparse.Namespace, what: str, folder: str) -> Path:
+    """The common start of the in-process-only runs: checks, output folder."""
+    _check(args)
+    if args.emulator != "in-process":
+        raise CohapticsError("%s runs the in-process emulator only: drop --emulator" % what)
+    return _out_dir(args, folder)
+
+
+def _write(out: Path, write: Callable[[], dict]) -> dict:
+    """Create ``out`` and write into it; an unwritable folder is one line."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        files = write()
+    except OSError as e:
+        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
+    _print_files(files)
+    return files
+
+
 def free_drive(args: argparse.Namespace, command: str) -> dict:
     """``experiment 2 --free-drive``: FDCM reached, its cue, guide(), release."""
     from cohaptics.sim import plots
     from cohaptics.sim.freedrive import FreeDriveScenario, freedrive_table, run_freedrive_experiment
     from cohaptics.sim.sweep_report import write_sweep
 
-    _check(args)
-    if args.emulator != "in-process":
-        raise CohapticsError("--free-drive runs the in-process emulator only: drop --emulator")
-    out = _out_dir(args, "exp2-free-drive")
+    out = _prepare(args, "--free-drive", "exp2-free-drive")
     seeds = list(range(args.seed, args.seed + args.runs))
     m = run_freedrive_experiment(seeds, jobs=args.jobs)
     first = m.pop("first")
     scn = FreeDriveScenario()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+
+    def write() -> dict:
         fig = plots.plot_distance({c: first[c].log(10.0) for c in ("without", "with")}, out / "distance.png",
                                   d_at=scn.exp2.apf.d_at, window=scn.exp2.render.window_far, d_act=scn.exp2.apf.d_act)
-        files = write_sweep(out, "free drive exercised (FDCM, its cue, guide())", freedrive_table(m), m,
-                            [("Robot-hand distance: the hand comes inside d_ACT and holds the arm", Path(fig).name)],
-                            command, ["With the display the worker pushes on the felt FDCM cue (both motors at 70 % "
-                                      "duty); without it, once it sees the arm stop. The arm moves by guide() in "
-                                      "free drive and resumes its move when the hand has let go (d > d_DCT)."])
-    except OSError as e:
-        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
-    _print_files(files)
-    return files
+        return write_sweep(out, "free drive exercised (FDCM, its cue, guide())", freedrive_table(m), m,
+                           [("Robot-hand distance: the hand comes inside d_ACT and holds the arm", Path(fig).name)],
+                           command, ["With the display the worker pushes on the felt FDCM cue (both motors at 70 % "
+                                     "duty); without it, once it sees the arm stop. The arm moves by guide() in "
+                                     "free drive and resumes its move when the hand has let go (d > d_DCT)."])
+    return _write(out, write)
 
 
 def link_sweep(args: argparse.Namespace, command: str) -> dict:
@@ -199,27 +212,21 @@ def link_sweep(args: argparse.Namespace, command: str) -> dict:
     from cohaptics.sim.link import SWEEP_BASE, run_link_sweep
     from cohaptics.sim.sweep_report import link_table, plot_link, write_sweep
 
-    _check(args)
-    if args.emulator != "in-process":
-        raise CohapticsError("--link-sweep runs the in-process emulator only: drop --emulator")
-    out = _out_dir(args, "exp3-link")
+    out = _prepare(args, "--link-sweep", "exp3-link")
     runs = args.runs if args.runs_given else 3
     m = run_link_sweep(list(range(args.seed, args.seed + runs)), jobs=args.jobs, progress=not args.no_progress)
     m["base_link"] = SWEEP_BASE.to_dict()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+
+    def write() -> dict:
         fig = plot_link(m, out / "link_sweep.png")
-        files = write_sweep(out, "experiment 3 against the radio link", link_table(m), m,
-                            [("Effects against link latency and loss", Path(fig).name)], command,
-                            ["The link model (sim/link.py) is an assumption: BLE connection events every 30 ms, "
-                             "half-normal jitter, 5 % lost events and 0.05 dropout bursts per second (300 ms mean) in "
-                             "the latency sweep; the loss sweep has no extra latency and no bursts.",
-                             "'haptics stop helping' = the first latency at which the seed-mean effect has lost "
-                             "its sign; the firmware's link watchdog acts on long outages as on a board."])
-    except OSError as e:
-        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
-    _print_files(files)
-    return files
+        return write_sweep(out, "experiment 3 against the radio link", link_table(m), m,
+                           [("Effects against link latency and loss", Path(fig).name)], command,
+                           ["The link model (sim/link.py) is an assumption: BLE connection events every 30 ms, "
+                            "half-normal jitter, 5 % lost events and 0.05 dropout bursts per second (300 ms mean) in "
+                            "the latency sweep; the loss sweep has no extra latency and no bursts.",
+                            "'haptics stop helping' = the first latency at which the seed-mean effect has lost "
+                            "its sign; the firmware's link watchdog acts on long outages as on a board."])
+    return _write(out, write)
 
 
 def experiment4(args: argparse.Namespace, command: str) -> dict:
@@ -227,26 +234,20 @@ def experiment4(args: argparse.Namespace, command: str) -> dict:
     from cohaptics.sim.exp4 import run_experiment4
     from cohaptics.sim.sweep_report import exp4_table, plot_exp4_pareto, write_sweep
 
-    _check(args)
-    if args.emulator != "in-process":
-        raise CohapticsError("experiment 4 runs the in-process emulator only: drop --emulator")
-    out = _out_dir(args, "exp4")
+    out = _prepare(args, "experiment 4", "exp4")
     seeds = list(range(args.seed, args.seed + args.runs))
     m = run_experiment4(seeds, jobs=args.jobs, progress=not args.no_progress)
     m.pop("first_traces", None)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+
+    def write() -> dict:
         fig = plot_exp4_pareto(m, out / "pareto.png")
-        files = write_sweep(out, "experiment 4, ISO/TS 15066 SSM vs APF, with and without haptics", exp4_table(m), m,
-                            [("Safety vs productivity per condition", Path(fig).name)], command,
-                            ["SSM parameters and their sources: docs/ssm.md. The SSM controller only slows and "
-                             "stops; the APF bends the path. 'ssm+haptics' renders the mode from the distance.",
-                             "A violation is the robot moving while the separation is below S_p for its actual "
-                             "speed (forward difference of the 100 Hz TCP trace)."])
-    except OSError as e:
-        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
-    _print_files(files)
-    return files
+        return write_sweep(out, "experiment 4, ISO/TS 15066 SSM vs APF, with and without haptics", exp4_table(m), m,
+                           [("Safety vs productivity per condition", Path(fig).name)], command,
+                           ["SSM parameters and their sources: docs/ssm.md. The SSM controller only slows and "
+                            "stops; the APF bends the path. 'ssm+haptics' renders the mode from the distance.",
+                            "A violation is the robot moving while the separation is below S_p for its actual "
+                            "speed (forward difference of the 100 Hz TCP trace)."])
+    return _write(out, write)
 
 
 def _out_dir(args: argparse.Namespace, tag: str) -> Path:
@@ -271,26 +272,20 @@ def sensitivity(args: argparse.Namespace, command: str) -> dict:
     from cohaptics.sim.sensitivity import SWEEP, run_sensitivity
     from cohaptics.sim.sweep_report import plot_sensitivity, sensitivity_table, write_sweep
 
-    _check(args)
-    if args.emulator != "in-process":
-        raise CohapticsError("--sensitivity runs the in-process emulator only: drop --emulator")
-    out = _out_dir(args, "exp3-sensitivity")
+    out = _prepare(args, "--sensitivity", "exp3-sensitivity")
     runs = args.runs if args.runs_given else 3
     seeds = list(range(args.seed, args.seed + runs))
     res = run_sensitivity(seeds, jobs=args.jobs, progress=not args.no_progress)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
+
+    def write() -> dict:
         fig = plot_sensitivity(res, out / "sensitivity.png")
-        files = write_sweep(out, "experiment 3, sensitivity of the effects to the worker model",
-                            sensitivity_table(res), {"seeds": res.seeds, "sweep": SWEEP, "settings": res.settings,
-                                                     "bands": res.bands},
-                            [("Each effect at the low and high end of every parameter", Path(fig).name)], command,
-                            ["One parameter at a time; the band is the range of the seed-mean effects over all "
-                             "settings. Ranges and their sources: docs/worker-model.md."])
-    except OSError as e:
-        raise CohapticsError("cannot write the outputs to %s (%s): pick another --out" % (out, e.strerror or e)) from None
-    _print_files(files)
-    return files
+        return write_sweep(out, "experiment 3, sensitivity of the effects to the worker model",
+                           sensitivity_table(res), {"seeds": res.seeds, "sweep": SWEEP, "settings": res.settings,
+                                                    "bands": res.bands},
+                           [("Each effect at the low and high end of every parameter", Path(fig).name)], command,
+                           ["One parameter at a time; the band is the range of the seed-mean effects over all "
+                            "settings. Ranges and their sources: docs/worker-model.md."])
+    return _write(out, write)
 
 
 def _extra(args: argparse.Namespace) -> Sequence[str]:
