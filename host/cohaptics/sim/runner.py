@@ -32,7 +32,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -453,49 +453,65 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
                 progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
                 position_only: bool = False, whole_body: bool = False) -> RunTrace:
-    """The 100 Hz loop. ssm: an SSM layer limiting the controller's output;
-    position_only: the controller ignores the hand (the APF's position
-    controller; with ``ssm`` that is the SSM controller) and the display
-    takes its mode from the distance. The device may be a radio link model
-    around the emulated RecyGlide (:mod:`cohaptics.sim.link`). Whole-body
-    distance (robot link capsules to the forearm capsule) is logged at 10 Hz;
-    with ``whole_body`` the renderer and the SSM layer use it too (the
-    smaller of it and the TCP distance)."""
+    """One run of the 100 Hz loop (:func:`_run_steps`), traced. ssm: an SSM
+    layer limiting the controller's output; position_only: the controller
+    ignores the hand (the APF's position controller; with ``ssm`` that is
+    the SSM controller) and the display takes its mode from the distance.
+    The device may be a radio link model around the emulated RecyGlide
+    (:mod:`cohaptics.sim.link`). Whole-body distance (robot link capsules to
+    the forearm capsule) is logged at 10 Hz; with ``whole_body`` the
+    renderer and the SSM layer use it too (the smaller of it and the TCP
+    distance)."""
     kin_robot = SimRobot()
-    q0 = ik_pose(kin_robot.kinematics, start, TOOL_DOWN)
-    robot = SimRobot(q0=q0)
+    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, start, TOOL_DOWN))
     if worker is None or position_only:
         apf = apf.replace(allow_empty=True)
     ctrl = APFController(apf, robot.kinematics)
-    renderer = HapticRenderer(render)
     x0 = robot.read_state().tcp_position.copy()
     via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN)
-    hold = Goal(x0, None, TOOL_DOWN)
-    nmax = int(round(max_time / DT))
     rec = _Recorder()
     wb_log: list[tuple[float, float, int]] = []
-    guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
-    empty = np.zeros((0, 3))
-    hand = worker.position.copy() if worker is not None else None
-    seq = 0
-    end_k = None
     wall0 = time.perf_counter()
     frames0 = getattr(device, "frames", 0)
-    status_every = 50
+    lost_steps = _run_steps(robot, ctrl, HapticRenderer(render), via, Goal(x0, None, TOOL_DOWN), device, worker,
+                            rec, wb_log,
+                            settle=settle, tail=tail, max_time=max_time, tracker_noise=tracker_noise,
+                            rng_tracker=rng_tracker, ssm=ssm, position_only=position_only,
+                            whole_body=whole_body, progress=progress,
+                            label="%s/%s seed %d" % (experiment, condition, seed))
+    completed = via.done
+    trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
+                      completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
+                      frames_sent=getattr(device, "frames", 0) - frames0,
+                      device_errors=len(getattr(device, "errors", ())),
+                      info=_run_info(worker, ssm, device, wb_log), haptics_lost_steps=lost_steps)
+    if progress is not None:
+        progress.finish_run(trace.sim_s)
+    return trace
+
+
+def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, via: ViaPointTracker,
+               hold: Goal, device: DeviceLink, worker: TaskWorker | None, rec: _Recorder, wb_log: list, *,
+               settle: float, tail: float, max_time: float, tracker_noise: float,
+               rng_tracker: np.random.Generator, ssm: SSMLayer | None, position_only: bool,
+               whole_body: bool, progress: Progress | None, label: str) -> int:
+    """The 100 Hz steps until ``tail`` s after the last via point (or
+    ``max_time``; ``hold`` until ``settle``): tracker sample -> controller
+    -> renderer -> device -> robot -> worker, recorded into ``rec``. Returns the steps on which the
+    device's cue health was not OK."""
+    empty = np.zeros((0, 3))
+    hand = worker.position.copy() if worker is not None else None
+    guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
+    seq = 0
+    end_k = None
+    lost_steps = 0
     # The loop runs ~10^4 times per run: look the per-step callables up once.
     read_state, ctrl_step, render = robot.read_state, ctrl.step, renderer.render_output
     send, apply, advance, rendered = device.send, robot.apply, device.advance, device.rendered
     cue_health = getattr(device, "cue_health", None)
-    lost_steps = 0
-    # Tracker noise comes in blocks of NOISE_BLOCK steps: one (NOISE_BLOCK, 3)
-    # draw gives exactly the values of as many draws of 3 (the generator
-    # fills row by row), at a fraction of the per-call cost. rng_tracker is
-    # this run's alone, so drawing ahead changes nothing else.
-    normal = rng_tracker.standard_normal
-    noise = empty
-    j = NOISE_BLOCK
+    next_noise = _noise_rows(rng_tracker, tracker_noise).__next__
     add_row, add_tcp, add_hand = rec.rows.append, rec.tcp.append, rec.hand.append
-    for k in range(nmax):
+    for k in range(int(round(max_time / DT))):
         t = k * DT
         state = read_state()
         x = state.tcp_position
@@ -507,29 +523,16 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
             break
         tracking = t >= settle and not via.done
         goal = via.goal(x, t) if tracking else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
-        if hand is not None:
-            if tracker_noise > 0:
-                if j == NOISE_BLOCK:
-                    noise = normal((NOISE_BLOCK, 3))
-                    noise *= tracker_noise
-                    j = 0
-                sample = hand + noise[j]
-                j += 1
-            else:
-                sample = hand
-        else:
+        if hand is None:
             sample = empty
+        else:
+            sample = hand + next_noise() if tracker_noise > 0 else hand
         if position_only:
-            out = ctrl_step(state, empty, goal, DT)
-            d_h = _distance(x, sample)
-            out = replace(out, d_ro=d_h)
+            out = replace(ctrl_step(state, empty, goal, DT), d_ro=_distance(x, sample))
         else:
             out = ctrl_step(state, sample, goal, DT)
         if worker is not None and (whole_body or k % 10 == 0):
-            wb = whole_body_distance(robot.kinematics, state.q, hand, elbow_point(worker.shoulder, hand))
-            wb_log.append((wb.distance, wb.tcp_distance, wb.link))
-            if whole_body and wb.distance < out.d_ro:
-                out = replace(out, d_ro=wb.distance)
+            out = _whole_body_step(robot, worker, state.q, hand, out, whole_body, wb_log)
         if ssm is not None:
             out = ssm.limit(out, out.d_ro)
         sp = renderer.render(out.d_ro, None) if position_only else render(out)
@@ -549,10 +552,39 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         if worker is not None:
             add_hand(hand.tolist())
             hand = worker.step(t + DT, DT, pc, x)
-        if progress is not None and k % status_every == 0:
-            progress.update(t, "%s/%s seed %d t=%5.1f s" % (experiment, condition, seed, t))
-    completed = via.done
-    info = {}
+        if progress is not None and k % 50 == 0:
+            progress.update(t, "%s t=%5.1f s" % (label, t))
+    return lost_steps
+
+
+def _noise_rows(rng: np.random.Generator, sd: float) -> Iterator[np.ndarray]:
+    """Tracker noise, one 3-row per step, drawn NOISE_BLOCK steps at a time:
+    one (NOISE_BLOCK, 3) draw gives exactly the values of as many draws of 3
+    (the generator fills row by row), at a fraction of the per-call cost.
+    The rng is this run's alone, so drawing ahead changes nothing else;
+    nothing is drawn until the first row is asked for."""
+    normal = rng.standard_normal
+    while True:
+        block = normal((NOISE_BLOCK, 3))
+        block *= sd
+        yield from block
+
+
+def _whole_body_step(robot: SimRobot, worker: TaskWorker, q: np.ndarray, hand: np.ndarray, out: Any,
+                     whole_body: bool, wb_log: list) -> Any:
+    """Log the whole-body distance (robot capsules to the forearm) and, with
+    ``whole_body``, hand the controller output the smaller distance."""
+    wb = whole_body_distance(robot.kinematics, q, hand, elbow_point(worker.shoulder, hand))
+    wb_log.append((wb.distance, wb.tcp_distance, wb.link))
+    if whole_body and wb.distance < out.d_ro:
+        return replace(out, d_ro=wb.distance)
+    return out
+
+
+def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLink, wb_log: list) -> dict:
+    """A run's ``info``: the worker's reactions, the SSM layer's and the
+    link's counts, whichever took part."""
+    info: dict[str, Any] = {}
     if worker is not None:
         info = {"reactions": worker.reactions, "visual_reactions": worker.visual_reactions,
                 "felt_time_s": worker.felt_time, "suspended_time_s": worker.suspended_time,
@@ -565,14 +597,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         info["ssm_scaled_s"] = ssm.scaled_steps * DT
     if hasattr(device, "stats"):
         info["link"] = device.stats()
-    trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
-                      completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
-                      frames_sent=getattr(device, "frames", 0) - frames0,
-                      device_errors=len(getattr(device, "errors", ())), info=info,
-                      haptics_lost_steps=lost_steps)
-    if progress is not None:
-        progress.finish_run(trace.sim_s)
-    return trace
+    return info
 
 
 def _guide(robot: SimRobot, v: np.ndarray | None) -> None:

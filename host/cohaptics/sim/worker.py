@@ -415,6 +415,24 @@ class TaskWorker:
 
         percept: the device's rendering now (ignored without feedback);
         tcp: the TCP position the worker may see (late visual notice)."""
+        felt, want, alarm, visual = self._perceive(t, dt, percept, tcp)
+        if self._pending is None and felt and want > 0.0:
+            self._decide(t, want, alarm, visual)
+        if self._pending is not None and t >= self._pending[0]:
+            self._react(t, tcp)
+        off = self._offset(t)
+        if self._suspended:
+            self.suspended_time += dt
+            off = self._maybe_resume(t, want, alarm, off)
+        else:
+            self._advance_task(t, felt)
+        return self._place_hand(t, dt, off)
+
+    def _perceive(self, t: float, dt: float, percept: Percept | None,
+                  tcp: np.ndarray | None) -> tuple[bool, float, bool, bool]:
+        """What the worker notices now: (felt, want, alarm, visual) -- a cue
+        felt (or the robot seen), the retreat it asks for (m), whether it is
+        an alarm, whether the retreat comes from seeing the robot."""
         p = self.p
         felt = False
         want = 0.0
@@ -443,67 +461,69 @@ class TaskWorker:
         else:
             self._habit = 0.0
             self._missed = 0.0
+        return felt, want, alarm, visual
 
-        if self._pending is None and felt and want > 0.0:
-            self._decide(t, want, alarm, visual)
+    def _react(self, t: float, tcp: np.ndarray | None) -> None:
+        """The pending reaction fires: suspend the task (once per episode)
+        and add a retreat submovement for what the cue asks beyond the
+        retreat already planned."""
+        _, want_c, was_visual, look = self._pending
+        self._pending = None
+        if look and tcp is not None:
+            self._fix = (t, np.array(tcp, dtype=float))  # it looked up: a visual fix
+        if not self._suspended:
+            here = self._base(t)
+            self._from = here.copy()
+            self._to = here.copy()
+            self._T = 0.0
+            self._suspended = True
+            self._suspended_since = t
+            self._planned = self._habit
+            self._wait_since = None
+            self._away = None  # a new episode: pick its direction afresh
+        extra = want_c - self._planned
+        if extra > 0.0:
+            self._add_retreat(t, extra)
+            self._planned = want_c
+            if was_visual:
+                self.visual_reactions += 1
+            else:
+                self.reactions += 1
 
-        # A reaction fires: suspend the task, add a retreat submovement.
-        if self._pending is not None and t >= self._pending[0]:
-            _, want_c, was_visual, look = self._pending
-            self._pending = None
-            if look and tcp is not None:
-                self._fix = (t, np.array(tcp, dtype=float))  # it looked up: a visual fix
-            if not self._suspended:
-                here = self._base(t)
-                self._from = here.copy()
-                self._to = here.copy()
-                self._T = 0.0
-                self._suspended = True
-                self._suspended_since = t
-                self._planned = self._habit
-                self._wait_since = None
-                self._away = None  # a new episode: pick its direction afresh
-            extra = want_c - self._planned
-            if extra > 0.0:
-                self._add_retreat(t, extra)
-                self._planned = want_c
-                if was_visual:
-                    self.visual_reactions += 1
-                else:
-                    self.reactions += 1
+    def _maybe_resume(self, t: float, want: float, alarm: bool, off: np.ndarray) -> np.ndarray:
+        """Suspended: back to work once nothing has been felt for a while, or
+        after suspend_max with only a mild cue left (habituation), hand at
+        rest. Returns the retreat offset to add to the task position."""
+        calm = t - self._last_felt >= self._resume_after
+        habituated = t - self._suspended_since >= self.p.suspend_max and not alarm
+        if self._pending is None and not self._subs and (calm or habituated):
+            self._habit = want if not calm else 0.0
+            # Hold here, then redo the interrupted action: its reach goes
+            # through the same gate as any new reach (wait_while_cued).
+            here = self._base(t) + off
+            self._done = np.zeros(3)
+            off = self._done.copy()
+            self._suspended = False
+            self._planned = 0.0
+            self._from = here.copy()
+            self._to = here.copy()
+            self._prev_base = here.copy()  # the retreat becomes the task's start: no motion sensed
+            self._T = 0.0
+            self._at_target = True
+            self._dwell_until = t
+            self._wait_since = None
+            self._resume_task(t)
+        return off
 
-        off = self._offset(t)
+    def _place_hand(self, t: float, dt: float, off: np.ndarray) -> np.ndarray:
+        """The hand now: task position + retreat offset (+ jitter at a task
+        point), never below the table; sets ``position`` and senses motion.
 
-        # Back to work once nothing has been felt for a while, or after
-        # suspend_max with only a mild cue left (habituation), hand at rest.
-        if self._suspended:
-            self.suspended_time += dt
-            calm = t - self._last_felt >= self._resume_after
-            habituated = t - self._suspended_since >= p.suspend_max and not alarm
-            if self._pending is None and not self._subs and (calm or habituated):
-                self._habit = want if not calm else 0.0
-                # Hold here, then redo the interrupted action: its reach goes
-                # through the same gate as any new reach (wait_while_cued).
-                here = self._base(t) + off
-                self._done = np.zeros(3)
-                off = self._done.copy()
-                self._suspended = False
-                self._planned = 0.0
-                self._from = here.copy()
-                self._to = here.copy()
-                self._prev_base = here.copy()  # the retreat becomes the task's start: no motion sensed
-                self._T = 0.0
-                self._at_target = True
-                self._dwell_until = t
-                self._wait_since = None
-                self._resume_task(t)
-        else:
-            self._advance_task(t, felt)
-
-        # Jitter while the hand works at a task point (OU process:
-        # jit = a * jit + c * N(0, 1)); a and c depend on dt only. On floats:
-        # numpy's per-call cost on 3 elements is many times the arithmetic
-        # (the same IEEE operations, so the same values).
+        Jitter is an OU process (jit = a * jit + c * N(0, 1)); a and c
+        depend on dt only. On floats: numpy's per-call cost on 3 elements is
+        many times the arithmetic (the same IEEE operations, so the same
+        values)."""
+        p = self.p
         if dt != self._jit_dt:
             a = math.exp(-dt / p.jitter_tau)
             self._jit_dt, self._jit_a, self._jit_c = dt, a, p.jitter_sd * math.sqrt(1.0 - a * a)
