@@ -32,7 +32,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -475,8 +475,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     frames0 = getattr(device, "frames", 0)
     lost_steps = _run_steps(robot, ctrl, HapticRenderer(render), via, Goal(x0, None, TOOL_DOWN), device, worker,
                             rec, wb_log,
-                            settle=settle, tail=tail, max_time=max_time, tracker_noise=tracker_noise,
-                            rng_tracker=rng_tracker, ssm=ssm, position_only=position_only,
+                            settle=settle, tail=tail, max_time=max_time, ssm=ssm, position_only=position_only,
+                            noise=_noise_rows(rng_tracker, tracker_noise).__next__ if tracker_noise > 0 else None,
                             whole_body=whole_body, progress=progress,
                             label="%s/%s seed %d" % (experiment, condition, seed))
     completed = via.done
@@ -492,24 +492,22 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
 
 def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, via: ViaPointTracker,
                hold: Goal, device: DeviceLink, worker: TaskWorker | None, rec: _Recorder, wb_log: list, *,
-               settle: float, tail: float, max_time: float, tracker_noise: float,
-               rng_tracker: np.random.Generator, ssm: SSMLayer | None, position_only: bool,
-               whole_body: bool, progress: Progress | None, label: str) -> int:
-    """The 100 Hz steps until ``tail`` s after the last via point (or
-    ``max_time``; ``hold`` until ``settle``): tracker sample -> controller
-    -> renderer -> device -> robot -> worker, recorded into ``rec``. Returns the steps on which the
-    device's cue health was not OK."""
+               settle: float, tail: float, max_time: float, noise: Callable[[], np.ndarray] | None,
+               ssm: SSMLayer | None, position_only: bool, whole_body: bool, progress: Progress | None,
+               label: str) -> int:
+    """The 100 Hz steps, ``hold`` until ``settle``, on to ``tail`` s after the
+    last via point (or ``max_time``): tracker sample (hand + ``noise()``) ->
+    controller -> renderer -> device -> robot -> worker, recorded into
+    ``rec``. Returns the steps on which the device's cue health was not OK."""
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
-    seq = 0
+    seq = lost_steps = 0
     end_k = None
-    lost_steps = 0
     # The loop runs ~10^4 times per run: look the per-step callables up once.
     read_state, ctrl_step, render = robot.read_state, ctrl.step, renderer.render_output
     send, apply, advance, rendered = device.send, robot.apply, device.advance, device.rendered
     cue_health = getattr(device, "cue_health", None)
-    next_noise = _noise_rows(rng_tracker, tracker_noise).__next__
     add_row, add_tcp, add_hand = rec.rows.append, rec.tcp.append, rec.hand.append
     for k in range(int(round(max_time / DT))):
         t = k * DT
@@ -523,10 +521,7 @@ def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, v
             break
         tracking = t >= settle and not via.done
         goal = via.goal(x, t) if tracking else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
-        if hand is None:
-            sample = empty
-        else:
-            sample = hand + next_noise() if tracker_noise > 0 else hand
+        sample = empty if hand is None else (hand if noise is None else hand + noise())
         if position_only:
             out = replace(ctrl_step(state, empty, goal, DT), d_ro=_distance(x, sample))
         else:
