@@ -531,24 +531,14 @@ class AuthFuzzer(F.Fuzzer):
     def _send(self, f, dt):
         return self.h.send_sealed(f, dt)
 
-    def run(self, frames):
-        h = self.h
-        rng = self.rng
-        while h.frames < frames:
-            if self.config_period and rng.below(self.config_period) == 0:
-                self.config_step()  # sealed SET_CONFIG (F.Fuzzer's, via _send)
-            elif self.reboot_period and rng.below(self.reboot_period) == 0:
-                h.reboot()
-            elif self.legit:
-                self.legit_round()
-            else:
-                self.step()
-            if self.probe_every and h.frames >= self.next_probe:
-                self.next_probe = h.frames + self.probe_every
-                h.probe(rng)
+    def step(self):
+        if self.legit:
+            self.legit_round()
+        else:
+            self.attack_step()
 
     # host + attacker --------------------------------------------------------------------------
-    def step(self):
+    def attack_step(self):
         rng = self.rng
         h = self.h
         if h.hcmac is None and rng.below(3):

@@ -921,16 +921,20 @@ class Fuzzer:
             elif self.reboot_period and rng.below(self.reboot_period) == 0:
                 h.reboot()
             else:
-                r = rng.below(1000)
-                if r < 35:
-                    self.upload_step()
-                elif r < 95:
-                    self.envelope_step()
-                else:
-                    self.frame_step()
+                self.step()
             if self.probe_every and h.frames >= self.next_probe:
                 self.next_probe = h.frames + self.probe_every
                 h.probe(rng)
+
+    def step(self):
+        # One fuzzing move (subclasses replace it; run() keeps the schedule).
+        r = self.rng.below(1000)
+        if r < 35:
+            self.upload_step()
+        elif r < 95:
+            self.envelope_step()
+        else:
+            self.frame_step()
 
     def frame_step(self):
         rng = self.rng
