@@ -126,7 +126,8 @@ class AuthHarness(F.Harness):
         self.m_cmac = None  # the model's session key (None: no session)
         self.m_last = 0  # last counter the device accepted
         self.m_tr = None  # transcript of the pending challenge
-        self.fail_at = None  # tick of the last failed proof or device-ended session
+        self.fail_at = None  # tick of the last strike: a failed proof or the MAX_BAD_TAGS-th bad tag
+        self.tag_fails = 0  # bad tags the device has counted in this session (it ends it at MAX_BAD_TAGS)
         self.bad_tags = 0  # AUTH_FAILED / REPLAY in the current session
         self.hello_seen = False  # a refused hello since the session began
         self.hcmac = None  # the host's idea of its session
@@ -259,7 +260,7 @@ class AuthHarness(F.Harness):
     def _device_ended(self):
         self.m_cmac = None
         self.au["session_ends_device"] += 1
-        self.fail_at = self.hal.ticks_ms()  # a back-off may follow
+        self.tag_fails = 0
         self.ever_failed = True
         self.outcome = "ended"
 
@@ -286,6 +287,11 @@ class AuthHarness(F.Harness):
         if want == P.ERR_AUTH_FAILED or want == P.ERR_REPLAY:
             self.bad_tags += 1  # the device may end the session on these, and back off
             self.ever_failed = True
+        if want == P.ERR_AUTH_FAILED:
+            self.tag_fails += 1
+            if self.tag_fails >= P.MAX_BAD_TAGS:  # the device strikes now, not when we notice the end
+                self.fail_at = self.hal.ticks_ms()
+                self.tag_fails = 0
         if got == P.ERR_NOT_AUTHENTICATED and got != want and self._end_explained():
             self._device_ended()
         elif got != want:
@@ -347,6 +353,7 @@ class AuthHarness(F.Harness):
         if self.m_cmac is not None:
             self.au["session_drops_hello"] += 1  # documented DoS: a handshake ends the session
         self.m_cmac = None
+        self.tag_fails = 0  # the device's hello resets its count
         self.m_tr = P.auth_transcript(ev["device_id"], ev["nonce"], bytes(buf[2:P.AUTH_HELLO_LEN]))
         self.au["challenges"] += 1
 
@@ -369,6 +376,7 @@ class AuthHarness(F.Harness):
         self.m_cmac = P.Cmac(P.session_key(SECRET, t), P.default_aes())
         self.m_last = 0
         self.bad_tags = 0
+        self.tag_fails = 0
         self.hello_seen = False
         self.au["logins"] += 1
         self.outcome = "ok"
@@ -384,6 +392,7 @@ class AuthHarness(F.Harness):
         self.dev.link_reset()
         self.m_cmac = None
         self.m_tr = None
+        self.tag_fails = 0
         self.au["link_resets"] += 1
         if self.dev.flags & P.FLAG_AUTHENTICATED:
             self.flag("authenticated_flag_after_link_reset", "")
