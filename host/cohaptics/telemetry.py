@@ -14,17 +14,25 @@ broken recorder must not halt a robot that is otherwise safe.
 Times: ``t`` is the loop's monotonic clock (seconds; simulated seconds in
 the simulator) and ``wall`` the wall clock (``time.time()``) of the same
 instant, so a recording can be lined up with other logs.
+
+Rows: a Cycle flattened into one tuple of floats laid out as :data:`ROW`
+says (:func:`cycle_row`). It is what the sinks keep of a cycle: the
+simulator appends rows directly (a tuple costs a microsecond, a Cycle
+tens), and the recorder and the live view build their messages from rows,
+so both show the same numbers.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import dataclass, field
-from typing import Any, Iterable, List, Optional, Protocol, runtime_checkable
+from typing import Any, Dict, Iterable, List, Optional, Protocol, Tuple, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Cycle", "Event", "EVENT_KINDS", "Sink", "Telemetry"]
+__all__ = ["Cycle", "Event", "EVENT_KINDS", "Sink", "Telemetry", "BRANCH_CODES", "ROW", "ROW_INDEX", "width",
+           "offsets", "cycle_row"]
 
 # Event kinds a loop may report (a sink must accept unknown ones, too).
 EVENT_KINDS = (
@@ -35,6 +43,87 @@ EVENT_KINDS = (
     "run_start",        # fields: what the run is (robot, mocap, device, experiment, condition, seed ...)
     "run_end",          # fields: the run's summary
 )
+
+# The controller's branches as the numbers plots and recordings carry.
+BRANCH_CODES = {"position": 0, "collision_I": 1, "collision_II": 2, "fdcm": 3, "protective_stop": 4}
+
+# (field, width, unit / meaning). A row is one flat tuple of floats: these
+# fields' values in order, each field its width of columns (offsets()).
+# ``P`` is the number of tracked points of the run (``n_points`` in its
+# run_start event), so ``3P`` columns hold P points as x, y, z.
+ROW: Tuple[Tuple[str, str, str], ...] = (
+    ("t", "1", "s, the loop's monotonic clock (simulated s in the simulator)"),
+    ("wall", "1", "s since the epoch, time.time() at the same instant"),
+    ("q", "6", "joint positions, rad"),
+    ("qd", "6", "commanded joint velocities, rad/s"),
+    ("tcp", "3", "TCP position in the base frame, m"),
+    ("tcp_pose", "12", "TCP pose: the top three rows of its 4x4 transform in the base frame, row by row"),
+    ("raw", "3P", "raw tracker samples in the base frame, m (NaN: no sample)"),
+    ("points", "3P", "calibrated, filtered tracked points in the base frame, m"),
+    ("tracker_ok", "1", "1: the sample guard accepted the tracker, 0: fault"),
+    ("d_ro", "P", "robot to each tracked point, m"),
+    ("d", "1", "the distance the controller used, m (inf: no point)"),
+    ("branch", "1", "controller branch code (BRANCH_CODES: position 0, collision_I 1, collision_II 2, fdcm 3, "
+                    "protective_stop 4)"),
+    ("halt", "1", "1: a protective stop was applied"),
+    ("late_ms", "1", "how late the cycle started, ms"),
+    ("sp_pos_mm", "1", "setpoint sent: contact position, mm (NaN: no device)"),
+    ("sp_depth_mm", "1", "setpoint sent: contact depth, mm"),
+    ("sp_slot", "1", "setpoint sent: vibration slot"),
+    ("haptics_ok", "1", "1: the device confirmed its cues, 0: not, NaN: no device"),
+    ("r_pos_mm", "1", "what the device rendered: contact position, mm (NaN: unknown)"),
+    ("r_depth_mm", "1", "rendered contact depth, mm"),
+    ("r_m1", "1", "rendered motor 1 duty"),
+    ("r_m2", "1", "rendered motor 2 duty"),
+    ("hand", "3", "simulator only: the modelled worker's true hand, m (NaN otherwise)"),
+    ("label", "1", "simulator only: the robot's trajectory number (0 idle)"),
+)
+ROW_INDEX: Dict[str, int] = {name: i for i, (name, _, _) in enumerate(ROW)}
+
+
+def width(spec: str, n_points: int) -> int:
+    """Columns of a field: "3P" with 2 points is 6."""
+    if spec.endswith("P"):
+        return int(spec[:-1] or 1) * n_points
+    return int(spec)
+
+
+def offsets(n_points: int) -> Dict[str, Tuple[int, int]]:
+    """field -> (first column, width) in a flat row with P = n_points."""
+    out, at = {}, 0
+    for name, spec, _ in ROW:
+        w = width(spec, n_points)
+        out[name] = (at, w)
+        at += w
+    return out
+
+
+def _pad(values: Any, n: int) -> List[float]:
+    """``n`` floats from ``values`` (NaN-padded, cut to n)."""
+    flat = [] if values is None else np.asarray(values, dtype=float).ravel().tolist()
+    return (flat + [math.nan] * n)[:n]
+
+
+def cycle_row(c: "Cycle", n_points: int) -> tuple:
+    """The flat :data:`ROW` of a Cycle (P = ``n_points``)."""
+    tcp = np.asarray(c.tcp, dtype=float)
+    if tcp.shape == (4, 4):
+        pos, rot = tcp[:3, 3].tolist(), tcp.ravel().tolist()[:12]
+    else:
+        pos, rot = _pad(tcp, 3), _pad(c.extra.get("tcp_pose"), 12)
+    d_ro = _pad(c.d_ro, n_points)
+    finite = [v for v in d_ro if math.isfinite(v)]
+    sp, r = c.setpoint, c.extra.get("rendered")
+    nan = math.nan
+    return (float(c.t), float(c.wall), *_pad(c.q, 6), *_pad(c.qd, 6), *pos, *rot, *_pad(c.raw, 3 * n_points),
+            *_pad(c.points, 3 * n_points), 1.0 if c.tracker_ok else 0.0, *d_ro,
+            float(c.extra.get("d", min(finite) if finite else math.inf)), float(BRANCH_CODES.get(c.branch, -1)),
+            1.0 if c.halt else 0.0, float(c.late_ms),
+            nan if sp is None else float(sp.position_mm), nan if sp is None else float(sp.depth_mm),
+            nan if sp is None else float(sp.slot), nan if c.haptics_ok is None else float(bool(c.haptics_ok)),
+            nan if r is None else float(r.position_mm), nan if r is None else float(r.depth_mm),
+            nan if r is None else float(r.m1), nan if r is None else float(r.m2),
+            *_pad(c.extra.get("hand"), 3), float(c.extra.get("label", 0)))
 
 
 @dataclass(eq=False)

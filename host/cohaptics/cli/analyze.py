@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from cohaptics.extras import require
 
     require("mcap", "record", "cohaptics analyze")
-    from cohaptics.record.analysis import analyze_recordings
+    from cohaptics.sim.recorded import analyze_recordings
     from cohaptics.sim.report import format_table
 
     for f in list(args.recordings) + ([args.baseline] if args.baseline else []):

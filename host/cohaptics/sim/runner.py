@@ -364,7 +364,7 @@ class _Recorder:
     kept: each step is one recording row (``cohaptics.record.ROW``) handed
     to the sink, which streams it to disk, so memory stays flat however
     long the run; the trace then has no arrays (``steps`` counts them) and
-    the metrics are computed from the file (cohaptics.record.analysis)."""
+    the metrics are computed from the file (cohaptics.sim.recorded)."""
 
     FIELDS = 11
 
@@ -1051,7 +1051,7 @@ def _recorded_traces(record: str, recorder: Any, plan: list, traces: list, info:
     """Finish the recording (the experiment's metadata, or the merge of the
     parallel parts) and read the runs back at their logging rate."""
     from cohaptics.record import read_recording
-    from cohaptics.record.analysis import trace_from_run
+    from .recorded import trace_from_run
     from cohaptics.record.schemas import META_NAME
     from cohaptics.record.writer import merge_parts
 

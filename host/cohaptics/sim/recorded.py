@@ -20,22 +20,12 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from cohaptics.errors import CohapticsError
+from cohaptics.record import schemas as S
+from cohaptics.record.reader import Recording, RunLog, read_recording, restore
 
-from . import schemas as S
-from .reader import Recording, RunLog, read_recording
+from .runner import RunTrace
 
 __all__ = ["trace_from_run", "traces_from_recording", "Analysis", "analyze_recordings"]
-
-
-def _restore(x: Any) -> Any:
-    """Undo the recorder's JSON mapping of non-finite floats ("nan", "inf")."""
-    if isinstance(x, dict):
-        return {k: _restore(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_restore(v) for v in x]
-    if isinstance(x, str) and x in ("nan", "inf", "-inf"):
-        return float(x)
-    return x
 
 
 def _ints(a: np.ndarray, dtype: Any) -> np.ndarray:
@@ -45,9 +35,7 @@ def _ints(a: np.ndarray, dtype: Any) -> np.ndarray:
 
 def trace_from_run(run: RunLog) -> Any:
     """The RunTrace of a recorded run (its stride's steps only)."""
-    from cohaptics.sim.runner import RunTrace
-
-    m, s, c = run.meta, _restore(run.summary or {}), run.columns
+    m, s, c = run.meta, restore(run.summary or {}), run.columns
     col = run.col
     return RunTrace(str(m.get("experiment", "live")), str(m.get("condition", "")), int(m.get("seed", 0)),
                     col("t").copy(), c["tcp"].copy(), c["hand"].copy(), col("d").copy(),
@@ -100,7 +88,7 @@ def analyze_recordings(paths: Sequence["str | os.PathLike"], baseline: "str | os
     """The paper's metrics over the runs in ``paths``; ``baseline``: a
     recording of the task without any worker (its path is the reference
     of the extra path), else a no-worker run inside ``paths``."""
-    from cohaptics.sim.metrics import experiment_metrics
+    from .metrics import experiment_metrics
 
     recs = [read_recording(p, log_hz=True) for p in paths]
     base = read_recording(baseline, log_hz=True) if baseline is not None else None
@@ -136,6 +124,6 @@ def analyze_recordings(paths: Sequence["str | os.PathLike"], baseline: "str | os
         m["emulator"] = "robot %s, mocap %s, device %s" % tuple(
             "/".join(sorted({str(x.get(k)) for x in live})) for k in ("robot", "mocap", "device"))
     if info.get("timing") and len(recs) == 1 and base is None:
-        m["timing"] = _restore(info["timing"])  # the run's own timing line, so the table is the printed one
+        m["timing"] = restore(info["timing"])  # the run's own timing line, so the table is the printed one
     first = {c: t for (c, s), t in traces.items() if s == seeds[0]}
     return Analysis(number, m, first, _scenario(runs[0].meta), notes)
