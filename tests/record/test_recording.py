@@ -1,9 +1,11 @@
 """The MCAP recorder and reader: schemas, a simulated run recorded then read
-back with the mcap library's own reader, the bounded never-blocking queue,
-a writer failure dropped by the telemetry fan-out, and a recording killed
-(kill -9) mid-run reopened with a clear note."""
+back with the mcap library's own reader (every message decoded with its
+schema: JSON against its JSON Schema, protobuf through the embedded
+descriptor), runs kept apart in time, the bounded never-blocking queue, a
+writer failure dropped by the telemetry fan-out, a recording killed
+(kill -9) mid-run reopened with a clear note, and flat memory over a 600 s
+run. (The independent TypeScript reader: tests/js, test_js_readers.py.)"""
 
-import base64
 import json
 import os
 import signal
@@ -20,7 +22,8 @@ from mcap.reader import make_reader
 
 from cohaptics.record import McapRecorder, RecorderError, read_recording
 from cohaptics.record import schemas as S
-from cohaptics.record.analysis import trace_from_run
+from cohaptics.liveview import topics
+from cohaptics.sim.recorded import trace_from_run
 from cohaptics.sim.runner import run_exp3
 from cohaptics.sim.scenarios import Exp3Scenario
 from cohaptics.telemetry import Cycle, Event, Telemetry
@@ -29,14 +32,12 @@ ROOT = Path(__file__).resolve().parents[2]
 SHORT = Exp3Scenario().replace(max_time=3.0)  # 300 steps: the worker is near the robot from the start
 
 
-def test_every_schema_is_valid_json_schema():
-    topics = list(S.CHANNELS) + [S.STATUS_TOPIC, S.EVENT_TOPIC, S.RUN_TOPIC]
-    for topic in topics:
-        data = S.batch_schema(topic) if topic in S.CHANNELS else S.event_schema(topic)
-        jsonschema.Draft202012Validator.check_schema(json.loads(data))
-    # every row field is carried by exactly one channel (t and wall by all)
-    carried = [f for _, _, fields in S.CHANNELS.values() for f in fields]
-    assert sorted(carried + ["t", "wall"]) == sorted(name for name, _, _ in S.ROW)
+def test_every_json_schema_is_valid_json_schema():
+    jsonschema.Draft202012Validator.check_schema(json.loads(S.analysis_schema()))
+    for schema in (topics.CONTROL_SCHEMA, topics.DEVICE_SCHEMA, topics.EVENT_SCHEMA):
+        jsonschema.Draft202012Validator.check_schema(schema)
+    # the analysis channel carries every row field
+    assert set(json.loads(S.analysis_schema())["properties"]) == {"n"} | {name for name, _, _ in S.ROW}
 
 
 @pytest.fixture(scope="module")
@@ -53,25 +54,75 @@ def test_recorded_run_keeps_no_steps_in_memory(recorded):
     assert tr.n == 300 and tr.t.size == 0 and tr.tcp.size == 0  # the file has them, not the trace
 
 
-def test_mcap_reader_reads_every_channel_and_messages_match_their_schemas(recorded):
-    path, _ = recorded
-    seen = {}
+def _protobuf_class(schema):
+    """The message class of a protobuf schema, built from its embedded FileDescriptorSet."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+def _decoded(path):
+    """topic -> [(log_time, decoded message)], every message decoded with its own schema."""
+    seen, classes = {}, {}
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
         assert summary is not None and summary.statistics.message_count > 0
         for schema, channel, message in reader.iter_messages():
-            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-            msg = json.loads(message.data)
-            jsonschema.validate(msg, json.loads(schema.data))
+            if schema.encoding == "protobuf":
+                assert channel.message_encoding == "protobuf"
+                cls = classes.setdefault(schema.id, _protobuf_class(schema))
+                msg = cls.FromString(message.data)
+            else:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                msg = json.loads(message.data)
+                jsonschema.validate(msg, json.loads(schema.data))
             seen.setdefault(channel.topic, []).append((message.log_time, msg))
-    assert set(S.CHANNELS) <= set(seen) and S.RUN_TOPIC in seen
-    rows = sum(m["n"] for _, m in seen["/robot/joints"])
-    assert rows == 300
-    times = [lt for lt, _ in seen["/control"]]
-    assert times == sorted(times)  # one monotonic clock
-    q = np.frombuffer(base64.b64decode(seen["/robot/joints"][0][1]["q"]), "<f8").reshape(6, -1)  # column-major
-    assert np.all(np.isfinite(q))
+    return seen
+
+
+def test_every_message_is_on_the_live_views_channels_and_decodes_with_its_schema(recorded):
+    path, _ = recorded
+    seen = _decoded(path)
+    assert set(seen) == {topics.SCENE, topics.TRANSFORMS, topics.CONTROL, topics.DEVICE, topics.EVENTS,
+                         S.ANALYSIS_TOPIC}
+    for topic in (topics.CONTROL, topics.DEVICE, topics.TRANSFORMS):  # one message per sample
+        assert len(seen[topic]) == 300, topic
+    assert 25 <= len(seen[topics.SCENE]) <= 35  # 3 s at the recorder's 10 Hz
+    assert sum(m["n"] for _, m in seen[S.ANALYSIS_TOPIC]) == 300
+    for topic, msgs in seen.items():
+        times = [lt for lt, _ in msgs]
+        assert times == sorted(times), topic  # one monotonic clock
+    for lt, tf in seen[topics.TRANSFORMS]:  # stamped at their log time: the 3D panel finds them as it plays
+        stamp = tf.transforms[0].timestamp
+        assert stamp.seconds * 10**9 + stamp.nanos == lt and tf.transforms[0].child_frame_id == topics.TCP_FRAME
+    control = [m for _, m in seen[topics.CONTROL]]
+    assert all(m["d_ro"] is None or 0.0 <= m["d_ro"] < 5.0 for m in control)
+    run = read_recording(path).runs[0]  # the plotted numbers are the analysed ones
+    assert [m["branch_code"] for m in control] == run.col("branch").astype(int).tolist()
+    d = run.col("d")
+    np.testing.assert_allclose([np.nan if m["d_ro"] is None else m["d_ro"] for m in control],
+                               np.where(np.isfinite(d), d, np.nan), rtol=1e-8)
+    kinds = [m["kind"] for _, m in seen[topics.EVENTS]]
+    assert kinds[0] == "run_start" and kinds[-1] == "run_end"
+
+
+def test_runs_of_one_file_have_their_own_time_ranges(tmp_path):
+    path = tmp_path / "two.mcap"
+    rec = McapRecorder(path)
+    for seed in (0, 1):
+        run_exp3("with", seed, SHORT.replace(max_time=1.0), recorder=rec)
+    rec.close()
+    seen = _decoded(path)
+    starts = [lt for lt, m in seen[topics.EVENTS] if m["kind"] == "run_start"]
+    ends = [lt for lt, m in seen[topics.EVENTS] if m["kind"] == "run_end"]
+    assert len(starts) == 2 and ends[0] < starts[1]
+    control = [lt for lt, _ in seen[topics.CONTROL]]
+    assert len(control) == 200 and max(control[:100]) < starts[1] <= min(control[100:])
 
 
 def test_recording_read_back_equals_the_in_memory_trace(recorded):
@@ -154,7 +205,49 @@ def test_a_recording_killed_mid_run_reopens_with_a_clear_note(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     rec = read_recording(path)
     assert rec.truncated and not rec.complete
-    assert "cut short" in rec.note and "killed or crashed" in rec.note and "last flushed chunk" in rec.note
+    assert "cut short" in rec.note and "killed or crashed" in rec.note and "last complete chunk" in rec.note
     run = rec.runs[0]
     assert run.summary is None and run.steps >= 100 and run.steps % S.BATCH == 0  # whole batches only
     assert np.all(np.diff(run.col("t")) > 0)
+
+
+RSS = """
+import os, sys, time
+import numpy as np
+from cohaptics.record import McapRecorder
+from cohaptics.telemetry import Cycle, Event
+
+def rss():
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+rec = McapRecorder(sys.argv[1], max_pending=100000)  # nothing dropped: every row is written
+rec.event(Event(0.0, time.time(), "run_start", {"n_points": 1}))
+z, pose = np.zeros(6), np.eye(4)
+samples = []
+for k in range(60000):  # 600 s at 100 Hz
+    t = k * 0.01
+    rec.cycle(Cycle(t, time.time(), z + t, pose, np.array([[0.5, 0.1 * np.sin(t), 0.3]]), None, True, None,
+                    "collision_I", z, np.array([0.4])))
+    if k % 50 == 49:
+        rec.event(Event(t, time.time(), "status", {"state": 1, "position_mm": 10.0, "depth_mm": 1.0}))
+    if k % 100 == 99:  # a real loop gives the writer 1 s per batch: no backlog builds up
+        while rec._q.qsize():
+            time.sleep(0.001)
+    if k % 6000 == 5999:
+        samples.append(rss())
+rec.close()
+print(samples[1], samples[-1], rec.dropped_batches)
+"""
+
+
+def test_memory_stays_flat_over_a_600_s_run_with_recording(tmp_path):
+    """RSS after 60 s against after 600 s of 100 Hz cycles (status events
+    every 0.5 s, which used to flush a chunk each): at most 2 MB more."""
+    path = tmp_path / "long.mcap"
+    out = subprocess.run([sys.executable, "-c", RSS, str(path)], capture_output=True, text=True, cwd=ROOT,
+                         timeout=900, check=True).stdout.split()
+    at_60, at_600, dropped = int(out[0]), int(out[1]), int(out[2])
+    assert dropped == 0
+    assert at_600 - at_60 <= 2 << 20, "RSS grew %d kB from 60 s to 600 s" % ((at_600 - at_60) // 1024)
+    assert read_recording(path).runs[0].steps == 60000

@@ -157,6 +157,8 @@ class McapRecorder:
         self._open.items.append(e)
         if e.kind in ("run_start", "run_end"):
             self.flush_rows()
+            end = self._open.offset + float(e.t)
+            self._clock_end = end if self._clock_end is None else max(self._clock_end, end)
 
     def end_run(self, fields: dict, t: float, wall: Optional[float] = None) -> None:
         """Close the run with its summary (run_end event)."""
