@@ -62,7 +62,7 @@ async def _session(view, run):
         client = Client(ws)
         await asyncio.wait_for(client.read_advertisements(ALL), 10)
         await client.subscribe(ALL)
-        await _wait(lambda: view._control_ch.has_sinks() and view._scene_ch.has_sinks(), "the subscriptions")
+        await _wait(lambda: view.channels.control.has_sinks() and view.channels.scene.has_sinks(), "the subscriptions")
         keep = await run()
         while len(client.messages.get(topics.CONTROL, ())) < len(keep.cycles):
             client.take(await asyncio.wait_for(ws.recv(), 10))

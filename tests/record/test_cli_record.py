@@ -3,6 +3,7 @@ analysed prints exactly the table the simulator printed (the issue's "done
 when"), ``cohaptics run --record`` with the simulated robot, hand and the
 emulated device, Ctrl-C mid-recording, and the one-line errors."""
 
+import json
 import os
 import signal
 import subprocess
@@ -14,6 +15,8 @@ import numpy as np
 import pytest
 
 from cohaptics.cli import main
+from mcap.reader import make_reader
+
 from cohaptics.record import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,7 +66,9 @@ def test_run_record_sim_robot_sim_mocap_emulated_device(tmp_path, capsys):
     run = rec.runs[0]
     assert run.meta["condition"] == "with" and run.meta["mocap"] == "sim" and run.summary["steps"] == run.steps
     assert run.steps > 100  # ~200 cycles of 10 ms in 2 s, less any deadline misses
-    assert {"status"} <= {e["kind"] for e in run.events}  # the device's STATUS events
+    with open(path, "rb") as fh:  # the device's STATUS, as the live view shows it: in each device message
+        device = [json.loads(m.data) for _, ch, m in make_reader(fh).iter_messages(topics=["/cohaptics/device"])]
+    assert len(device) == run.steps and device[-1]["status"] is not None and device[-1]["link"] == "up"
     t = run.col("t")
     assert np.all(np.diff(t) > 0) and np.all(np.isfinite(run.columns["q"]))
     assert np.nanmax(run.col("sp_depth_mm")) > 0  # setpoints were sent

@@ -68,8 +68,8 @@ def jsonable(x: Any) -> Any:
 
 
 def _num(x: float) -> str:
-    """A JSON number (9 significant digits), or null for NaN / inf (the comparisons are false for NaN)."""
-    return "%.9g" % x if -1e300 < x < 1e300 else "null"
+    """A JSON number (the shortest exact repr), or null for NaN / inf (the comparisons are false for NaN)."""
+    return repr(float(x)) if -1e300 < x < 1e300 else "null"
 
 
 def _bool(x: float) -> str:

@@ -123,8 +123,8 @@ def _new_run(f: Any, hz: Optional[float], log_hz: bool) -> RunLog:
     if not isinstance(f, dict):
         raise ValueError("a run_start without fields")
     n = f.get("n_points", 1)
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= _MAX_POINTS:
-        raise ValueError("its run_start says n_points %r (1..%d)" % (n, _MAX_POINTS))
+    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= _MAX_POINTS:
+        raise ValueError("its run_start says n_points %r (0..%d)" % (n, _MAX_POINTS))
     rate = _positive(f, "log_hz", 10.0) if log_hz else hz
     return RunLog(f, n, _stride(f, rate))
 
