@@ -7,10 +7,12 @@
 // Prints one JSON line: {"opened", "error", "channels": {topic: {schema,
 // encoding, messages}}, "errors": [...], "samples": {topic: decoded}}.
 // Usage: node ws_client.mjs URL SUBPROTOCOL WANT SECONDS
-import { FoxgloveClient } from "@foxglove/ws-protocol";
+import wsProtocol from "@foxglove/ws-protocol";
 import { protobufFromBinaryDescriptor } from "@mcap/support";
 import Ajv2020 from "ajv/dist/2020.js";
 import WebSocket from "ws";
+
+const { FoxgloveClient } = wsProtocol;  // a CommonJS package: no named ESM exports
 
 const [url, subprotocol, want, seconds] = [process.argv[2], process.argv[3], Number(process.argv[4]),
   Number(process.argv[5])];
