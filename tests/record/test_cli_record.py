@@ -133,3 +133,26 @@ def test_analyze_without_a_baseline_says_what_to_record(tmp_path, capsys):
     assert main(["analyze", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "without" in err and len(err.splitlines()) == 1
+
+
+def test_ctrl_c_during_a_parallel_experiment_leaves_no_part_files(tmp_path):
+    """Parallel runs write part files merged at the end; interrupted, there
+    is no table and no recording: the parts are removed, and said so."""
+    out = tmp_path / "exp"
+    proc = subprocess.Popen([sys.executable, "-m", "cohaptics", "experiment", "3", "--runs", "2", "--jobs", "2",
+                             "--out", str(out), "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=str(ROOT), preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob("recording.mcap.part*")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the workers are recording
+        assert list(out.glob("recording.mcap.part*")), "no part file appeared"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "removed its" in err
+    assert list(out.glob("recording.mcap.part*")) == []

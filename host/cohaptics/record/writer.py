@@ -42,7 +42,7 @@ from cohaptics.telemetry import Cycle, Event, cycle_row
 
 from . import schemas as S
 
-__all__ = ["McapRecorder", "RecorderError", "merge_parts", "SCENE_HZ", "CHUNK_SIZE"]
+__all__ = ["McapRecorder", "RecorderError", "merge_parts", "remove_parts", "SCENE_HZ", "CHUNK_SIZE"]
 
 SCENE_HZ = 10.0  # the recorded scene's rate (the live view draws 30 Hz); transforms and plots: every row
 CHUNK_SIZE = 256 << 10  # bytes before compression: ~2 s of a 100 Hz run
@@ -299,6 +299,19 @@ def merge_parts(parts: List[str], path: str, metadata: Optional[Dict[str, dict]]
         rec.close()
     for part in parts:
         os.remove(part)
+
+
+def remove_parts(parts: List[str]) -> None:
+    """Delete the part files of parallel runs that were interrupted (the
+    experiment printed no table, so it leaves no recording); say so on stderr."""
+    import sys
+
+    gone = [p for p in parts if os.path.exists(p)]
+    for p in gone:
+        os.remove(p)
+    if gone:
+        print("recording: the run was interrupted; removed its %d unfinished part file(s) %s" % (
+            len(gone), ", ".join(os.path.basename(p) for p in gone)), file=sys.stderr)
 
 
 def _replay(rec: McapRecorder, run: Any) -> None:

@@ -895,7 +895,7 @@ def _job(args: tuple) -> RunTrace:
     if len(args) > 4 and args[4] is not None:
         from cohaptics.record import McapRecorder
 
-        rec = McapRecorder(args[4])
+        rec = McapRecorder(args[4], views=False)  # a part: rows and events; the merge writes the views
         try:
             return _job_run(args[:4], rec)
         finally:
@@ -1021,7 +1021,13 @@ def _run_plan(plan: list, jobs: int, bar: Progress, emulator: str, record: str |
     into (in parallel, each job writes a part file, merged afterwards)."""
     if parallel:
         parts = None if record is None else ["%s.part%03d" % (record, i) for i in range(len(plan))]
-        return run_jobs(plan if parts is None else [p + (f,) for p, f in zip(plan, parts)], jobs, bar), None
+        try:
+            return run_jobs(plan if parts is None else [p + (f,) for p, f in zip(plan, parts)], jobs, bar), None
+        except BaseException:  # Ctrl-C or a failed run: no table, so no recording; the parts go
+            from cohaptics.record.writer import remove_parts
+
+            remove_parts(parts or [])
+            raise
     recorder = None
     if record is not None:
         from cohaptics.record import McapRecorder
