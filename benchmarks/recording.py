@@ -9,6 +9,13 @@ a long simulated run.
              writer thread's encoding and compression are inside the
              measured time (it shares the GIL and the cores); the CPU
              time of all threads is in the note, less sensitive to load.
+  Ir         callgrind instructions per control step of the same loop,
+             recorded minus in memory, every thread (the writer thread's
+             encoding, the MCAP writer, lz4) counted, close() included so
+             the queue is drained inside the count: the absolute cost of
+             recording, target <= 20k Ir per cycle (issue 24). Needs valgrind;
+             without it the row says so. ``python -m benchmarks.recording
+             --ir-child S`` is the process under callgrind.
   memory     resident set size sampled during one run (every 50 steps,
              /proc/self/statm) from 20 % to 95 % of the run: growth per
              step with recording, against the in-memory trace (the issue
@@ -18,8 +25,10 @@ a long simulated run.
 from __future__ import annotations
 
 import gc
+import json
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -80,6 +89,56 @@ def _growth_here(scn: Exp3Scenario, path: Path | None) -> float:
     return (b[1] - a[1]) / max(1.0, (b[0] - a[0]) / 0.01)
 
 
+IR_BUDGET = 20_000  # Ir per control cycle that recording may add (issue 24)
+
+
+def _ir_child(seconds: float) -> None:
+    """Under callgrind: warm both paths up, then one in-memory and one
+    recorded run between getppid() markers; print the steps."""
+    scn = Exp3Scenario(objects=1, max_time=seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "ir.mcap"
+        for _ in range(2):
+            _run(scn, None)
+            _run(scn, path)
+        os.getppid()
+        n_plain = run_exp3("with", 0, scn).n
+        os.getppid()
+        rec = McapRecorder(path)
+        n_rec = run_exp3("with", 0, scn, recorder=rec).n
+        rec.close()
+        os.getppid()
+    print(json.dumps({"plain": n_plain, "recorded": n_rec}))
+
+
+def ir_row(quick: bool = False) -> Row:
+    """The recording's Ir per cycle (module docstring)."""
+    from .instructions import MARK, ToolMissing, callgrind
+
+    seconds = 2.0 if quick else 5.0
+    what = "recording cost per control cycle, Ir (experiment 3 loop, writer thread included)"
+    try:
+        parts, out = callgrind([sys.executable, "-m", "benchmarks.recording", "--ir-child", str(seconds)],
+                               marker=MARK)
+    except ToolMissing as e:
+        return Row(9, what, float("nan"), "Ir/step", None, "same loop, no recording", None,
+                   "<= %dk Ir/step" % (IR_BUDGET // 1000), None, str(e))
+    steps = json.loads(out.strip().splitlines()[-1])
+    plain, recorded = parts[1] / steps["plain"], parts[2] / steps["recorded"]
+    extra = recorded - plain
+    return Row(9, what, extra, "Ir/step", plain, "the same loop keeping its trace in memory (Ir/step)", None,
+               "<= %dk Ir/step" % (IR_BUDGET // 1000), extra <= IR_BUDGET,
+               "callgrind Ir of every thread; recorded %.0f, in memory %.0f Ir/step (+%.1f %%), %d steps; what a "
+               "step writes: control, device, tf (one message each), scene at %g Hz, the analysis batch"
+               % (recorded, plain, 100.0 * extra / plain, steps["recorded"], _scene_hz()))
+
+
+def _scene_hz() -> float:
+    from cohaptics.record.writer import SCENE_HZ
+
+    return SCENE_HZ
+
+
 def rows(quick: bool = False) -> list[Row]:
     scn = Exp3Scenario(objects=1, max_time=3.0) if quick else Exp3Scenario()
     repeat = 1 if quick else 5
@@ -114,4 +173,12 @@ def rows(quick: bool = False) -> list[Row]:
             abs(grow_rec) < 20.0 if grow_mem > 100.0 else None,
             "RSS from 20 %% to 95 %% of one %d-step run, each in a fresh process; the in-memory trace grows "
             "%.0f B/step" % (n, grow_mem)),
+        ir_row(quick),
     ]
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--ir-child"]:
+        _ir_child(float(sys.argv[2]))
+    else:
+        print("\n".join(str(r) for r in [ir_row("--quick" in sys.argv)]))

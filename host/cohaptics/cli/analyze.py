@@ -22,6 +22,7 @@ __all__ = ["register", "run"]
 
 EPILOG = """examples:
   cohaptics analyze cohaptics-out/exp3-20261218-101500/recording.mcap
+  cohaptics analyze cohaptics-out/exp1-20261218-101500/recording.mcap
   cohaptics analyze without.mcap with.mcap --baseline no_worker.mcap --out figures/
 
 Each run's condition comes from its recording: a simulated run's own, and for
@@ -66,21 +67,25 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _figures(res, out: Path) -> list:
-    """The experiment's figures from the recorded runs (the report's own)."""
+    """The experiment's figures from the recorded runs (the report's own),
+    tagged as recorded runs when they are real ones."""
+    import contextlib
     from types import SimpleNamespace
 
+    from cohaptics.sim import plots
     from cohaptics.sim.report import _plots
 
+    tag = contextlib.nullcontext() if not res.recorded else plots.figure_tag("recorded runs: " + res.recorded)
     try:
         out.mkdir(parents=True, exist_ok=True)
-        if res.number == 2:
-            from cohaptics.sim import plots
-
-            scn = res.scenario
-            logs = {c: res.first[c].log(scn.log_hz) for c in ("static", "with")}
-            return [Path(plots.plot_distance(logs, out / "distance.png", d_at=scn.apf.d_at,
-                                             window=scn.render.window_far, d_act=scn.apf.d_act)).name]
-        result = SimpleNamespace(experiment=res.number, scenario=res.scenario, traces=res.first, metrics=res.metrics)
-        return [name for _, name in _plots(result, out)]
+        with tag:
+            if res.number == 2:
+                scn = res.scenario
+                logs = {c: res.first[c].log(scn.log_hz) for c in ("static", "with")}
+                return [Path(plots.plot_distance(logs, out / "distance.png", d_at=scn.apf.d_at,
+                                                 window=scn.render.window_far, d_act=scn.apf.d_act)).name]
+            result = SimpleNamespace(experiment=res.number, scenario=res.scenario, traces=res.first,
+                                     metrics=res.metrics)
+            return [name for _, name in _plots(result, out)]
     except OSError as e:
         raise CohapticsError("cannot write the figures to %s (%s): pick another --out" % (out, e.strerror or e)) from None

@@ -72,20 +72,24 @@ def _num(x: float) -> str:
     return repr(float(x)) if -1e300 < x < 1e300 else "null"
 
 
+def _str(x: Optional[str]) -> str:
+    """A JSON string, or null."""
+    return "null" if x is None else json.dumps(x)
+
+
 def _bool(x: float) -> str:
     """1 / 0 / NaN as true / false / null."""
     return "null" if x != x else ("true" if x else "false")
+
+
+_LINK_AUTH = {CueHealth.NOT_CONNECTED.value: ("down", "unknown"), CueHealth.NOT_AUTHENTICATED.value: ("up", "no session")}
 
 
 def link_and_auth(haptics_ok: Optional[bool], cue_health: Optional[str]) -> tuple:
     """(link, auth) shown for the device, from its cue health."""
     if haptics_ok is None and cue_health is None:
         return "none", "none"
-    if cue_health == CueHealth.NOT_CONNECTED.value:
-        return "down", "unknown"
-    if cue_health == CueHealth.NOT_AUTHENTICATED.value:
-        return "up", "no session"
-    return "up", "ok"  # past the session check: authenticated, or none required
+    return _LINK_AUTH.get(cue_health, ("up", "ok"))  # past the session check: authenticated, or none required
 
 
 def quaternion(r: Sequence[float]) -> tuple:
@@ -133,6 +137,7 @@ class LiveChannels:
         self._status = "null"  # the last STATUS as JSON
         self._n_points = -1
         self._at: Dict[str, tuple] = {}
+        self._frames: List[str] = []  # point_frame(i), made once
 
     def set_thresholds(self, fields: dict) -> None:
         """d_AT / d_ACT of the spheres from a run_start's fields (when it has them)."""
@@ -147,6 +152,7 @@ class LiveChannels:
         cue_health) or None (the row carries no strings)."""
         if n_points != self._n_points:
             self._n_points, self._at = n_points, offsets(n_points)
+            self._frames = [topics.point_frame(i) for i in range(n_points)]
         for i, row in enumerate(rows):
             text = texts[i] if texts is not None else None
             self._log_row(row, int(log_ns[i]), text or (None, None))
@@ -186,7 +192,7 @@ class LiveChannels:
                 '"halt": %s, "tracker_ok": %s, "tracker_reason": %s, "late_ms": %s}'
                 % (_num(t), _num(row[at["d"][0]]), ", ".join(_num(x) for x in row[d0:d0 + n]), _num(speed),
                    _BRANCH_NAMES.get(code, "unknown"), code if code == code else -1, _bool(row[at["halt"][0]]),
-                   _bool(row[at["tracker_ok"][0]]), json.dumps(reason), _num(row[at["late_ms"][0]])))
+                   _bool(row[at["tracker_ok"][0]]), _str(reason), _num(row[at["late_ms"][0]])))
 
     def _device(self, row: tuple, t: float, cue_health: Optional[str]) -> str:
         at = self._at
@@ -200,7 +206,7 @@ class LiveChannels:
         rendered = "null" if r[0] != r[0] else '{"position_mm": %s, "depth_mm": %s, "m1": %s, "m2": %s}' % (
             _num(r[0]), _num(r[1]), _num(r[2]), _num(r[3]))
         return ('{"t": %s, "haptics_ok": %s, "cue_health": %s, "link": "%s", "auth": "%s", "setpoint": %s, '
-                '"rendered": %s, "status": %s}' % (_num(t), _bool(ok), json.dumps(cue_health), link, auth, sp,
+                '"rendered": %s, "status": %s}' % (_num(t), _bool(ok), _str(cue_health), link, auth, sp,
                                                     rendered, self._status))
 
     def _transforms(self, row: tuple, tcp: tuple, points: tuple, stamp: Timestamp) -> FrameTransforms:
@@ -212,7 +218,7 @@ class LiveChannels:
         for i in range(len(points) // 3):
             px, py, pz = points[3 * i:3 * i + 3]
             if px == px and py == py and pz == pz:  # NaN: not tracked now, no transform
-                out.append(FrameTransform(timestamp=stamp, parent_frame_id=FRAME, child_frame_id=topics.point_frame(i),
+                out.append(FrameTransform(timestamp=stamp, parent_frame_id=FRAME, child_frame_id=self._frames[i],
                                           translation=Vector3(x=px, y=py, z=pz), rotation=_IDENTITY))
         return FrameTransforms(transforms=out)
 

@@ -155,6 +155,10 @@ def _chunk_records(chunk: Any) -> list:
     return breakup_chunk(dataclasses.replace(chunk, compression="", data=data))
 
 
+class _Damaged(Exception):
+    """A complete record whose content is not what the recorder writes."""
+
+
 class _Reading:
     """The state of one pass over a file's records."""
 
@@ -176,7 +180,11 @@ class _Reading:
         elif isinstance(rec, Message):
             topic = self.topics.get(rec.channel_id, "")
             if topic in (S.ANALYSIS_TOPIC, S.EVENT_TOPIC):
-                self.message(topic, json.loads(rec.data))
+                try:
+                    self.message(topic, json.loads(rec.data))
+                except Exception as e:  # noqa: BLE001 - anything in a hostile message: one line
+                    raise _Damaged("a malformed message on %s at log time %d ns (%s)"
+                                   % (topic, rec.log_time, _why(e))) from None
         elif isinstance(rec, Metadata):
             data = json.loads(rec.metadata.get("json", "{}"))
             if not isinstance(data, dict):
@@ -222,6 +230,8 @@ def read_recording(path: "str | os.PathLike", hz: Optional[float] = None, *, log
         try:
             for rec in StreamReader(fh, emit_chunks=True, record_size_limit=size).records:
                 reading.record(rec)
+        except _Damaged as e:
+            raise RecordingError("%s has %s: not a recording cohaptics wrote, or damaged" % (path, e)) from None
         except Exception as e:  # noqa: BLE001 - a hostile file may raise anything: one line, or the note
             if not reading.runs:
                 raise RecordingError("%s is not a cohaptics MCAP recording (%s)" % (path, _why(e))) from None

@@ -6,9 +6,12 @@ its path. Every figure carries a note that the worker is a simulated model.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+import math
 import os
 from pathlib import Path
-from typing import Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import matplotlib
 
@@ -18,6 +21,7 @@ import numpy as np  # noqa: E402
 
 __all__ = [
     "MODEL_TAG",
+    "figure_tag",
     "plot_distance",
     "plot_histogram",
     "plot_tcp_from_base",
@@ -33,8 +37,28 @@ _LABELS = {"none": "no worker", "without": "without haptic feedback", "with": "w
            "static": "static hand, no feedback"}
 
 
+_TAG = contextvars.ContextVar("cohaptics_figure_tag", default=MODEL_TAG)
+
+
+@contextlib.contextmanager
+def figure_tag(tag: str):
+    """Figures made inside say ``tag`` in their corner instead of MODEL_TAG
+    (``cohaptics analyze`` of real runs: they are not a model)."""
+    token = _TAG.set(tag)
+    try:
+        yield
+    finally:
+        _TAG.reset(token)
+
+
+def _since_start(t: Any) -> np.ndarray:
+    """Times relative to the run's first sample (a real run's clock is monotonic time since boot)."""
+    t = np.asarray(t, float)
+    return t - t[0] if t.size else t
+
+
 def _finish(fig, path: str | os.PathLike) -> str:
-    fig.text(0.995, 0.005, MODEL_TAG, ha="right", va="bottom", fontsize=7, color="0.4", style="italic")
+    fig.text(0.995, 0.005, _TAG.get(), ha="right", va="bottom", fontsize=7, color="0.4", style="italic")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
@@ -47,13 +71,14 @@ def plot_distance(logs: dict, path: str | os.PathLike, *, d_at: float = 0.30, wi
     conds = [c for c in ("without", "with", "static") if c in logs]
     fig, axes = plt.subplots(len(conds), 1, figsize=(8, 2.6 * len(conds) + 0.4), sharex=True, squeeze=False)
     for ax, c in zip(axes[:, 0], conds):
-        t = logs[c]["t"]
+        t = _since_start(logs[c]["t"])
         d = np.asarray(logs[c]["d"], float)
         ax.plot(t, np.where(np.isfinite(d), d, np.nan), color=_COLORS[c], lw=0.9)
+        top = max(1.0, 1.05 * float(np.max(d[np.isfinite(d)]))) if np.isfinite(d).any() else 1.0
         ax.axhline(d_at, color="red", lw=1.2, label="d_AT = %.2f m" % d_at)
         ax.axhline(window, color="0.5", lw=0.8, ls=":", label="cue starts (%.2f m)" % window)
         ax.axhline(d_act, color="red", lw=0.8, ls="--", label="d_ACT = %.2f m" % d_act)
-        ax.set_ylim(0, 1.0)
+        ax.set_ylim(0, top)  # at least 1 m, and every sample in view
         ax.set_ylabel("d_RO (m)")
         ax.set_title(_LABELS[c], fontsize=10)
         ax.grid(alpha=0.3)
@@ -101,23 +126,25 @@ def plot_tcp_from_base(traces: dict, path: str | os.PathLike, path_m: Optional[M
     shades = ["#e8f0fe", "#fdf2e3", "#e9f7ec", "#f7e9f4"]
     for ax, c in zip(axes[:, 0], conds):
         tr = traces[c]
+        t = _since_start(tr.t)
         r = np.linalg.norm(tr.tcp, axis=1)
         lab = tr.label
         for k in range(1, 5):
             idx = np.flatnonzero(lab == k)
             if idx.size:
-                t0, t1 = tr.t[idx[0]], tr.t[idx[-1]]
+                t0, t1 = t[idx[0]], t[idx[-1]]
                 ax.axvspan(t0, t1, color=shades[k - 1], zorder=0)
                 ax.text((t0 + t1) / 2, 0.02, str(k), ha="center", va="bottom", fontsize=9, color="0.3",
                         transform=ax.get_xaxis_transform())
         avoid = np.isin(tr.branch, (1, 2, 3))
-        ax.plot(tr.t, r, color=_COLORS[c], lw=0.9)
+        ax.plot(t, r, color=_COLORS[c], lw=0.9)
         if avoid.any():
-            ax.plot(tr.t, np.where(avoid, r, np.nan), color="red", lw=1.6, label="avoiding / FDCM")
+            ax.plot(t, np.where(avoid, r, np.nan), color="red", lw=1.6, label="avoiding / FDCM")
             ax.legend(loc="upper right", fontsize=7)
         total = path_m[c] if path_m is not None and c in path_m else path_length(tr.tcp)
-        ax.set_title("%s: path %.2f m%s, task time %.1f s" % (_LABELS[c], total, path_source and " (%s)" % path_source,
-                                                              tr.task_time), fontsize=9)
+        timed = ", task time %.1f s" % tr.task_time if math.isfinite(tr.task_time) else ""  # real runs: not timed
+        ax.set_title("%s: path %.2f m%s%s" % (_LABELS[c], total, path_source and " (%s)" % path_source, timed),
+                     fontsize=9)
         ax.set_ylabel("|TCP| (m)")
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time (s)")
@@ -151,7 +178,7 @@ def plot_exp1_distance(logs: dict, path: str | os.PathLike) -> str:
     keys = sorted(logs)
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for i, k in enumerate(keys):
-        ax.plot(logs[k]["t"], np.asarray(logs[k]["d"]) * 100, lw=0.8, label="case %d (%.0f cm)" % (i + 1, k * 100))
+        ax.plot(_since_start(logs[k]["t"]), np.asarray(logs[k]["d"]) * 100, lw=0.8, label="case %d (%.0f cm)" % (i + 1, k * 100))
     ax.set_xlabel("time (s)")
     ax.set_ylabel("d_A (cm)")
     ax.legend(fontsize=7, ncol=4)

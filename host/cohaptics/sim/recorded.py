@@ -58,36 +58,93 @@ def traces_from_recording(rec: Recording) -> Dict[Tuple[str, int], Any]:
 class Analysis:
     """What analyze found: the experiment number, the metrics (as the
     simulator builds them), the first seed's traces per condition, the
-    scenario values the metrics used, and notes on the files."""
+    scenario values the metrics used, notes on the files, and ``recorded``:
+    a line naming real (not simulated) runs, "" for simulations."""
 
     number: int
     metrics: dict
     first: dict
     scenario: Any
     notes: List[str]
+    recorded: str = ""
 
 
-def _scenario(meta: dict) -> Any:
+def _scenario(meta: dict, ranges: Sequence[float] = ()) -> Any:
     """The scenario values the metrics read, from a run_start event."""
     return SimpleNamespace(apf=SimpleNamespace(d_at=float(meta.get("d_at", 0.30)), d_act=float(meta.get("d_act", 0.10))),
                            render=SimpleNamespace(window_far=float(meta.get("window_far", 0.40))),
-                           log_hz=float(meta.get("log_hz", 10.0)))
+                           log_hz=float(meta.get("log_hz", 10.0)), ranges=tuple(ranges),
+                           duration=float(meta.get("duration", math.nan)))
+
+
+_NUMBERS = {"exp1": 1, "exp2": 2, "exp3": 3, "live": 3}  # what each run says it is -> the experiment analysed
+_CONDITIONS = {3: ("without", "with"), 2: ("static", "with")}
 
 
 def _number(runs: Sequence[RunLog]) -> int:
     exps = {str(r.meta.get("experiment", "live")) for r in runs}
-    if exps <= {"exp3", "live"}:
-        return 3
-    if exps == {"exp2"}:
-        return 2
-    raise CohapticsError("cannot analyse recordings of %s together: give runs of one experiment"
-                         % ", ".join(sorted(exps)))
+    numbers = {_NUMBERS.get(e) for e in exps}
+    if len(numbers) != 1 or None in numbers:
+        raise CohapticsError("cannot analyse recordings of %s together: give runs of one experiment (exp1, exp2, or "
+                             "exp3 and real runs)" % ", ".join(sorted(exps)))
+    return numbers.pop()
+
+
+def _keyed(recs: Sequence[Recording], number: int) -> Dict[Tuple[Any, int], Any]:
+    """(condition, seed) -> trace (experiment 1: (d_SR, seed)); real runs all
+    say seed 0, so they are numbered per condition."""
+    traces: Dict[Tuple[Any, int], Any] = {}
+    for rec in recs:
+        for run in rec.runs:
+            tr = trace_from_run(run)
+            cond = float(run.meta.get("d_sr", math.nan)) if number == 1 else tr.condition
+            while (cond, tr.seed) in traces:
+                tr.seed += 1
+            traces[(cond, tr.seed)] = tr
+    return traces
+
+
+def _seeds(traces: dict, conds: Sequence[Any]) -> List[int]:
+    seeds = sorted({s for c, s in traces if c in conds})
+    missing = [("%s seed %d" % (c, s)) for s in seeds for c in conds if (c, s) not in traces]
+    if missing or not seeds:
+        raise CohapticsError("the recordings lack the run(s) %s: give a run of each condition (%s) per seed"
+                             % (", ".join(missing) or "with a worker", " and ".join(map(str, conds))))
+    return seeds
+
+
+def _baseline(traces: dict, base: Optional[Recording], notes: List[str]) -> Any:
+    """The no-worker trace; a note if a hand was tracked in it (its path is then no baseline)."""
+    none = [(t, "a run in the recordings") for (c, _), t in traces.items() if c == "none"]
+    if base is not None:
+        none = [(trace_from_run(r), base.path) for r in base.runs] or none
+    if not none:
+        raise CohapticsError("no run without a worker: record one with 'cohaptics run ... --condition none' and "
+                             "pass it as --baseline NO_WORKER.mcap")
+    tr, where = none[0]
+    d = np.asarray(tr.d, float)
+    seen = float(np.mean(np.isfinite(d))) if d.size else 0.0
+    if seen > 0.0:
+        notes.append("the no-worker baseline (%s, condition none) tracked a hand in %.0f %% of its samples (closest "
+                     "%.2f m): its path is not a path without a worker, so 'extra path' is off; record the baseline "
+                     "with nobody in the cell" % (where, 100.0 * seen, float(np.nanmin(d))))
+    return tr
+
+
+def _real_runs(runs: Sequence[RunLog]) -> str:
+    """The line naming real runs ("" when every run is simulated)."""
+    live = [r.meta for r in runs if r.meta.get("experiment") == "live"]
+    if not live:
+        return ""
+    return "robot %s, mocap %s, device %s" % tuple(
+        "/".join(sorted({str(x.get(k)) for x in live})) for k in ("robot", "mocap", "device"))
 
 
 def analyze_recordings(paths: Sequence["str | os.PathLike"], baseline: "str | os.PathLike | None" = None) -> Analysis:
     """The paper's metrics over the runs in ``paths``; ``baseline``: a
     recording of the task without any worker (its path is the reference
-    of the extra path), else a no-worker run inside ``paths``."""
+    of the extra path), else a no-worker run inside ``paths`` (experiments
+    2 and 3)."""
     from .metrics import experiment_metrics
 
     recs = [read_recording(p, log_hz=True) for p in paths]
@@ -97,33 +154,20 @@ def analyze_recordings(paths: Sequence["str | os.PathLike"], baseline: "str | os
     if not runs:
         raise CohapticsError("no runs in %s: record one with --record" % ", ".join(map(str, paths)))
     number = _number(runs)
-    traces: Dict[Tuple[str, int], Any] = {}
-    for rec in recs:
-        for tr in (trace_from_run(r) for r in rec.runs):
-            while (tr.condition, tr.seed) in traces:  # live runs all say seed 0: number them per condition
-                tr.seed += 1
-            traces[(tr.condition, tr.seed)] = tr
-    conds = ("without", "with") if number == 3 else ("static", "with")
-    seeds = sorted({s for c, s in traces if c in conds})
-    missing = [("%s seed %d" % (c, s)) for s in seeds for c in conds if (c, s) not in traces]
-    if missing or not seeds:
-        raise CohapticsError("the recordings lack the run(s) %s: give a run of each condition (%s) per seed"
-                             % (", ".join(missing) or "with a worker", " and ".join(conds)))
-    none = [t for (c, _), t in traces.items() if c == "none"]
-    if base is not None:
-        none = [trace_from_run(r) for r in base.runs] or none
-    if not none:
-        raise CohapticsError("no run without a worker: record one and pass it as --baseline NO_WORKER.mcap")
-    traces[("none", seeds[0])] = none[0]
-    m = experiment_metrics(number, traces, seeds, _scenario(runs[0].meta))
+    traces = _keyed(recs, number)
+    conds = _CONDITIONS.get(number) or tuple(sorted({c for c, _ in traces}))
+    seeds = _seeds(traces, conds)
+    if number != 1:
+        traces[("none", seeds[0])] = _baseline(traces, base, notes)
+    scn = _scenario(runs[0].meta, conds if number == 1 else ())
+    m = experiment_metrics(number, traces, seeds, scn)
     info = recs[0].metadata.get(S.META_NAME, {})
     m["emulator"] = info.get("emulator", "in-process")
-    live = [r.meta for r in runs + (base.runs if base else []) if r.meta.get("experiment") == "live"]
-    if live:
+    recorded = _real_runs(runs + (base.runs if base else []))
+    if recorded:
         m["recorded_live"] = True
-        m["emulator"] = "robot %s, mocap %s, device %s" % tuple(
-            "/".join(sorted({str(x.get(k)) for x in live})) for k in ("robot", "mocap", "device"))
+        m["emulator"] = recorded
     if info.get("timing") and len(recs) == 1 and base is None:
         m["timing"] = restore(info["timing"])  # the run's own timing line, so the table is the printed one
     first = {c: t for (c, s), t in traces.items() if s == seeds[0]}
-    return Analysis(number, m, first, _scenario(runs[0].meta), notes)
+    return Analysis(number, m, first, scn, notes, recorded)

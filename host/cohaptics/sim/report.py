@@ -136,8 +136,10 @@ def _effects_block(m: dict) -> list[str]:
     w = 28
     lo, hi = RATIO_BAND
     fmt = "%-*s %19s %19s  %7s %7s %7s  %s"
-    lines = ["effect of haptics, D = with - without; sim / paper ratios (outside %.1f-%.0fx: not reproduced)" % (lo, hi),
-             fmt % (w, "metric", "paper D (rel.)", "sim D (rel.)", "w/o", "with", "D", "verdict on D"),
+    src = "runs" if m.get("recorded_live") else "sim"
+    lines = ["effect of haptics, D = with - without; %s / paper ratios (outside %.1f-%.0fx: not reproduced)"
+             % (src, lo, hi),
+             fmt % (w, "metric", "paper D (rel.)", src + " D (rel.)", "w/o", "with", "D", "verdict on D"),
              "-" * (w + 80)]
     for key, label, unit, sc, dg, _ in EFFECT_METRICS:
         e = E[key]
