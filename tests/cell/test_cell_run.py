@@ -54,7 +54,10 @@ def _every_state_in_the_mcap(path, samples):
     from mcap.reader import make_reader
 
     with open(path, "rb") as fh:
-        rows = [(ch.topic, msg.log_time, json.loads(msg.data)) for _, ch, msg in make_reader(fh).iter_messages()]
+        every = list(make_reader(fh).iter_messages())
+    rows = [(ch.topic, msg.log_time, json.loads(msg.data)) for _, ch, msg in every if ch.message_encoding == "json"]
+    tf = [msg.log_time for _, ch, msg in every if ch.topic == "/cohaptics/cell/tf"]
+    assert tf == [lt for _, lt, _ in rows]  # each state's TCP as a frame transform, at its log time
     msgs = [(t, body) for t, _, body in rows]
     assert len(msgs) >= samples  # every state (100 Hz); the metrics' log keeps 10 Hz of them
     assert all(a[1] <= b[1] for a, b in zip(rows, rows[1:]))

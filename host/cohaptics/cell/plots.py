@@ -25,12 +25,13 @@ def plot_cell_distance(log: CellLog, path: str | os.PathLike, d_at: float, windo
         tr = decimate(log.robots[r])
         for i, w in enumerate(log.workers):
             ax.plot(tr.t, tr.d[:, i], lw=0.8, label=w)
-        ax.axhline(d_at, color="red", lw=1.0)
-        ax.axhline(window, color="0.5", lw=0.8, ls=":")
-        ax.set_ylim(0, 1.5)
+        ax.axhline(d_at, color="red", lw=1.0, label="d_AT %.2f m" % d_at)
+        ax.axhline(window, color="0.5", lw=0.8, ls=":", label="cue starts %.2f m" % window)
+        seen = tr.d[np.isfinite(tr.d)]
+        ax.set_ylim(0, max(1.5, 1.05 * float(seen.max())) if seen.size else 1.5)  # every pair in view
         ax.set_ylabel("%s d_RO (m)" % r)
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=min(6, max(1, len(log.workers))))
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=min(6, max(1, len(log.workers) + 2)))
     axes[-1, 0].set_xlabel("cell time (s)")
     fig.suptitle("Robot-worker distance per pair (red: d_AT = %.2f m)" % d_at, fontsize=11)
     fig.tight_layout(rect=(0, 0.02, 1, 1))
