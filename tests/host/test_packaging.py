@@ -227,3 +227,15 @@ def test_pattern_play_finds_the_shipped_alert_by_name_but_a_local_file_wins(tmp_
 def test_pattern_play_alert_ahap_on_the_emulator(capsys):
     assert main(["pattern", "play", "alert.ahap", "-d", "emu:virtual", "--no-view", "--duration", "0.05"]) == 0
     assert "playing alert" in capsys.readouterr().out
+
+
+@pytest.mark.slowish
+def test_wheel_ships_the_foxglove_layout_the_live_view_line_names(wheel_venv):
+    """The live-view line prints layout_path(): in a wheel it is the installed package data."""
+    bin_dir, env, work, site = wheel_venv
+    out = _run([str(bin_dir / "python"), "-c", "from cohaptics.liveview.layout import layout_path; "
+                "print(layout_path())"], work, env)
+    assert out.returncode == 0, out.stderr
+    path = Path(out.stdout.strip())
+    assert str(path).startswith(str(site)) and path.is_file()
+    assert path.read_text() == (ROOT / "host" / "cohaptics" / "data" / "foxglove" / "cohaptics-layout.json").read_text()

@@ -19,7 +19,7 @@ from cohaptics.control import APFConfig  # noqa: E402
 from cohaptics.device import connect  # noqa: E402
 from cohaptics.live import ControllerClock, GoalCycler, default_goals, open_tracker, run_live  # noqa: E402
 from cohaptics.liveview import open_live_view, topics  # noqa: E402
-from cohaptics.liveview.layout import layout_json  # noqa: E402
+from cohaptics.liveview.layout import layout_json, layout_path  # noqa: E402
 from cohaptics.liveview.scene import ENTITY_ROBOT, ENTITY_TCP, point_entity_id  # noqa: E402
 from cohaptics.robot.capsules import robot_segments  # noqa: E402
 from cohaptics.robot.sim import SimRobot  # noqa: E402
@@ -185,8 +185,10 @@ def test_live_view_refuses_a_missing_extra_in_one_line(monkeypatch):
 
 
 def test_shipped_layout_is_the_generated_one_and_names_our_topics():
-    shipped = (REPO / "docs" / "foxglove" / "cohaptics-layout.json").read_text()
-    assert shipped == layout_json(), "regenerate: python -m cohaptics.liveview.layout > docs/foxglove/cohaptics-layout.json"
+    shipped = (REPO / "host" / "cohaptics" / "data" / "foxglove" / "cohaptics-layout.json").read_text()
+    assert shipped == layout_json(), ("regenerate: python -m cohaptics.liveview.layout > "
+                                      "host/cohaptics/data/foxglove/cohaptics-layout.json")
+    assert Path(layout_path()).read_text() == shipped  # found as package data
     for topic in ALL:
         assert topic in shipped
     assert not math.isnan(APFConfig().d_at)

@@ -10,16 +10,15 @@ from typing import Any
 from cohaptics.errors import ConfigError
 from cohaptics.telemetry import Telemetry
 
-__all__ = ["add_view_options", "check_view_options", "open_view_sinks", "LAYOUT_FILE"]
+__all__ = ["add_view_options", "check_view_options", "open_view_sinks"]
 
-LAYOUT_FILE = "docs/foxglove/cohaptics-layout.json"
 LIVE_PORT = 8765
 
 
 def add_view_options(p: argparse.ArgumentParser, paced_note: str = "") -> None:
     p.add_argument("--live", action="store_true",
-                   help="serve a live view for Foxglove (WebSocket on 127.0.0.1:--live-port; layout: %s; "
-                        "needs the 'live' extra)%s" % (LAYOUT_FILE, paced_note))
+                   help="serve a live view for Foxglove (WebSocket on 127.0.0.1:--live-port, subprotocol "
+                        "foxglove.sdk.v1; the layout file's path is printed)%s" % paced_note)
     p.add_argument("--live-port", type=int, default=LIVE_PORT, metavar="PORT",
                    help="port of the live view (default %d; 0: any free port)" % LIVE_PORT)
     p.add_argument("--lsl", nargs="?", const="local", choices=("local", "network"), default=None,
@@ -42,7 +41,9 @@ def _live(args: argparse.Namespace, kinematics: Any, apf: Any) -> Any:
     except (RuntimeError, OSError) as e:  # the SDK reports a failed bind as RuntimeError
         raise ConfigError("cannot serve the live view on 127.0.0.1:%d (%s): pick another --live-port"
                           % (args.live_port, str(e).splitlines()[0] if str(e) else type(e).__name__)) from None
-    print("live view: %s  (Foxglove: Open connection -> Foxglove WebSocket; layout %s)" % (view.url, LAYOUT_FILE),
+    from cohaptics.liveview.layout import layout_path
+
+    print("live view: %s  (Foxglove: Open connection -> Foxglove WebSocket; layout %s)" % (view.url, layout_path()),
           file=sys.stderr)
     return view
 

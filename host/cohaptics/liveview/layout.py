@@ -1,10 +1,13 @@
 """The Foxglove layout for the live view, built from the topics it shows.
 
-The shipped file ``docs/foxglove/cohaptics-layout.json`` is this layout
+The shipped file (package data: ``cohaptics/data/foxglove/cohaptics-layout.json``,
+:func:`layout_path` finds it in an installed wheel too) is this layout
 written out (a test checks they agree); regenerate it after changing the
 topics or the panels with::
 
-    python -m cohaptics.liveview.layout > docs/foxglove/cohaptics-layout.json
+    python -m cohaptics.liveview.layout > host/cohaptics/data/foxglove/cohaptics-layout.json
+
+It opens a live view and a recording alike: both carry the same channels.
 
 Left: the 3D scene. Right, top to bottom: d_RO against d_AT / d_ACT, TCP
 speed, the controller branch; then the device: contact position and depth,
@@ -23,7 +26,16 @@ from cohaptics.control import APFConfig
 from . import topics
 from .scene import FRAME
 
-__all__ = ["layout", "layout_json"]
+__all__ = ["layout", "layout_json", "layout_path", "LAYOUT_RESOURCE"]
+
+LAYOUT_RESOURCE = ("data", "foxglove", "cohaptics-layout.json")  # under the cohaptics package
+
+
+def layout_path() -> str:
+    """Where the shipped layout file is, in this installation (a clone or a wheel)."""
+    from importlib import resources
+
+    return str(resources.files("cohaptics").joinpath(*LAYOUT_RESOURCE))
 
 
 def _plot(title: str, series: List[tuple], unit: str) -> fl.PlotPanel:
@@ -53,8 +65,9 @@ def layout(cfg: APFConfig | None = None) -> fl.Layout:
     speed = _plot("TCP speed", [(c + ".speed", "speed")], "m/s")
     branch = _plot("branch: 0 position, 1 collision_I, 2 collision_II, 3 fdcm, 4 protective stop",
                    [(c + ".branch_code", "branch")], "")
-    contact = _plot("contact", [(d + ".status.position_mm", "position"), (d + ".status.depth_mm", "depth")], "mm")
-    duty = _plot("motor duty", [(d + ".status.m1", "m1"), (d + ".status.m2", "m2")], "%")
+    contact = _plot("contact", [(d + ".rendered.position_mm", "position"), (d + ".rendered.depth_mm", "depth"),
+                                (d + ".setpoint.position_mm", "position sent")], "mm")
+    duty = _plot("motor duty", [(d + ".rendered.m1", "m1"), (d + ".rendered.m2", "m2")], "%")
     states = fl.SplitContainer(direction="row", items=[
         fl.SplitItem(content=_indicator("link", d + ".link", "up")),
         fl.SplitItem(content=_indicator("session", d + ".auth", "ok")),
