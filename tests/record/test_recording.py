@@ -251,3 +251,33 @@ def test_memory_stays_flat_over_a_600_s_run_with_recording(tmp_path):
     assert dropped == 0
     assert at_600 - at_60 <= 2 << 20, "RSS grew %d kB from 60 s to 600 s" % ((at_600 - at_60) // 1024)
     assert read_recording(path).runs[0].steps == 60000
+
+
+def _layout_paths():
+    """(topic, field path) of every message path the shipped layout plots or shows."""
+    import re
+
+    from cohaptics.liveview.layout import layout_json
+
+    found = re.findall(r'"(/cohaptics/[a-z]+)((?:\.[a-z_0-9]+)*)"', layout_json())
+    return sorted({(topic, path.lstrip(".")) for topic, path in found})
+
+
+def test_the_shipped_layout_finds_every_path_it_plots_in_a_recording(recorded):
+    """What the layout plots exists in a recording (so it opens one as a live run): every
+    topic, and every field path in the JSON messages, as a number, bool or string."""
+    path, _ = recorded
+    seen = _decoded(path)
+    paths = _layout_paths()
+    assert {t for t, _ in paths} >= {topics.SCENE, topics.CONTROL, topics.DEVICE, topics.EVENTS}
+    for topic, field in paths:
+        assert topic in seen, topic
+        if not field or topic == topics.SCENE:
+            continue
+        values = []
+        for _, msg in seen[topic]:
+            v = msg
+            for key in field.split("."):
+                v = v.get(key) if isinstance(v, dict) else None
+            values.append(v)
+        assert any(isinstance(v, (int, float, bool, str)) for v in values), (topic, field)
