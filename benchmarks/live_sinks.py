@@ -92,7 +92,7 @@ def _live_view(watched: bool, holder: dict) -> List[Any]:
     view = open_live_view(SimRobot().kinematics, d_at=scn.apf.d_at, d_act=scn.apf.d_act, port=0)
     if watched:  # a viewer in another process, as Foxglove would be
         holder.setdefault("clients", []).append(subprocess.Popen([sys.executable, "-c", _CLIENT, view.url]))
-        while not view._control_ch.has_sinks():  # until it has subscribed
+        while not view.channels.control.has_sinks():  # until it has subscribed
             time.sleep(0.01)
     return [view]
 
