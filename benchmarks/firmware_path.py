@@ -166,6 +166,21 @@ def run(hal, dev, n):
         hal.n = 0
 
 
+def locked(hal, dev, n):
+    # 1 if n frames ran under heap_lock without allocating. handle() answers
+    # a MemoryError inside it with INTERNAL instead of raising (a full heap
+    # must not kill the link), so its count is checked as well as the raise.
+    before = dev.internal_errors
+    micropython.heap_lock()
+    try:
+        run(hal, dev, n)
+        ok = 1
+    except MemoryError:
+        ok = 0
+    micropython.heap_unlock()
+    return ok if dev.internal_errors == before else 0
+
+
 def writes(hal, n):
     # The four actuator writes of a tick alone (the frame's floor).
     for i in range(n):
@@ -257,15 +272,6 @@ def kin_loop(servos):
     return go
 
 
-def locked(hal, dev):
-    micropython.heap_lock()
-    try:
-        run(hal, dev, NA)
-        ok = 1
-    except MemoryError:
-        ok = 0
-    micropython.heap_unlock()
-    return ok
 
 
 def show(key, xs):
@@ -279,7 +285,7 @@ if COUNT_ALLOC:
     gc.collect()
     for k in KINDS:
         show(k + "_alloc", [alloc_bytes(*devs[k])])
-    show("ours_heap_lock_ok", [locked(*devs["ours"])])
+    show("ours_heap_lock_ok", [locked(devs["ours"][0], devs["ours"][1], NA)])
     show("identical", identical())
     show("max_pulse_diff_ns", [max_pulse_diff("fast")])
 else:

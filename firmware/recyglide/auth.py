@@ -51,6 +51,8 @@ class Auth:
         self.lock_ms = 0
         self.tag = bytearray(P.TAG_LEN)
         self.status_buf = bytearray(P.SEALED_STATUS_LEN + P.TAG_LEN)
+        self.reply_msg = bytearray(4 + P.CTR_LEN)  # ERROR · counter, for seal_error_into
+        self.sealed_err = bytearray(4 + P.TAG_LEN)
         self.up_s = 0  # last sealed uptime: sealed STATUS uptimes strictly increase
         self.up_ms = -1
         self.failures = 0
@@ -141,8 +143,32 @@ class Auth:
         ctr = buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16)
         if ctr <= self.last_ctr:
             return P.ERR_REPLAY
+        if ctr >= P.CTR_MAX:
+            # The counter reached 2^24 - 1: the session ends (no strike: the
+            # host simply failed to renew in time) and the host authenticates again.
+            self.reset()
+            return P.ERR_NOT_AUTHENTICATED
         self.last_ctr = ctr
         return 0
+
+    @micropython.native
+    def seal_error_into(self, err):
+        """Tag the 4-byte ERROR `err` answering the frame verify() just
+        passed, into a preallocated buffer: no allocation (INTERNAL is sent
+        when the heap is full). Without a session, err goes out plain."""
+        if self.cmac is None:
+            return err
+        msg = self.reply_msg
+        out = self.sealed_err
+        for i in range(4):
+            msg[i] = err[i]
+            out[i] = err[i]
+        c = self.last_ctr
+        msg[4] = c & 0xFF
+        msg[5] = (c >> 8) & 0xFF
+        msg[6] = (c >> 16) & 0xFF
+        self.cmac.tag_into(msg, 7, out, 4)
+        return out
 
     def seal_reply(self, frame):
         """Tag an ACK / ERROR / CONFIG answering the frame verify() just passed."""

@@ -18,7 +18,11 @@ from cohaptics_protocol_core import (
     AUTH_SUFFIX,
     ERR_BAD_SLOT,
     ERR_INTERNAL,
+    ERR_TOO_LONG,
+    ERR_TOO_SHORT,
+    FLAG_AUTHENTICATED,
     FLAG_CLAMPED,
+    MAX_FRAME,
     OP_AUTH_FIRST,
     OP_AUTH_LAST,
     OP_SETPOINT,
@@ -159,9 +163,15 @@ class Device:
     def handle(self, buf, n):
         """Handle the command in buf[0:n]. Returns the reply frame, or None
         for an accepted SETPOINT. Never raises."""
+        verified = False
         try:
             if self.auth is not None:
-                op = buf[0] if n else 0
+                # Error precedence on an authenticated board (PROTOCOL.md,
+                # Sealed frames): size, handshake, read-only, session, tag,
+                # counter, then the command's own checks (tagged replies).
+                if n == 0 or n > MAX_FRAME:
+                    return self._error(buf, n, ERR_TOO_SHORT if n == 0 else ERR_TOO_LONG)
+                op = buf[0]
                 if OP_AUTH_FIRST <= op <= OP_AUTH_LAST:
                     return self._auth_command(buf, n)
                 self.trusted = False
@@ -171,15 +181,21 @@ class Device:
                 if err:
                     if self.auth.ended:
                         self._session_ended()
+                    elif self.auth.cmac is None:
+                        self.flags &= ~FLAG_AUTHENTICATED  # its counter ran out
                     return self._error(buf, n, err)
                 self.trusted = True
+                verified = True
                 # Replies confirming a sealed command carry a tag (Sealed events).
                 r = self._dispatch(buf, n - AUTH_SUFFIX)
                 return None if r is None else self.auth.seal_reply(r)
             return self._dispatch(buf, n)
         except Exception:  # MemoryError too: a full heap must not kill the link
             self.internal_errors += 1
-            return self._error(buf, n, ERR_INTERNAL)
+            r = self._error(buf, n, ERR_INTERNAL)
+            # A verified command gets its answer tagged like any other reply,
+            # from preallocated buffers (the heap may be full).
+            return self.auth.seal_error_into(r) if verified else r
 
     @micropython.native
     def _dispatch(self, buf, n):

@@ -215,7 +215,10 @@ class AuthHarness(F.Harness):
         op = buf[0] if n else 0
         ev, r = decode_reply(reply)
         self.outcome = "refused"
-        if P.OP_AUTH_FIRST <= op <= P.OP_AUTH_LAST:
+        if n == 0 or n > P.MAX_FRAME:  # size comes first on an authenticated board
+            self._want_error(buf, n, ev, P.ERR_TOO_SHORT if n == 0 else P.ERR_TOO_LONG)
+            self._unchanged(snap[1], buf, n, False, self.m_cmac is not None)
+        elif P.OP_AUTH_FIRST <= op <= P.OP_AUTH_LAST:
             self._handshake(buf, n, op, ev, snap[1])
         elif n == 2 and op in P.UNAUTHENTICATED_OPS:
             self._read_only(buf, op, ev, snap[1])
@@ -238,6 +241,7 @@ class AuthHarness(F.Harness):
     def _seal_check(self, buf, n):
         """0 if buf[0:n] is validly sealed in the model's session, else the
         error the spec gives it."""
+        self.exhausted = False
         if self.m_cmac is None or n < 2 + P.AUTH_SUFFIX or n > P.MAX_FRAME:
             return P.ERR_NOT_AUTHENTICATED
         m = n - P.TAG_LEN
@@ -247,8 +251,12 @@ class AuthHarness(F.Harness):
             if t[i] != buf[m + i]:
                 return P.ERR_AUTH_FAILED
         c = m - P.CTR_LEN
-        if buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16) <= self.m_last:
+        ctr = buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16)
+        if ctr <= self.m_last:
             return P.ERR_REPLAY
+        if ctr >= P.CTR_MAX:
+            self.exhausted = True
+            return P.ERR_NOT_AUTHENTICATED  # the last counter ends the session
         return 0
 
     def _end_explained(self):
@@ -269,9 +277,9 @@ class AuthHarness(F.Harness):
         ctr = buf[c] | (buf[c + 1] << 8) | (buf[c + 2] << 16)
         if _is_error(ev) and ev["code"] in _AUTH_CODES:
             code = ev["code"]
-            if code == P.ERR_NOT_AUTHENTICATED and (self._end_explained() or ctr == P.CTR_MAX):
+            if code == P.ERR_NOT_AUTHENTICATED and self._end_explained():
                 self._device_ended()
-            elif not (code == P.ERR_REPLAY and ctr == P.CTR_MAX):  # the spec's last counter: either reading
+            else:
                 self.flag("sealed_refused", "%s -> %s" % (bytes(buf[:n]).hex(), r.hex()))
             self._unchanged(snap[1], buf, n, False, True)
             return
@@ -292,7 +300,9 @@ class AuthHarness(F.Harness):
             if self.tag_fails >= P.MAX_BAD_TAGS:  # the device strikes now, not when we notice the end
                 self.fail_at = self.hal.ticks_ms()
                 self.tag_fails = 0
-        if got == P.ERR_NOT_AUTHENTICATED and got != want and self._end_explained():
+        if self.exhausted and got == want:
+            self._device_ended()  # the spec: a verified frame with counter 2^24 - 1 ends the session
+        elif got == P.ERR_NOT_AUTHENTICATED and got != want and self._end_explained():
             self._device_ended()
         elif got != want:
             self.flag("auth_reply", "%s -> %s want code %d" % (bytes(buf[:n]).hex(), reply_hex(ev), want))

@@ -69,8 +69,8 @@ class HostSession:
         counter is exhausted (authenticate again)."""
         assert self._cmac is not None
         self.counter += 1
-        if self.counter > P.CTR_MAX:
-            raise AuthError("authenticated session used up its %d frames: reconnect" % P.CTR_MAX)
+        if self.counter >= P.CTR_MAX:  # the device ends the session at 2^24 - 1
+            raise AuthError("authenticated session used up its %d frames: reconnect" % (P.CTR_MAX - 1))
         sealed = P.seal(self._cmac, frame, self.counter)
         self._ctr_by_seq[frame[1]] = self.counter
         return sealed
