@@ -103,7 +103,7 @@ def _lsl(holder: dict) -> List[Any]:
     from cohaptics.lsl import LOOPBACK_CONFIG, open_lsl
 
     if "lsl_config" not in holder:
-        pylsl.set_config_content(LOOPBACK_CONFIG % {"session": "cohaptics-bench"})
+        pylsl.set_config_content(LOOPBACK_CONFIG)
         holder["lsl_config"] = True
     return [open_lsl(100.0, prefix="bench", source_id="bench-%d" % len(holder))]
 

@@ -44,9 +44,19 @@ STREAMS = ("hand", "tcp", "d_ro", "branch", "cues")
 CUE_CHANNELS = ("sent_position_mm", "sent_depth_mm", "sent_slot", "sent_cue",
                 "position_mm", "depth_mm", "m1", "m2")
 
-# liblsl settings that keep discovery and data on loopback: no multicast
-# group is joined or sent to, queries go to 127.0.0.1 only (and liblsl
-# logs warnings and errors, not its start-up chatter).
+# liblsl settings for ``--lsl local``: the streams are found by LSL programs
+# on this machine (LabRecorder, a default ``resolve_streams()``), because
+# the SessionID is liblsl's default and the multicast responder answers on
+# 127.0.0.1 (the address every default resolver also queries); no multicast
+# group is joined or sent to and queries go to 127.0.0.1 only, so no other
+# host discovers them. What liblsl's configuration cannot do: its TCP data
+# server and UDP time server bind the wildcard address whatever the
+# configuration says (socket_utils.cpp binds ``endpoint(protocol, port)``;
+# ``ListenAddress`` applies to the multicast responder only). So a host that
+# knows or scans ports 16572+ can still read the streams: discoverability
+# here wins over confinement, because these are outputs (nothing received
+# over LSL moves the robot or the device); firewall the ports where that
+# matters (README, LSL).
 LOOPBACK_CONFIG = """\
 [log]
 level = -1
@@ -59,7 +69,7 @@ AddressesOverride = {127.0.0.1}
 TTLOverride = 0
 [lab]
 KnownPeers = {127.0.0.1}
-SessionID = %(session)s
+SessionID = default
 """
 
 

@@ -22,7 +22,7 @@ def test_run_live_and_lsl_serve_on_loopback_and_the_loop_runs_as_usual():
     proc = _run("--duration", "1", "--live", "--live-port", "0", "--lsl")
     assert proc.returncode == 0, proc.stderr
     assert "live view: ws://127.0.0.1:" in proc.stderr
-    assert "LSL outlets (this machine only)" in proc.stderr
+    assert "LSL outlets (discovered on this machine only" in proc.stderr
     assert "robot stopped cleanly" in proc.stdout and "WARNING: telemetry sink" not in proc.stderr
 
 

@@ -20,7 +20,7 @@ from cohaptics.lsl import LOOPBACK_CONFIG, STREAMS, open_lsl
 _CFG_DIR = tempfile.mkdtemp(prefix="cohaptics-lsl-")
 _CFG = os.path.join(_CFG_DIR, "lsl_api.cfg")
 with open(_CFG, "w") as f:
-    f.write(LOOPBACK_CONFIG % {"session": "cohaptics-test-%d" % os.getpid()})
+    f.write(LOOPBACK_CONFIG)
 os.environ["LSLAPICFG"] = _CFG
 
 pylsl = pytest.importorskip("pylsl", reason="needs the lsl extra")

@@ -51,18 +51,16 @@ def _lsl(args: argparse.Namespace, rate_hz: float) -> Any:
     from cohaptics import extras
 
     extras.require("pylsl", extras.LSL, "LSL outlets (--lsl)")
-    import os
-
     import pylsl
 
     from cohaptics.lsl import LOOPBACK_CONFIG, STREAMS, open_lsl
 
     if args.lsl == "local":  # before liblsl's first use, which reads the configuration once
-        pylsl.set_config_content(LOOPBACK_CONFIG % {"session": "cohaptics-%d" % os.getpid()})
+        pylsl.set_config_content(LOOPBACK_CONFIG)
     sink = open_lsl(rate_hz)
-    print("LSL outlets (%s): %s" % ("this machine only" if args.lsl == "local" else "liblsl's configuration",
-                                    ", ".join("cohaptics." + s for s in STREAMS)),
-          file=sys.stderr)
+    where = ("discovered on this machine only; liblsl binds the data ports on every interface"
+             if args.lsl == "local" else "liblsl's configuration")
+    print("LSL outlets (%s): %s" % (where, ", ".join("cohaptics." + s for s in STREAMS)), file=sys.stderr)
     return sink
 
 
