@@ -14,7 +14,18 @@
 # stale copies (`cohaptics flash` does) when switching to a frozen image.
 # tests/firmware/test_mip.py checks this file list against `cohaptics flash`'s.
 
+import os
+
 include("$(PORT_DIR)/boards/manifest.py")  # the port's own frozen modules
+
+# MicroPython's build runs this file from its own folder. In a source tree
+# (firmware/manifest.py) the package sits beside it and the protocol core in
+# ../protocol; in an installed cohaptics wheel (cohaptics/firmware/manifest.py)
+# both are in site-packages, two folders up.
+if os.path.isdir("recyglide"):
+    _package_base, _core_base = ".", "../protocol"
+else:
+    _package_base = _core_base = "../.."
 
 package(
     "recyglide",
@@ -33,5 +44,6 @@ package(
         "patterns.py",
         "ticks.py",
     ),
+    base_path=_package_base,
 )
-module("cohaptics_protocol_core.py", base_path="../protocol")
+module("cohaptics_protocol_core.py", base_path=_core_base)

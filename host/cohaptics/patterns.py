@@ -107,7 +107,7 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import cohaptics_protocol as P
 
@@ -743,8 +743,17 @@ def load_pattern(path: str | Path, *, name: str | None = None) -> Pattern:
     """Read a pattern file: ``.ahap`` is Apple AHAP; otherwise the content
     decides (an object with a ``"Pattern"`` list is AHAP, else the CoHaptics
     format). The name defaults to the file's ``"name"`` (CoHaptics format)
-    or its stem. Raises PatternFileError (one line) on any problem."""
+    or its stem. A bare name that is not a file here but names a shipped
+    example (``"heartbeat"``, ``"heartbeat.json"``, ``"alert.ahap"``) loads
+    that example, as the CLI does; a file of that name wins. Raises
+    PatternFileError (one line) on any problem."""
     path = Path(path)
+    example = _shipped_example(path)
+    if example is not None:
+        pat = load_example(example)
+        if name is not None:
+            pat.name = name
+        return pat
     data = _read_json(path)
     is_ahap = path.suffix.lower() == ".ahap" or (isinstance(data, dict) and "Pattern" in data and "segments" not in data)
     if is_ahap:
@@ -775,6 +784,17 @@ def example_names() -> list[str]:
         elif p.name.endswith(".ahap"):
             names.append(p.name)
     return sorted(names)
+
+
+def _shipped_example(path: Path) -> Optional[str]:
+    """The example a bare, absent file name refers to, else None."""
+    if path.is_file() or len(path.parts) != 1:
+        return None
+    names = example_names()
+    for candidate in (path.name, path.stem if path.suffix.lower() == ".json" else None):
+        if candidate in names:
+            return candidate
+    return None
 
 
 def load_example(name: str) -> Pattern:

@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from manifest_recorder import ManifestRecorder
 from conftest import ROOT
 from cohaptics.cli.flash import EMULATOR_ONLY, firmware_sources
 from cohaptics.emu.mp_port import find_micropython, has_native_emitter, strip_native
@@ -108,30 +109,8 @@ def _run_installed(exe, lib, tmp_path):
     assert caps == "caps %d %d %d" % tuple(FW_VERSION)
 
 
-class _Recorder:
-    """Stand-ins for MicroPython's manifest functions: record what would be frozen."""
-
-    def __init__(self):
-        self.frozen = {}  # name in the image -> source path
-        self.includes = []
-
-    def include(self, path):
-        self.includes.append(path)
-
-    def package(self, name, files=None, base_path=".", opt=None):
-        base = MANIFEST.parent / base_path / name
-        assert files, "list the files: the emulator-only ones must stay out of the image"
-        for f in files:
-            self.frozen[name + "/" + f] = base / f
-
-    def module(self, path, base_path=".", opt=None):
-        self.frozen[path] = MANIFEST.parent / base_path / path
-
-
 def test_manifest_freezes_the_board_files_but_not_main_or_the_secret(tmp_path):
-    rec = _Recorder()
-    exec(compile(MANIFEST.read_text(), str(MANIFEST), "exec"),
-         {"include": rec.include, "package": rec.package, "module": rec.module})
+    rec = ManifestRecorder().execute(MANIFEST)
     assert rec.includes == ["$(PORT_DIR)/boards/manifest.py"]  # the port's own modules stay in
     want = board_files()
     assert set(rec.frozen) == set(want)

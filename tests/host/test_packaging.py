@@ -102,6 +102,21 @@ def test_wheel_installs_the_cli_with_everything_it_needs(wheel_venv):
     assert calibrate.returncode == 0 and "--scale-check" in calibrate.stdout, calibrate.stderr
 
 
+@pytest.mark.slowish
+def test_the_wheels_freeze_manifest_names_files_that_exist(wheel_venv):
+    # MicroPython's build runs the installed cohaptics/firmware/manifest.py
+    # as it runs the source tree's: the same files, found in site-packages.
+    from manifest_recorder import ManifestRecorder
+
+    _, _, _, site = wheel_venv
+    installed = ManifestRecorder().execute(site / "cohaptics" / "firmware" / "manifest.py").frozen
+    source = ManifestRecorder().execute(ROOT / "firmware" / "manifest.py").frozen
+    assert set(installed) == set(source) and len(installed) > 10
+    for name, path in installed.items():
+        assert path.resolve().is_file() and str(path.resolve()).startswith(str(site)), name
+        assert path.read_bytes() == source[name].read_bytes(), name
+
+
 def test_every_package_directory_is_in_the_wheel():
     cfg = _pyproject()["tool"]["setuptools"]
     listed = set(cfg["packages"])

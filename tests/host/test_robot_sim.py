@@ -333,8 +333,8 @@ def test_rtde_missing_gives_one_line_install_hint(monkeypatch):
     with pytest.raises(RobotError) as ei:
         load_ur_rtde()
     msg = str(ei.value)
-    assert "pip install cohaptics[ur]" in msg and "\n" not in msg
-    with pytest.raises(RobotError, match=r"pip install cohaptics\[ur\]"):
+    assert "pip install 'cohaptics[ur]'" in msg and "\n" not in msg
+    with pytest.raises(RobotError, match=r"pip install 'cohaptics\[ur\]'"):
         URRTDEBackend("10.0.0.2")
 
 

@@ -164,7 +164,7 @@ class BusConfig:
             if m is None:
                 raise BusError("bus endpoint %r: use tcp/HOST:PORT, e.g. tcp/127.0.0.1:7447" % (ep,))
             if not self.allow_remote and not _loopback(m.group(1)):
-                raise BusError("bus endpoint %r is not loopback: pass allow_remote to join a real cell" % (ep,))
+                raise BusError("bus endpoint %r is not loopback: pass --allow-remote (bus config 'allow_remote': true) to join a real cell" % (ep,))
         if not self.listen and not self.connect:
             raise BusError("a bus node needs a listen or connect endpoint (scouting is off)")
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from typing import Sequence
 
@@ -33,6 +34,29 @@ def version_line() -> str:
         cohaptics.__version__, P.PROTO_MAJOR, P.PROTO_MINOR, ".".join(str(v) for v in FW_VERSION))
 
 
+_LITERAL = re.compile(r"``([^`]+)``")
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")
+
+
+def plain_text(text: str | None) -> str | None:
+    """Help text from docstrings without reST markup: ``x`` and :class:`~a.x` read as x."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(1).rsplit(".", 1)[-1] if "~" in m.group(0) else m.group(1), text)
+    return _LITERAL.sub(r"\1", text)
+
+
+def _plain_help(parser: argparse.ArgumentParser) -> None:
+    # The subcommands use their module docstrings as help: strip the markup
+    # once here, for every parser and option, rather than in each module.
+    parser.description = plain_text(parser.description)
+    parser.epilog = plain_text(parser.epilog)
+    for action in parser._actions:
+        action.help = plain_text(action.help) if isinstance(action.help, str) else action.help
+        for child in getattr(action, "choices", None).values() if isinstance(action, argparse._SubParsersAction) else ():
+            _plain_help(child)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="cohaptics",
@@ -50,10 +74,20 @@ def build_parser() -> argparse.ArgumentParser:
                 continue  # subcommand not part of this build
             raise
         module.register(sub)
+    _plain_help(parser)
     return parser
 
 
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    # A warning at the command line is one line that says what to do (the
+    # message), not the source line Python shows by default.
+    return "cohaptics: warning: %s\n" % message
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import warnings
+
+    warnings.formatwarning = _one_line_warning
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

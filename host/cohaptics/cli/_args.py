@@ -5,11 +5,12 @@ what it got and what it takes."""
 from __future__ import annotations
 
 import math
-from typing import Optional
+from pathlib import Path
+from typing import Optional, Union
 
 from cohaptics.errors import ConfigError
 
-__all__ = ["positive", "non_negative", "MAX_RATE_HZ"]
+__all__ = ["positive", "non_negative", "seed", "output_dir", "MAX_RATE_HZ"]
 
 # The live loop's control rate ceiling: above it the asyncio loop cannot keep
 # its deadlines on a desktop (100000 Hz missed 364 of 365), so refuse it.
@@ -52,3 +53,23 @@ def record_file(path: str) -> str:
     if not parent.is_dir():
         raise CohapticsError("--record %s: folder %s does not exist: create it or pick another path" % (path, parent))
     return str(path)
+
+
+def seed(option: str, value: int) -> None:
+    """A seed numpy takes: a whole number >= 0 (-1 used to end in numpy's traceback)."""
+    if value < 0:
+        raise ConfigError("%s must be a whole number >= 0, got %d" % (option, value))
+
+
+def output_dir(value: Optional[str], default: Union[str, Path]) -> Path:
+    """``--out DIR`` (or the default folder), created now, before a long run,
+    so an unwritable place is one line naming the option, not a traceback
+    at the end."""
+    out = Path(value) if value else Path(default)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out %s exists and is not a folder: pick another path" % out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError("cannot create --out %s (%s): pick another folder" % (out, e.strerror or e)) from None
+    return out

@@ -27,7 +27,7 @@ from typing import Any, Dict, List
 
 from cohaptics.errors import CohapticsError, ConfigError
 
-from ._args import positive
+from ._args import output_dir, positive, seed
 
 EPILOG = """examples:
   cohaptics cell --robots 3 --workers 5 --duration 20
@@ -63,6 +63,7 @@ def _check(args: argparse.Namespace) -> None:
     if not 1 <= args.workers <= MAX_WORKERS:
         raise ConfigError("--workers must be 1..%d, got %d" % (MAX_WORKERS, args.workers))
     positive("--duration", args.duration, maximum=MAX_DURATION)
+    seed("--seed", args.seed)
     if not 1 <= args.workers_per_process <= MAX_WORKERS:
         raise ConfigError("--workers-per-process must be 1..%d, got %d" % (MAX_WORKERS, args.workers_per_process))
 
@@ -74,11 +75,7 @@ def run(args: argparse.Namespace) -> int:
     require("zenoh", CELL, "cohaptics cell")
     from cohaptics.cell.cellrun import CellRun
 
-    out = Path(args.out or os.path.join("cohaptics-out", time.strftime("cell-%Y%m%d-%H%M%S")))
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError("cannot create --out %s: %s" % (out, e.strerror)) from None
+    out = output_dir(args.out, os.path.join("cohaptics-out", time.strftime("cell-%Y%m%d-%H%M%S")))
     run_ = CellRun(out, args.robots, args.workers, args.seed, per_process=args.workers_per_process,
                    haptics_lost=args.haptics_lost, progress=not args.no_progress)
     interrupted = False

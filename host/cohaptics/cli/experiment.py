@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from cohaptics.errors import CohapticsError
+from ._args import output_dir, seed
 
 __all__ = ["register", "run", "execute", "add_sim_options"]
 
@@ -88,8 +89,7 @@ def _check(args: argparse.Namespace) -> None:
         raise CohapticsError("--runs must be >= 1, got %d" % args.runs)
     if args.jobs < 1:
         raise CohapticsError("--jobs must be >= 1, got %d" % args.jobs)
-    if args.seed < 0:
-        raise CohapticsError("--seed must be >= 0, got %d" % args.seed)
+    seed("--seed", args.seed)
 
 
 def _check_micropython(args: argparse.Namespace) -> None:
@@ -132,9 +132,7 @@ def execute(number: int, args: argparse.Namespace, command: str) -> dict:
 
     _check(args)
     _check_micropython(args)
-    out = Path(args.out) if args.out else default_out_dir(number)
-    if out.exists() and not out.is_dir():
-        raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
+    out = output_dir(args.out, default_out_dir(number))
     seeds = list(range(args.seed, args.seed + args.runs))
     args.record_path = _record_path(args, out)
     result = _run_with_progress(number, seeds, args)
@@ -293,10 +291,7 @@ def experiment4(args: argparse.Namespace, command: str) -> dict:
 def _out_dir(args: argparse.Namespace, tag: str) -> Path:
     from datetime import datetime
 
-    out = Path(args.out) if args.out else Path("cohaptics-out") / ("%s-%s" % (tag, datetime.now().strftime("%Y%m%d-%H%M%S")))
-    if out.exists() and not out.is_dir():
-        raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
-    return out
+    return output_dir(args.out, Path("cohaptics-out") / ("%s-%s" % (tag, datetime.now().strftime("%Y%m%d-%H%M%S"))))
 
 
 def _print_files(files: dict) -> None:

@@ -32,6 +32,7 @@ import cohaptics_protocol as P
 
 from cohaptics.device import KeyStore, new_identity, secret_file
 from cohaptics.errors import CohapticsError, ConfigError
+from ._args import non_negative
 
 EPILOG = """examples:
   cohaptics flash --port /dev/ttyUSB0 --dry-run            # print what would run
@@ -71,6 +72,9 @@ EMULATOR_ONLY = ("emu_main.py", "hal_emu.py")  # not needed on the board
 # deployment is removed before copying.
 BOARD_PROTOCOL = "cohaptics_protocol_core"
 DEFAULT_MARCH = "xtensawin"  # ESP32 / -S2 / -S3 native code for mpy-cross
+# What mpy-cross -march takes (mpy-cross --help); host = this computer.
+MARCHES = ("x86", "x64", "armv6", "armv6m", "armv7m", "armv7em", "armv7emsp", "armv7emdp", "xtensa", "xtensawin",
+           "rv32imc", "rv64imc", "host", "debug")
 SECRET_FILE = "secret.key"
 ENVELOPE_FILE = P.ENVELOPE_FILE
 REBOOT_WAIT_S = 2.0
@@ -81,10 +85,10 @@ def register(sub: "argparse._SubParsersAction") -> None:
                        description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--port", required=True, help="the board's serial port (/dev/ttyUSB0, COM5)")
     p.add_argument("--compile", action="store_true", help="precompile to .mpy with mpy-cross")
-    p.add_argument("--march", default=DEFAULT_MARCH, metavar="ARCH",
+    p.add_argument("--march", default=None, choices=MARCHES, metavar="ARCH",
                    help="with --compile: the board's CPU for the native-code functions, passed to "
-                        "mpy-cross -march (default %(default)s = ESP32/-S2/-S3; rv32imc = ESP32-C3/-C6; "
-                        "host = this computer)")
+                        "mpy-cross -march (default %s = ESP32/-S2/-S3; rv32imc = ESP32-C3/-C6; "
+                        "host = this computer; one of %s)" % (DEFAULT_MARCH, ", ".join(MARCHES)))
     p.add_argument("--serial-link", action="store_true", help="enable the protocol on USB serial too")
     p.add_argument("--verify", metavar="DEVICE",
                    help="connection string to verify with (default: serial:PORT with --serial-link, "
@@ -223,7 +227,37 @@ def interrupt_firmware(port: str) -> None:
         ser.close()
 
 
+def _check(args: argparse.Namespace) -> None:
+    """One-line errors before anything touches the board."""
+    if args.march is not None and not args.compile:
+        raise ConfigError("--march applies to --compile only (the board compiles plain .py itself): add "
+                          "--compile or drop --march")
+    args.march = args.march or DEFAULT_MARCH
+    non_negative("--boot-wait", args.boot_wait)
+
+
+def _print_plan(args: argparse.Namespace, compile_cmds: List[List[str]], mp_cmds: List[List[str]],
+                verify: Optional[str], envelope: str) -> None:
+    """--dry-run: the steps in order, numbered as they would run."""
+    steps = iter(range(1, 10))
+    print("# %d. stop the running firmware (it reboots into maintenance mode):" % next(steps))
+    print("#    send CR Ctrl-C to %s, wait %.0f s" % (args.port, REBOOT_WAIT_S))
+    if compile_cmds:
+        print("# %d. precompile:" % next(steps))
+        for c in compile_cmds:
+            print(shlex.join(c))
+    print("# %d. copy and reset:" % next(steps))
+    for c in mp_cmds:
+        print(shlex.join(c))
+    if not args.no_auth:
+        print("#    %s: a new device id and secret, also recorded in %s" % (SECRET_FILE, KeyStore().path))
+    print("#    %s (factory envelope%s):" % (ENVELOPE_FILE, "" if args.envelope else ", defaults"))
+    print("#    " + envelope)
+    print("# %d. verify: %s" % (next(steps), "read capabilities from %s" % verify if verify else "skipped"))
+
+
 def run(args: argparse.Namespace) -> int:
+    _check(args)
     stage = tempfile.mkdtemp(prefix="recyglide-flash-") if not args.dry_run else os.path.join(
         tempfile.gettempdir(), "recyglide-flash-STAGE")
     try:
@@ -233,20 +267,7 @@ def run(args: argparse.Namespace) -> int:
         verify = None if args.no_verify else (args.verify or ("serial:" + args.port if args.serial_link
                                                               else "ble:RecyGlide"))
         if args.dry_run:
-            print("# 1. stop the running firmware (it reboots into maintenance mode):")
-            print("#    send CR Ctrl-C to %s, wait %.0f s" % (args.port, REBOOT_WAIT_S))
-            if compile_cmds:
-                print("# 2. precompile:")
-                for c in compile_cmds:
-                    print(shlex.join(c))
-            print("# 3. copy and reset:")
-            for c in mp_cmds:
-                print(shlex.join(c))
-            if auth:
-                print("#    %s: a new device id and secret, also recorded in %s" % (SECRET_FILE, KeyStore().path))
-            print("#    %s (factory envelope%s):" % (ENVELOPE_FILE, "" if args.envelope else ", defaults"))
-            print("#    " + envelope)
-            print("# 4. verify: %s" % ("read capabilities from %s" % verify if verify else "skipped"))
+            _print_plan(args, compile_cmds, mp_cmds, verify, envelope)
             return 0
         interrupt_firmware(args.port)  # one-line error here if the port is missing or busy
         time.sleep(REBOOT_WAIT_S)

@@ -80,12 +80,13 @@ def _tracker_key(name):
     return TrackerKey(*KeyStore().tracker(name))
 
 
-def _print_pose_stream(tracker) -> None:
-    """What the UDP pose source saw: faults stopped the robot, so show them."""
+def _print_pose_stream(tracker) -> str | None:
+    """What the pose source saw: faults stopped the robot, so show them.
+    Returns the line naming a followed body that never appeared, if any."""
     summary = getattr(tracker.source, "summary", None)  # vendor sources (natnet:, qtm:, motioncapture:)
     if summary is not None:
         print(summary())
-        return
+        return tracker.source.never_seen()
     st = getattr(tracker.source, "stats", None)
     if st is None:
         return
@@ -93,6 +94,7 @@ def _print_pose_stream(tracker) -> None:
         "bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed", "floods")
         if getattr(st, k))
     print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
+    return None
 
 
 
@@ -186,10 +188,15 @@ async def _run(args: argparse.Namespace, recorder=None) -> int:
             stats = await task
         except asyncio.CancelledError:
             stats = None
+        missing = None
         if stats is not None:
             print(stats.summary(), flush=True)
-            _print_pose_stream(tracker)
-        return interrupted(stop, "run")
+            missing = _print_pose_stream(tracker)
+        code = interrupted(stop, "run")
+        if missing and not code:
+            print("cohaptics run: error: %s" % missing, file=sys.stderr)
+            return 1
+        return code
     finally:
         if telemetry is not None:
             telemetry.close()

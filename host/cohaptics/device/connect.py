@@ -94,10 +94,14 @@ def parse_target(text: str) -> Target:
         baud = None
         if "@" in rest:
             rest, _, b = rest.rpartition("@")
-            if not b.isdigit() or not rest:
+            try:
+                number = int(b)
+            except ValueError:
+                number = None
+            if number is None or not rest:
                 raise BadTargetError("bad device %r: baud rate after @ must be a number, e.g. "
                                      "serial:/dev/ttyUSB0@115200" % text)
-            if not _BAUD_MIN <= int(b) <= _BAUD_MAX:
+            if not _BAUD_MIN <= number <= _BAUD_MAX:
                 raise BadTargetError("bad device %r: baud rate %s is out of range %d..%d; the board's USB serial "
                                      "normally runs at 115200 (serial:%s@115200)"
                                      % (text, b, _BAUD_MIN, _BAUD_MAX, rest))

@@ -96,10 +96,12 @@ class KeyStore:
                 raise ConfigError("key store %s is a symbolic link; refusing to follow it: replace it with the "
                                   "file itself" % self.path) from None
             raise ConfigError("cannot read key store %s: %s" % (self.path, e.strerror)) from None
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):  # before fdopen, which refuses a directory with a traceback
+            os.close(fd)
+            raise ConfigError("key store %s is not a regular file (COHAPTICS_KEYS names the key file itself): "
+                              "move it away or point COHAPTICS_KEYS at a file" % self.path)
         with os.fdopen(fd, "rb") as f:
-            st = os.fstat(f.fileno())
-            if not stat.S_ISREG(st.st_mode):
-                raise ConfigError("key store %s is not a regular file: move it away" % self.path)
             if st.st_mode & 0o077 and str(self.path) not in _warned:
                 _warned.add(str(self.path))
                 warnings.warn("key store %s is readable by other users (mode %03o): run chmod 600 on it"

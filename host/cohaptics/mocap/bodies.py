@@ -66,7 +66,12 @@ class BodyStats:
     disconnects: int = 0
     malformed: int = 0
     lost: dict = field(default_factory=dict)  # body name -> frames without a valid pose
+    tracked: dict = field(default_factory=dict)  # body name -> frames with a valid pose
+    streamed: set = field(default_factory=set)  # names the tracker sent (at most MAX_NAMES_KEPT)
     last_error: str | None = None
+
+
+MAX_NAMES_KEPT = 64  # of the names a tracker streams, for the "never appeared" line
 
 
 def _finite_pose(pos, quat) -> bool:
@@ -93,7 +98,7 @@ class BodySource(PoseSource):
         self.kind = kind
         self.bodies = tuple(bodies)
         self.max_frame_gap = int(max_frame_gap)
-        self.stats = BodyStats(lost={b: 0 for b in self.bodies})
+        self.stats = BodyStats(lost={b: 0 for b in self.bodies}, tracked={b: 0 for b in self.bodies})
         self._clock = clock
         self._lock = threading.Lock()
         self._pending: BodyFrame | None = None
@@ -167,6 +172,9 @@ class BodySource(PoseSource):
             self._lost = [self._never(b) for b in self.bodies]
         if frame is None:
             return
+        streamed = self.stats.streamed
+        if len(streamed) < MAX_NAMES_KEPT:
+            streamed.update(list(frame.poses)[:MAX_NAMES_KEPT - len(streamed)])
         for i, name in enumerate(self.bodies):
             pose = frame.poses.get(name)
             if pose is None or not _finite_pose(*pose):
@@ -175,6 +183,7 @@ class BodySource(PoseSource):
                 self._lost[i] = SourceFault("body_lost", "body_lost: rigid body %r is not tracked in %s frame %s "
                                             "(occluded, untracked or gone)" % (name, self.kind, frame.number))
             else:
+                self.stats.tracked[name] += 1
                 self._latest[i] = PoseSample(now, pose[0], pose[1], i, None, frame.number)
                 self._lost[i] = None
 
@@ -197,6 +206,18 @@ class BodySource(PoseSource):
 
     def take_fault(self) -> SourceFault | None:
         return self.take_source_fault() or self._lost[0]
+
+    def never_seen(self) -> str | None:
+        """One line naming the followed bodies that never had a pose although
+        frames arrived (a typo in ?bodies=), else None."""
+        s = self.stats
+        missing = [b for b in self.bodies if not s.tracked[b]]
+        if not missing or not s.frames:
+            return None
+        names = sorted(s.streamed - set(self.bodies)) or ["no other body"]
+        return ("rigid body %s never appeared in %d %s frames (the tracker streams %s): the robot stood in "
+                "protective stop; check ?bodies=" % (", ".join(repr(b) for b in missing), s.frames, self.kind,
+                                                     ", ".join(names)))
 
     def summary(self) -> str:
         """One line for the run summary."""
@@ -243,9 +264,12 @@ def host_port(address: str, default_port: int, spec: str, usage: str) -> tuple[s
     if not sep:
         return address, default_port
     try:
-        return host, int(port)
+        number = int(port)
     except ValueError:
         raise PoseSourceError("bad mocap source %r: port must be a number; use %s" % (spec, usage)) from None
+    if not 1 <= number <= 65535:  # as udp: refuses it
+        raise PoseSourceError("bad mocap source %r: port must be 1..65535, got %d; use %s" % (spec, number, usage))
+    return host, number
 
 
 def quat_xyzw_to_wxyz(q: Sequence[float]) -> np.ndarray:

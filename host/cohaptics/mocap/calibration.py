@@ -83,13 +83,16 @@ def _as_points(a: ArrayLike, name: str) -> np.ndarray:
 
 
 def _check_spread(centred: np.ndarray, name: str) -> None:
-    s = np.linalg.svd(centred, compute_uv=False) / math.sqrt(len(centred))
+    _, sv, axes = np.linalg.svd(centred, full_matrices=False)
+    s = sv / math.sqrt(len(centred))  # RMS spread along each principal axis
     if s[0] < _MIN_SPREAD:
         raise CalibrationError("%s: all points coincide; measure points spread over the workspace" % name)
     if s[1] < _MIN_PLANARITY * s[0]:
-        raise CalibrationError("%s: points are collinear (%.3g mm off a line spanning %.3g mm), so the rotation "
-                               "about that line is undetermined; add points off the line"
-                               % (name, 1000 * s[1], 1000 * s[0]))
+        along = centred @ axes[0]
+        off = np.linalg.norm(centred - np.outer(along, axes[0]), axis=1)
+        raise CalibrationError("%s: points are collinear (at most %.3g mm off a line, along which they span "
+                               "%.3g mm), so the rotation about that line is undetermined; add points off the line"
+                               % (name, 1000 * off.max(), 1000 * np.ptp(along)))
 
 
 def _rotation_angle_axis(R: np.ndarray) -> tuple[float, np.ndarray]:

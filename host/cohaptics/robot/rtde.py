@@ -1,4 +1,4 @@
-"""Real UR robot over ``ur_rtde`` (optional extra: ``pip install cohaptics[ur]``).
+"""Real UR robot over ``ur_rtde`` (optional extra: ``pip install 'cohaptics[ur]'``).
 
 * motion: ``speedJ(qd, acceleration, dt)`` once per control cycle;
 * watchdog: ``setWatchdog(min_hz)`` at connect, ``kickWatchdog()`` every cycle
@@ -23,13 +23,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from cohaptics.extras import install_hint
 from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
 from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
 
 __all__ = ["URRTDEBackend", "load_ur_rtde"]
-
-_INSTALL_HINT = "pip install cohaptics[ur]"
-
 
 def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
     """(RTDEControlInterface, RTDEReceiveInterface) classes of ur_rtde, or a
@@ -39,7 +37,7 @@ def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
         from rtde_receive import RTDEReceiveInterface
     except ImportError as e:
         raise RobotError("the real-robot back-end needs ur_rtde, which is not installed (%s): %s"
-                         % (e.name or e, _INSTALL_HINT)) from None
+                         % (e.name or e, install_hint("ur"))) from None
     return RTDEControlInterface, RTDEReceiveInterface
 
 
