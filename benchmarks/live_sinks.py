@@ -114,7 +114,7 @@ def _real_time(make: Callable[[], List[Any]], seconds: float) -> tuple:
     import numpy as np
 
     from cohaptics.device import connect
-    from cohaptics.live import ControllerClock, GoalCycler, default_goals, open_tracker, run_live
+    from cohaptics.live import ControllerClock, GoalCycler, LiveHooks, LiveSpec, default_goals, open_tracker, run_live
 
     async def run() -> tuple:
         robot = SimRobot()
@@ -126,7 +126,7 @@ def _real_time(make: Callable[[], List[Any]], seconds: float) -> tuple:
         tel = Telemetry(timed)
         try:
             stats = await run_live(robot, tracker, device, goals=GoalCycler(points), clock=clock.tick,
-                                   duration=seconds, telemetry=tel if tel else None)
+                                   spec=LiveSpec(duration=seconds), hooks=LiveHooks(telemetry=tel if tel else None))
         finally:
             await device.close()
             tracker.close()

@@ -120,7 +120,7 @@ def _free_port() -> int:
 
 def run_attack(kind: str, seconds: float, auth: bool) -> dict:
     """One run: settle 1 s, attack for ``seconds``, settle 0.5 s."""
-    from cohaptics.live import GoalCycler, default_goals, open_tracker, run_live
+    from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, default_goals, open_tracker, run_live
     from cohaptics.robot.sim import SimRobot
 
     robot = SimRobot()
@@ -159,7 +159,8 @@ def run_attack(kind: str, seconds: float, auth: bool) -> dict:
 
     try:
         stats = asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(points),
-                                     duration=end_at - time.monotonic(), on_cycle=on_cycle))
+                                     spec=LiveSpec(duration=end_at - time.monotonic()),
+                                     hooks=LiveHooks(on_cycle=on_cycle)))
     finally:
         evil.join(5)
         bridge.join(5)

@@ -1,5 +1,7 @@
 """The live loop: tracker -> transform -> filter -> controller -> robot, and
-controller -> renderer -> device, at the control rate.
+controller -> renderer -> device, at the control rate: one
+:class:`cohaptics.cycle.ControlCycle` per period, paced by a
+:class:`cohaptics.cycle.Pacer`.
 
 Every cycle reads the newest hand sample (the guard turns stale, missing,
 NaN, out-of-order or jumping samples into a protective stop), steps the APF
@@ -22,63 +24,113 @@ It lasts until the device confirms cues again, and is counted in
 from __future__ import annotations
 
 import asyncio
-import enum
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Dict, Mapping, Optional
 
 import numpy as np
 
-from cohaptics.control import APFConfig, APFController, Goal
+from cohaptics.control import APFConfig, APFController
 from cohaptics.control.renderer import HapticRenderer, RenderConfig
+from cohaptics.cycle import (SLOW_FRACTION, ControlCycle, ControllerClock, CycleError, GoalCycler, HapticsBooks,
+                             HapticsGuard, HapticsLostPolicy, Pacer, check_rate, check_slow_fraction, default_goals)
 from cohaptics.errors import CohapticsError
 from cohaptics.mocap import HandTracker, MultiHandTracker, open_tracker
 from cohaptics.robot import RobotBackend, open_robot
 from cohaptics.telemetry import Cycle, Event
 
-# open_robot and open_tracker live beside their back-ends; re-exported here
-# because the live loop is where callers look for them.
-__all__ = ["LiveStats", "HapticsLostPolicy", "open_robot", "open_tracker", "GoalCycler", "run_live",
-           "ControllerClock"]
+# The cycle's pieces and open_robot / open_tracker (which live beside their
+# back-ends) are re-exported here because the live loop is where callers look.
+__all__ = ["LiveStats", "LiveSpec", "LiveHooks", "HapticsLostPolicy", "open_robot", "open_tracker", "GoalCycler",
+           "run_live", "ControllerClock", "default_goals", "check_slow_fraction", "SLOW_FRACTION"]
 
-SLOW_FRACTION = 0.25  # default share of the controller's speed while haptics are lost
-
-
-class LiveError(CohapticsError):
-    pass
+LiveError = CycleError  # the loop's errors are the cycle's (bad policy, fraction, rate)
 
 
-class HapticsLostPolicy(str, enum.Enum):
-    """What the robot does while the worker is not being cued."""
+@dataclass(frozen=True)
+class LiveSpec:
+    """What a live run is: controller and renderer settings, its rate
+    (None: the config's ``rate_hz``), how long (None: until stopped or
+    cancelled), the haptics-lost policy and slow fraction (module
+    docstring) and the fields of its run_start event. Checked when made."""
 
-    SLOW = "slow"
-    STOP = "stop"
-    IGNORE = "ignore-unsafe"
+    config: Optional[APFConfig] = None
+    render: Optional[RenderConfig] = None
+    rate_hz: Optional[float] = None
+    duration: Optional[float] = None
+    haptics_lost: "str | HapticsLostPolicy" = HapticsLostPolicy.SLOW
+    slow_fraction: float = SLOW_FRACTION
+    run_fields: Mapping[str, Any] = field(default_factory=dict)
 
-    @classmethod
-    def parse(cls, value: "str | HapticsLostPolicy") -> "HapticsLostPolicy":
-        try:
-            return cls(value)
-        except ValueError:
-            raise LiveError("bad haptics-lost policy %r: use %s" % (value, ", ".join(p.value for p in cls))) from None
+    def __post_init__(self) -> None:
+        if self.rate_hz is not None:
+            check_rate(self.rate_hz)
+        object.__setattr__(self, "haptics_lost", HapticsLostPolicy.parse(self.haptics_lost))
+        check_slow_fraction(self.slow_fraction)
+
+    @property
+    def apf(self) -> APFConfig:
+        return self.config if self.config is not None else APFConfig()
+
+    @property
+    def period(self) -> float:
+        return self.apf.dt if self.rate_hz is None else 1.0 / self.rate_hz
 
 
-def check_slow_fraction(fraction: float) -> float:
-    """The share of speed kept under the slow policy: 0..1 (LiveError otherwise)."""
-    if not 0.0 <= fraction <= 1.0:
-        raise LiveError("slow fraction must be 0..1, got %r" % (fraction,))
-    return float(fraction)
+@dataclass(frozen=True)
+class LiveHooks:
+    """Who hears about a live run: ``on_cycle(out)`` every cycle,
+    ``on_haptics(lost, reason)`` when cues are lost or confirmed again,
+    ``telemetry`` (a cohaptics.telemetry.Telemetry or one Sink: a Cycle per
+    period and the run's Events; the caller closes it)."""
+
+    on_cycle: Optional[Callable[[Any], None]] = None
+    on_haptics: Optional[Callable[[bool, str], None]] = None
+    telemetry: Any = None
 
 
-def _cue_health(device: Any) -> Any:
-    """The device's cue health; a device object that cannot tell is not
-    assumed to cue (None means: no device, nothing to cue)."""
-    if device is None:
-        return None
-    fn = getattr(device, "cue_health", None)
-    if fn is None:
-        return "device cannot report its cue health"
-    return fn()
+class _DeviceCues:
+    """The cue source of the live loop: the device's cue health
+    (:meth:`cohaptics.device.Device.cue_health`); a device object that cannot
+    tell is not assumed to cue, no device means nothing to cue."""
+
+    def __init__(self, device: Any) -> None:
+        self.device = device
+        self.health: Any = None
+
+    def lost(self, now: float, state: Any, out: Any) -> Optional[str]:
+        device = self.device
+        if device is None:
+            self.health = None
+            return None
+        fn = getattr(device, "cue_health", None)
+        self.health = health = "device cannot report its cue health" if fn is None else fn()
+        return None if getattr(health, "cued", False) is True else str(health)
+
+    def describe(self) -> str:
+        return str(self.health)
+
+
+class _DeviceDisplay:
+    """The live loop's render stage: the renderer's setpoint, posted to the
+    device (latest value wins); nothing without a device."""
+
+    def __init__(self, device: Any, renderer: HapticRenderer) -> None:
+        self.device, self.renderer = device, renderer
+
+    def show(self, out: Any) -> Any:
+        if self.device is None:
+            return None
+        sp = self.renderer.render_output(out)
+        self.device.set_frame_setpoint(sp)
+        return sp
+
+
+class _Tracked:
+    """The live loop's estimate stage: the guarded tracker's newest sample."""
+
+    def __init__(self, tracker: Any) -> None:
+        self.update = tracker.update
 
 
 @dataclass
@@ -93,11 +145,29 @@ class LiveStats:
     last_reason: Optional[str] = None
     min_distance_m: float = float("inf")
     stopped_cleanly: bool = False
-    haptics_policy: str = HapticsLostPolicy.SLOW.value
-    haptics_lost_events: int = 0  # times cues went from confirmed to lost
-    haptics_lost_cycles: int = 0  # cycles run under the policy (also before the first confirmation)
-    haptics_lost_s: float = 0.0  # total time under the policy
-    haptics_lost_reason: Optional[str] = None  # the last reason
+    haptics: HapticsBooks = field(default_factory=HapticsBooks)  # the haptics-lost policy's books
+
+    @property
+    def haptics_policy(self) -> str:
+        return self.haptics.policy
+
+    @property
+    def haptics_lost_events(self) -> int:
+        """Times cues went from confirmed to lost."""
+        return self.haptics.events
+
+    @property
+    def haptics_lost_cycles(self) -> int:
+        """Cycles run under the policy (also before the first confirmation)."""
+        return self.haptics.cycles
+
+    @property
+    def haptics_lost_s(self) -> float:
+        return self.haptics.seconds
+
+    @property
+    def haptics_lost_reason(self) -> Optional[str]:
+        return self.haptics.reason
 
     def count(self, out: Any) -> None:
         """Book one cycle's controller output."""
@@ -128,80 +198,6 @@ class LiveStats:
         return ("haptics LOST %d time(s), %.2f s under policy %s in all (%d cycles; last: %s)"
                 % (self.haptics_lost_events, self.haptics_lost_s, self.haptics_policy,
                    self.haptics_lost_cycles, self.haptics_lost_reason))
-
-
-class ControllerClock:
-    """One clock for the loop and its in-process sources. The loop calls
-    :meth:`tick` (a fresh ``time.monotonic()``); a source calls the clock
-    itself and gets the loop's latest reading. So a simulated or replayed hand
-    is sampled at the controller's ``now`` of the cycle, never a few ms after
-    it (which the guard, rightly, calls a sample from the future)."""
-
-    def __init__(self, source: Callable[[], float] = time.monotonic) -> None:
-        self._source = source
-        self.now = source()
-
-    def tick(self) -> float:
-        self.now = self._source()
-        return self.now
-
-    def __call__(self) -> float:
-        return self.now
-
-
-class GoalCycler:
-    """Cycles the TCP through via-points, moving on when within tol (m)."""
-
-    def __init__(self, points: Sequence[Sequence[float]], tol: float = 0.005) -> None:
-        self.points = [np.asarray(p, dtype=float) for p in points]
-        if not self.points:
-            raise LiveError("no goal points given")
-        self.tol = tol
-        self.index = 0
-
-    def goal(self, tcp: np.ndarray) -> Goal:
-        if np.linalg.norm(self.points[self.index] - tcp) < self.tol:
-            self.index = (self.index + 1) % len(self.points)
-        return Goal(self.points[self.index])
-
-
-def default_goals(robot: RobotBackend) -> List[np.ndarray]:
-    """A to-and-fro 0.4 m move in front of the robot's current TCP."""
-    p = robot.read_state().tcp_position.copy()
-    return [p + np.array([0.0, 0.2, 0.0]), p + np.array([0.0, -0.2, 0.0])]
-
-
-class _HapticsGuard:
-    """Applies the haptics-lost policy to one controller output per cycle
-    and keeps the books in LiveStats."""
-
-    def __init__(self, policy: HapticsLostPolicy, fraction: float, stats: LiveStats,
-                 on_change: Callable[[bool, str], None] | None) -> None:
-        self.policy, self.fraction, self.stats, self.on_change = policy, check_slow_fraction(fraction), stats, on_change
-        self.lost = False
-        self.confirmed = False  # until the device first confirms, the policy holds but no loss is counted
-        stats.haptics_policy = policy.value
-
-    def step(self, health: Any, qd: np.ndarray, stop: bool, period: float) -> tuple:
-        """(qd, stop) to hand to the robot, given the cue health."""
-        lost = health is not None and getattr(health, "cued", False) is not True
-        if lost != self.lost:
-            self.lost = lost
-            if lost and self.confirmed:
-                self.stats.haptics_lost_events += 1
-                self.stats.haptics_lost_reason = str(health)
-            if self.on_change is not None and self.confirmed:
-                self.on_change(lost, str(health))
-        self.confirmed = self.confirmed or not lost
-        if not lost:
-            return qd, stop
-        self.stats.haptics_lost_cycles += 1
-        self.stats.haptics_lost_s += period
-        if self.policy is HapticsLostPolicy.STOP:
-            return qd, True
-        if self.policy is HapticsLostPolicy.SLOW:
-            return qd * self.fraction, stop
-        return qd, stop
 
 
 class _Reporter:
@@ -239,8 +235,10 @@ class _Reporter:
                   if hasattr(st, k)}
         self.event("status", fields)
 
-    def cycle(self, now: float, state: Any, hand: Any, out: Any, qd: np.ndarray, halt: bool, sp: Any,
-              health: Any, late_ms: float) -> None:
+    def cycle(self, step: Any, health: Any, late_ms: float) -> None:
+        """One Cycle record of a :class:`cohaptics.cycle.CycleStep` (and the
+        protective_stop event when the halt changes)."""
+        now, state, hand, out, halt = step.now, step.state, step.hand, step.out, step.halt
         if halt != self.stopped:
             self.stopped = halt
             self.event("protective_stop", {"on": halt, "reason": out.reason or "haptics lost policy",
@@ -252,8 +250,8 @@ class _Reporter:
         status = getattr(self.device, "status", None)
         self.tel.cycle(self._Cycle(
             now, time.time(), state.q, state.tcp_position, np.full((self.n_points, 3), np.nan) if pts is None else pts,
-            None if raw is None else np.reshape(raw, (1, 3)), bool(hand.ok), hand.reason, out.branch.value, qd,
-            np.asarray(out.distances, dtype=float), setpoint=sp, halt=halt,
+            None if raw is None else np.reshape(raw, (1, 3)), bool(hand.ok), hand.reason, out.branch.value, step.qd,
+            np.asarray(out.distances, dtype=float), setpoint=step.setpoint, halt=halt,
             haptics_ok=None if health is None else getattr(health, "cued", False) is True, late_ms=late_ms,
             extra={"d": out.d_ro if out.d_ro is not None else float("nan"), "rendered": status,
                    "tcp_pose": state.tcp_pose, "cue_health": None if health is None else str(health)}))
@@ -267,67 +265,42 @@ class _Reporter:
 
 
 async def run_live(robot: RobotBackend, tracker: "HandTracker | MultiHandTracker", device: Any, *, goals: GoalCycler,
-                   config: APFConfig | None = None, render: RenderConfig | None = None,
-                   rate_hz: float | None = None, duration: float | None = None,
-                   clock: Callable[[], float] = time.monotonic,
-                   on_cycle: Callable[[Any], None] | None = None,
-                   haptics_lost: "str | HapticsLostPolicy" = HapticsLostPolicy.SLOW,
-                   slow_fraction: float = SLOW_FRACTION,
-                   on_haptics: Callable[[bool, str], None] | None = None,
-                   stop: asyncio.Event | None = None, telemetry: Any = None,
-                   run_fields: Optional[dict] = None) -> LiveStats:
-    """Run the loop until ``duration`` seconds have passed or ``stop`` is set
-    (neither: until cancelled). ``device`` is a connected
-    :class:`cohaptics.device.Device` (or None to drive the robot without
-    haptics). ``rate_hz``: the loop's rate, by default the config's
-    ``rate_hz``. ``haptics_lost`` / ``slow_fraction``: the policy while cues
-    are not confirmed (module docstring); ``on_haptics(lost, reason)`` is
-    called when that changes. ``telemetry``: a cohaptics.telemetry.Telemetry
-    (or one Sink) that gets a Cycle per period and the run's Events;
-    ``run_fields`` go into its run_start event (the caller closes it)."""
-    if rate_hz is not None and not rate_hz > 0:
-        raise LiveError("rate must be > 0 Hz, got %r" % (rate_hz,))
-    cfg = config or APFConfig()
-    period = cfg.dt if rate_hz is None else 1.0 / rate_hz
-    ctrl = APFController(cfg, robot.kinematics)
-    renderer = HapticRenderer(render or RenderConfig.from_apf(cfg))
-    stats = LiveStats()
-    report, on_haptics = _Reporter.start(telemetry, device, clock, dict(
-        run_fields or {}, n_points=len(getattr(tracker, "guards", ())) or 1,  # MultiHandTracker: one per body
+                   spec: LiveSpec | None = None, clock: Callable[[], float] = time.monotonic,
+                   stop: asyncio.Event | None = None, hooks: LiveHooks | None = None) -> LiveStats:
+    """Run the loop (one :class:`cohaptics.cycle.ControlCycle` per period,
+    paced by a :class:`cohaptics.cycle.Pacer` on ``clock``) until
+    ``spec.duration`` seconds have passed or ``stop`` is set (neither: until
+    cancelled). ``device`` is a connected :class:`cohaptics.device.Device`
+    (or None to drive the robot without haptics). ``spec``: the run
+    (:class:`LiveSpec`); ``hooks``: its listeners (:class:`LiveHooks`)."""
+    spec = spec if spec is not None else LiveSpec()
+    hooks = hooks if hooks is not None else LiveHooks()
+    cfg, period = spec.apf, spec.period
+    renderer = HapticRenderer(spec.render or RenderConfig.from_apf(cfg))
+    report, on_haptics = _Reporter.start(hooks.telemetry, device, clock, dict(
+        spec.run_fields, n_points=len(getattr(tracker, "guards", ())) or 1,  # MultiHandTracker: one per body
         period_s=period, log_hz=10.0, d_at=cfg.d_at, d_act=cfg.d_act,
-        window_far=renderer.config.window_far), on_haptics)
-    guard = _HapticsGuard(HapticsLostPolicy.parse(haptics_lost), slow_fraction, stats, on_haptics)
-    t0 = clock()
-    next_t = t0
+        window_far=renderer.config.window_far), hooks.on_haptics)
+    cues = _DeviceCues(device)
+    guard = HapticsGuard(cues, spec.haptics_lost, spec.slow_fraction, on_haptics)
+    stats = LiveStats(haptics=guard.books)
+    cycle = ControlCycle(robot, _Tracked(tracker), APFController(cfg, robot.kinematics), goals, guard,
+                         display=_DeviceDisplay(device, renderer), period=period)
+    pacer = Pacer(period, clock=clock, duration=spec.duration, stop=stop)
     try:
-        while (duration is None or clock() - t0 < duration) and not (stop is not None and stop.is_set()):
-            now = clock()
-            late = now - next_t
-            if late > period:
-                stats.deadline_misses += 1
-                stats.worst_late_ms = max(stats.worst_late_ms, late * 1000.0)
-                next_t = now  # resynchronise instead of bursting
-                if report is not None:
-                    report.event("deadline_miss", {"late_ms": late * 1000.0}, now)
-            state = robot.read_state()
-            hand = tracker.update(now)
-            out = ctrl.step(state, hand, goals.goal(state.tcp_position), period)
-            health = _cue_health(device)
-            qd, halt = guard.step(health, out.qd, out.protective_stop, period)
-            robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
-            robot.after_apply(period)
-            sp = None
-            if device is not None:
-                sp = renderer.render_output(out)
-                device.set_frame_setpoint(sp)
-            stats.count(out)
+        while pacer.running():
+            now, late, missed = pacer.begin()
+            if missed and report is not None:
+                report.event("deadline_miss", {"late_ms": late * 1000.0}, now)
+            step = cycle.step(now)
+            stats.count(step.out)
             if report is not None:
-                report.cycle(now, state, hand, out, qd, halt, sp, health, max(0.0, late) * 1000.0)
-            if on_cycle is not None:
-                on_cycle(out)
-            next_t += period
-            await asyncio.sleep(max(0.0, next_t - clock()))
+                report.cycle(step, cues.health, max(0.0, late) * 1000.0)
+            if hooks.on_cycle is not None:
+                hooks.on_cycle(step.out)
+            await asyncio.sleep(pacer.wait_s())
     finally:
+        stats.deadline_misses, stats.worst_late_ms = pacer.misses, pacer.worst_late_s * 1000.0
         if report is not None:
             report.close(stats)  # the run_end event: a recording says the run ended, not that it was cut
         # Whatever ended the loop (duration, Ctrl-C, an error): stop the arm.

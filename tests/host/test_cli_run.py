@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from cohaptics.live import ControllerClock, GoalCycler, default_goals, open_tracker, run_live
+from cohaptics.live import ControllerClock, GoalCycler, LiveSpec, default_goals, open_tracker, run_live
 from cohaptics.robot.sim import SimRobot
 
 
@@ -25,7 +25,7 @@ def _run(**clock_kw):
     points = default_goals(robot)
     tracker = open_tracker("sim:static", None, sim_center=np.mean(points, axis=0), **clock_kw.get("tracker", {}))
     try:
-        return asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(points), duration=0.5,
+        return asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(points), spec=LiveSpec(duration=0.5),
                                     **clock_kw.get("loop", {})))
     finally:
         tracker.close()

@@ -22,7 +22,7 @@ from cohaptics.device.client import REKEY_MARGIN
 from cohaptics.device.cue_health import CueHealth, judge_cues
 from cohaptics.device.keystore import KeyStore, secret_file
 from cohaptics.emu.pty import PtyEmulator
-from cohaptics.live import GoalCycler, LiveStats, default_goals, open_tracker, run_live
+from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, LiveStats, default_goals, open_tracker, run_live
 from cohaptics.robot.sim import SimRobot
 
 DEV_ID, SECRET = bytes.fromhex("c0ffee02"), bytes(range(32, 64))
@@ -98,8 +98,9 @@ def live_run(emu, store, trigger, policy="slow", after=None):
             if renewed and len(cycles) >= 20 and all(c[0] for c in cycles[-20:]):
                 stop.set()  # session renewed and cues confirmed for 20 cycles
 
-        task = asyncio.ensure_future(run_live(robot, tracker, dev, goals=GoalCycler(points), haptics_lost=policy,
-                                              on_cycle=on_cycle, on_haptics=on_haptics, stop=stop))
+        task = asyncio.ensure_future(run_live(robot, tracker, dev, goals=GoalCycler(points),
+                                              spec=LiveSpec(haptics_lost=policy), stop=stop,
+                                              hooks=LiveHooks(on_cycle=on_cycle, on_haptics=on_haptics)))
         done = await wait_for(task.done, 30)
         if not done:
             stop.set()

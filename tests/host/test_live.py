@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from cohaptics.live import GoalCycler, default_goals, open_robot, open_tracker, run_live
+from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, default_goals, open_robot, open_tracker, run_live
 from cohaptics.robot.sim import SimRobot
 
 
@@ -35,7 +35,7 @@ def test_loop_stops_robot_on_error():
             pass
 
     with pytest.raises(RuntimeError):
-        asyncio.run(run_live(robot, tracker, Boom(), goals=GoalCycler(points), duration=5))
+        asyncio.run(run_live(robot, tracker, Boom(), goals=GoalCycler(points), spec=LiveSpec(duration=5)))
     assert np.all(robot.read_state().qd == 0)  # stopped, not coasting
 
 
@@ -60,8 +60,9 @@ def test_stale_tracker_means_protective_stop_not_far_away():
     from cohaptics.mocap import HandTracker
 
     outs = []
-    stats = asyncio.run(run_live(robot, HandTracker(Frozen()), None, goals=GoalCycler(points), duration=0.3,
-                                 clock=_fake_clock(), on_cycle=outs.append))
+    stats = asyncio.run(run_live(robot, HandTracker(Frozen()), None, goals=GoalCycler(points),
+                                 spec=LiveSpec(duration=0.3), clock=_fake_clock(),
+                                 hooks=LiveHooks(on_cycle=outs.append)))
     assert stats.protective_stops == stats.cycles and all(o.protective_stop for o in outs)
     assert "stale" in stats.last_reason
 
@@ -98,8 +99,8 @@ def test_sim_clock_keeps_the_loop_pace_through_stops_via_after_apply():
 
     robot = SimRobot()
     points = default_goals(robot)
-    stats = asyncio.run(run_live(robot, HandTracker(Nothing()), None, goals=GoalCycler(points), duration=0.1,
-                                 clock=_fake_clock()))
+    stats = asyncio.run(run_live(robot, HandTracker(Nothing()), None, goals=GoalCycler(points),
+                                 spec=LiveSpec(duration=0.1), clock=_fake_clock()))
     assert stats.protective_stops == stats.cycles > 0
     assert robot.t == pytest.approx(stats.cycles * 0.01)
     r = SimRobot()
@@ -134,8 +135,8 @@ def test_run_live_takes_its_period_from_the_config_by_default():
             pass
 
     robot = Recording()
-    asyncio.run(run_live(robot, HandTracker(Far()), None, goals=GoalCycler(default_goals(robot)), duration=0.1,
-                         config=APFConfig(rate_hz=50.0), clock=_fake_clock()))
+    asyncio.run(run_live(robot, HandTracker(Far()), None, goals=GoalCycler(default_goals(robot)),
+                         spec=LiveSpec(duration=0.1, config=APFConfig(rate_hz=50.0)), clock=_fake_clock()))
     assert periods and set(periods) == {0.02}
 
 

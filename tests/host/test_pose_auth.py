@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from cohaptics.live import GoalCycler, default_goals, open_tracker, run_live
+from cohaptics.live import GoalCycler, LiveHooks, default_goals, open_tracker, run_live
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.pose_auth import (PACKET_SIZE, PoseAuthError, PoseSigner, TrackerKey, decode_signed,
                                        encode_body, encode_signed)
@@ -322,7 +322,7 @@ def _run_spoofed(tracker, real, spoof, make_real, make_spoof, spoof_from=40, cyc
             raise asyncio.CancelledError  # ends run_live; the robot is stopped in its finally
 
     with pytest.raises(asyncio.CancelledError):
-        asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(points), on_cycle=on_cycle))
+        asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(points), hooks=LiveHooks(on_cycle=on_cycle)))
     attacked = seen[spoof_from + 2:]  # sent in cycle k, read in cycle k + 1
     moved = sum(float(np.linalg.norm(b[1] - a[1])) for a, b in zip(attacked, attacked[1:]))
     return [b for b, _ in seen], [b for b, _ in attacked], moved

@@ -17,7 +17,7 @@ websockets = pytest.importorskip("websockets")
 
 from cohaptics.control import APFConfig  # noqa: E402
 from cohaptics.device import connect  # noqa: E402
-from cohaptics.live import ControllerClock, GoalCycler, default_goals, open_tracker, run_live  # noqa: E402
+from cohaptics.live import ControllerClock, GoalCycler, LiveHooks, LiveSpec, default_goals, open_tracker, run_live  # noqa: E402
 from cohaptics.liveview import open_live_view, topics  # noqa: E402
 from cohaptics.liveview.layout import layout_json  # noqa: E402
 from cohaptics.liveview.scene import ENTITY_ROBOT, ENTITY_TCP, point_entity_id  # noqa: E402
@@ -96,8 +96,8 @@ def _loop_run(view):
         keep = _Keep()
         tel = Telemetry([keep, view])
         try:
-            await run_live(robot, tracker, device, goals=GoalCycler(points), clock=clock.tick, duration=0.6,
-                           telemetry=tel)
+            await run_live(robot, tracker, device, goals=GoalCycler(points), clock=clock.tick, spec=LiveSpec(duration=0.6),
+                           hooks=LiveHooks(telemetry=tel))
         finally:
             await device.close()
             tracker.close()

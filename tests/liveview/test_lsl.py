@@ -26,7 +26,7 @@ os.environ["LSLAPICFG"] = _CFG
 pylsl = pytest.importorskip("pylsl", reason="needs the lsl extra")
 
 from cohaptics.device import connect  # noqa: E402
-from cohaptics.live import ControllerClock, GoalCycler, default_goals, open_tracker, run_live  # noqa: E402
+from cohaptics.live import ControllerClock, GoalCycler, LiveHooks, LiveSpec, default_goals, open_tracker, run_live  # noqa: E402
 from cohaptics.robot.sim import SimRobot  # noqa: E402
 from cohaptics.telemetry import Telemetry  # noqa: E402
 
@@ -80,7 +80,7 @@ async def _run(lsl, keep, ready):
             stop.set()
         task = asyncio.ensure_future(stopper())
         await run_live(robot, tracker, device, goals=GoalCycler(points), clock=clock.tick, stop=stop,
-                       duration=30.0, telemetry=tel)
+                       spec=LiveSpec(duration=30.0), hooks=LiveHooks(telemetry=tel))
         await task
     finally:
         await device.close()

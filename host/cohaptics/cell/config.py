@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, Tuple
 
-from cohaptics.live import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
+from cohaptics.cycle import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
 from cohaptics.mocap.pose_auth import TrackerKey
+from cohaptics.timing import RATE_HZ
 
 from .bus import MAX_POINTS, BusError, check_name, node_key
 
@@ -54,7 +55,7 @@ class RobotNodeConfig:
 
     name: str
     roster: Roster
-    rate_hz: float = 100.0
+    rate_hz: float = RATE_HZ
     max_age: float = 0.05
     near_m: float = 1.0
     haptics_lost: str = HapticsLostPolicy.SLOW.value
@@ -80,7 +81,7 @@ class HapticsNodeConfig:
 
     worker: str
     roster: Roster
-    rate_hz: float = 100.0
+    rate_hz: float = RATE_HZ
     state_max_age: float = 0.1
 
     def __post_init__(self) -> None:

@@ -4,8 +4,8 @@ A node is used in-process (tests, the one-process baseline) as::
 
     node.start(); node.step(); ...; node.close()
 
-or as a process with :meth:`Node.run` (blocking; paced at ``rate_hz``, late
-cycles counted, never bursted). ``step()`` never blocks on the bus: Zenoh's
+or as a process with :meth:`Node.run` (blocking; paced at ``rate_hz`` by the
+one :class:`cohaptics.cycle.Pacer`: late cycles counted, never bursted). ``step()`` never blocks on the bus: Zenoh's
 callbacks only store bytes, the step reads them.
 """
 
@@ -14,6 +14,9 @@ from __future__ import annotations
 import threading
 import time
 from typing import Any, Callable, Optional
+
+from cohaptics.cycle import Pacer
+from cohaptics.timing import RATE_HZ
 
 from .bus import BusConfig, BusError, Keys, open_session
 
@@ -26,7 +29,7 @@ class Node:
 
     kind = "node"
 
-    def __init__(self, bus: BusConfig, keys: Keys, name: str, *, rate_hz: float = 100.0,
+    def __init__(self, bus: BusConfig, keys: Keys, name: str, *, rate_hz: float = RATE_HZ,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.bus, self.keys, self.name = bus, keys, name
         self.rate_hz = float(rate_hz)
@@ -70,18 +73,13 @@ class Node:
 
     def run(self, duration: Optional[float] = None, stop: Optional[threading.Event] = None) -> None:
         """Start, step at ``rate_hz`` until ``duration`` s or ``stop``, then close."""
-        period = 1.0 / self.rate_hz
         self.start()
         try:
-            t0 = next_t = time.monotonic()
-            while (duration is None or time.monotonic() - t0 < duration) and not (stop is not None and stop.is_set()):
-                now = time.monotonic()
-                if now - next_t > period:
-                    self.deadline_misses += 1
-                    next_t = now
+            pacer = Pacer(1.0 / self.rate_hz, duration=duration, stop=stop)
+            while pacer.running():
+                self.deadline_misses += pacer.begin()[2]
                 self.step()
-                next_t += period
-                time.sleep(max(0.0, next_t - time.monotonic()))
+                time.sleep(pacer.wait_s())
         finally:
             self.close()
 

@@ -21,6 +21,7 @@ import warnings
 from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence
 
 from cohaptics.mocap.pose_auth import TrackerKey
+from cohaptics.timing import RATE_HZ
 
 from .bus import KIND_STATE, BusConfig, BusError, CounterCheck, Keys, open_sealed
 from .cell_log import CellLog, RobotTrackBuilder
@@ -43,7 +44,7 @@ class RecorderNode(Node):
     def __init__(self, bus: BusConfig, keys: Keys, robot_keys: Mapping[str, TrackerKey], workers: Sequence[str], *,
                  name: str = "recorder", t0: float = 0.0, sinks: Sequence[Sink] = (),
                  clock: Callable[[], float] = time.monotonic) -> None:
-        super().__init__(bus, keys, name, rate_hz=100.0, clock=clock)
+        super().__init__(bus, keys, name, rate_hz=RATE_HZ, clock=clock)
         self.robot_keys = dict(robot_keys)
         self.workers = list(workers)
         self.t0 = t0

@@ -7,7 +7,8 @@ same step (so within one control period). Otherwise the APF controller runs
 against all points of all workers. Then the haptics-lost policy: a worker
 within ``near_m`` of the TCP whose haptics node is not alive (liveliness
 token gone) or does not report cues confirmed holds the robot (``slow`` by
-default, as in :mod:`cohaptics.live`). The output goes to the RobotBackend,
+default: the one policy of :mod:`cohaptics.cycle`, as in the live loop). The
+step is one :class:`cohaptics.cycle.ControlCycle`. The output goes to the RobotBackend,
 and the node publishes its state (sealed with the robot's key):
 
 ``{"v": 1, "robot": r, "t": monotonic s, "tcp": [x,y,z], "links": [[x,y,z] x 7],
@@ -29,7 +30,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional
 import numpy as np
 
 from cohaptics.control import APFConfig, APFController, Branch, HandSample
-from cohaptics.live import GoalCycler, HapticsLostPolicy, default_goals
+from cohaptics.cycle import ControlCycle, GoalCycler, HapticsGuard, default_goals
 from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.robot import RobotBackend
 from cohaptics.robot.kinematics import fk_frames
@@ -69,6 +70,40 @@ class RobotStep:
     state: Any = None  # the RobotState the step decided on (its q and TCP go into the state message)
 
 
+class _WorkerHands:
+    """The robot node's estimate stage: every worker's guarded points as one
+    HandSample (position unknown for one: the sample is invalid)."""
+
+    def __init__(self, node: "RobotNode") -> None:
+        self.node = node
+        self.owners: List[str] = []
+        self.points: Dict[str, np.ndarray] = {}
+        self.unknown: Dict[str, str] = {}
+
+    def update(self, now: float) -> HandSample:
+        hand, self.owners, self.points, self.unknown = self.node._hands(now)
+        return hand
+
+
+class _NearWorkersCues:
+    """The robot node's cue source: a worker within ``near_m`` of the TCP
+    whose haptics node is not alive or not confirming cues."""
+
+    def __init__(self, node: "RobotNode") -> None:
+        self.node = node
+        self.distances: Dict[str, Optional[float]] = {}
+        self.lost_workers: Dict[str, str] = {}
+
+    def lost(self, now: float, state: Any, out: Any) -> Optional[str]:
+        node = self.node
+        self.distances = node._distances(node._hands_in.points, state.tcp_position)
+        self.lost_workers = node._haptics_lost(now, self.distances)
+        return "; ".join(self.lost_workers.values()) if self.lost_workers else None
+
+    def describe(self) -> str:
+        return "cues confirmed"
+
+
 @dataclass
 class RobotNodeStats:
     steps: int = 0
@@ -106,6 +141,11 @@ class RobotNode(Node):
         self._pub: Any = None
         self.stats = RobotNodeStats()
         self.last: Optional[RobotStep] = None
+        self._hands_in = _WorkerHands(self)
+        self._cues = _NearWorkersCues(self)
+        guard = HapticsGuard(self._cues, config.policy, config.slow_fraction)
+        self._cycle = ControlCycle(robot, self._hands_in, self.controller, self.goals, guard,
+                                   period=1.0 / config.rate_hz)
 
     @property
     def inbox(self) -> Inbox:
@@ -154,23 +194,12 @@ class RobotNode(Node):
 
     def decide(self, now: float) -> RobotStep:
         """One control step without the bus output: points -> APF -> policy -> robot."""
-        period = 1.0 / self.config.rate_hz
-        hand, owners, pts, unknown = self._hands(now)
-        state = self.robot.read_state()
-        tcp = state.tcp_position
-        out = self.controller.step(state, hand, self.goals.goal(tcp), period)
-        dist = self._distances(pts, tcp)
-        lost = self._haptics_lost(now, dist)
-        qd, halt = out.qd, out.protective_stop
-        policy = self.config.policy
-        if lost and policy is HapticsLostPolicy.STOP:
-            halt = True
-        elif lost and policy is HapticsLostPolicy.SLOW:
-            qd = qd * self.config.slow_fraction
-        self.robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
-        self.robot.after_apply(period)
-        self._book(out, unknown, lost, halt)
-        step = RobotStep(out, unknown, dist, lost, halt, np.zeros(6) if halt else np.asarray(qd), owners, state)
+        cyc = self._cycle.step(now)
+        hands, cues = self._hands_in, self._cues
+        out, halt, lost = cyc.out, cyc.halt, cues.lost_workers
+        self._book(out, hands.unknown, lost, halt)
+        step = RobotStep(out, hands.unknown, cues.distances, lost, halt, np.zeros(6) if halt else np.asarray(cyc.qd),
+                         hands.owners, cyc.state)
         self.last = step
         return step
 

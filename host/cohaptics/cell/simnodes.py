@@ -85,13 +85,14 @@ class CellKinematics(Kinematics):
 
 class TaskGoals:
     """A robot's :class:`RobotTask` as the robot node's goal source
-    (``goal(tcp)``, cell frame in and out; time from ``clock``)."""
+    (``goal(tcp, now)`` as :class:`cohaptics.cycle.ControlCycle` asks it, cell
+    frame in and out; the task's time from ``clock``, as before the cycle)."""
 
     def __init__(self, spec: RobotSpec, clock: Callable[[], float] = time.monotonic) -> None:
         self.spec, self.task, self.clock = spec, RobotTask(spec), clock
         self._base = np.asarray(spec.base, dtype=float)
 
-    def goal(self, tcp: np.ndarray) -> Goal:
+    def goal(self, tcp: np.ndarray, now: float | None = None) -> Goal:
         g = self.task.goal(np.asarray(tcp, float) - self._base, self.clock())
         vel = None if g.velocity is None else np.asarray(g.velocity, float)
         return Goal(np.asarray(g.position, float) + self._base, vel, g.orientation)
@@ -191,7 +192,7 @@ def tracker_node(layout: CellLayout, bus: BusConfig, keys: Keys, ck: CellKeys, p
     under load the last workers' samples would lie "in the future" (the
     guard allows 5 ms) and be refused. With the shared clock a sample is
     stamped with the step that reads it."""
-    from cohaptics.live import ControllerClock
+    from cohaptics.cycle import ControllerClock
     from cohaptics.mocap import HandTracker
     from cohaptics.mocap.sources import UdpPoseSource
 
@@ -206,19 +207,16 @@ def tracker_node(layout: CellLayout, bus: BusConfig, keys: Keys, ck: CellKeys, p
 def paced(control: Control, rate_hz: float, step: Callable[[float], None]) -> Dict[str, int]:
     """Call ``step(dt)`` at ``rate_hz`` until ``control.stopped``; late
     cycles are counted as deadline misses and not bursted."""
-    period = 1.0 / rate_hz
-    misses = 0
+    from cohaptics.cycle import Pacer
+
+    pacer = Pacer(1.0 / rate_hz)
     took: list = []
-    next_t = time.monotonic()
     while not control.stopped:
-        now = time.monotonic()
-        if now - next_t > period:
-            misses += 1
-            next_t = now
-        step(period)
+        now = pacer.begin()[0]
+        step(pacer.period)
         took.append(time.monotonic() - now)
-        next_t += period
-        time.sleep(max(0.0, next_t - time.monotonic()))
+        time.sleep(pacer.wait_s())
+    misses = pacer.misses
     took.sort()
     p99 = took[min(len(took) - 1, int(0.99 * len(took)))] if took else math.nan
     return {"steps": len(took), "deadline_misses": misses, "step_p99_ms": 1e3 * p99,

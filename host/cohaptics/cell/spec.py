@@ -25,6 +25,7 @@ import threading
 from typing import Any, Dict, List, Mapping, Optional
 
 from cohaptics.errors import CohapticsError
+from cohaptics.timing import RATE_HZ
 
 from .bus import BusConfig, BusError, Keys
 from .config import CellKeys, HapticsNodeConfig, RobotNodeConfig, Roster
@@ -81,9 +82,9 @@ def build(spec: Mapping[str, Any]) -> Any:
     r = dict(spec.get("roster") or {})
     roster = Roster(tuple(r.get("workers", ())), tuple(r.get("robots", ())), int(r.get("points", 1)))
     ck = CellKeys.from_store(roster, create=bool(spec.get("create_keys")))
-    rate = float(spec.get("rate_hz", 100.0))
+    rate = float(spec.get("rate_hz", RATE_HZ))
     if kind == "tracker":
-        from cohaptics.live import ControllerClock
+        from cohaptics.cycle import ControllerClock
         from .tracker import TrackerNode
 
         clock = ControllerClock()  # one clock for the step and the sources (tracker.py)
@@ -106,7 +107,7 @@ def build(spec: Mapping[str, Any]) -> Any:
 
 
 def _robot(spec: Mapping[str, Any], bus: BusConfig, keys: Keys, roster: Roster, ck: CellKeys) -> Any:
-    from cohaptics.live import GoalCycler
+    from cohaptics.cycle import GoalCycler
     from cohaptics.robot import open_robot
     from .robot import RobotNode
 

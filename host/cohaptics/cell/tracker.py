@@ -8,7 +8,7 @@ any of a worker's points is refused by its guard, the whole message is NaN:
 "position unknown", never a stale pose.
 
 One clock for the step and the sources: the node ticks a
-:class:`cohaptics.live.ControllerClock` once per step and the sources read
+:class:`cohaptics.cycle.ControllerClock` once per step and the sources read
 it, so a UDP source stamps every worker's sample with the step's time, not
 with the (later, under load) moment it was read; else the guard refuses the
 last workers' samples as "from the future". Build the sources with
@@ -22,7 +22,8 @@ from typing import Any, Callable, Dict, Mapping, Sequence, Union
 
 import numpy as np
 
-from cohaptics.live import ControllerClock
+from cohaptics.cycle import ControllerClock
+from cohaptics.timing import RATE_HZ
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
 
@@ -42,7 +43,7 @@ class TrackerNode(Node):
     kind = "tracker"
 
     def __init__(self, bus: BusConfig, keys: Keys, trackers: Mapping[str, Union[HandTracker, Sequence[HandTracker]]],
-                 tracker_keys: Mapping[str, TrackerKey], *, name: str = "tracker", rate_hz: float = 100.0,
+                 tracker_keys: Mapping[str, TrackerKey], *, name: str = "tracker", rate_hz: float = RATE_HZ,
                  clock: Union[ControllerClock, Callable[[], float]] = time.monotonic) -> None:
         self.source_clock = clock if isinstance(clock, ControllerClock) else ControllerClock(clock)
         super().__init__(bus, keys, name, rate_hz=rate_hz, clock=self.source_clock.tick)

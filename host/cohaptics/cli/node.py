@@ -17,6 +17,7 @@ import sys
 from typing import Any, Callable, Dict, List
 
 from cohaptics.errors import CohapticsError, ConfigError
+from cohaptics.timing import RATE_HZ
 
 from ._args import positive
 
@@ -46,7 +47,7 @@ def register(sub: "argparse._SubParsersAction") -> None:
     b.add_argument("--cell-name", default="cell", help="the cell's name in every key (default: cell)")
     b.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints (a real cell)")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--rate", type=float, default=100.0, help="step rate, Hz (default 100)")
+    p.add_argument("--rate", type=float, default=RATE_HZ, help="step rate, Hz (default %g)" % RATE_HZ)
     p.add_argument("--create-keys", action="store_true", help="make missing bus keys in the key store")
     p.add_argument("--layout", default=None, metavar="FILE", help="play this part of a simulated cell (cell.json)")
     p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)

@@ -142,7 +142,8 @@ def _run_fields(args: argparse.Namespace) -> dict:
 
 async def _run(args: argparse.Namespace, recorder=None) -> int:
     from cohaptics.device import connect
-    from cohaptics.live import ControllerClock, GoalCycler, check_slow_fraction, default_goals, run_live
+    from cohaptics.live import (ControllerClock, GoalCycler, LiveHooks, LiveSpec, check_slow_fraction, default_goals,
+                                run_live)
     from cohaptics.mocap import open_tracker
     from cohaptics.robot import open_robot
 
@@ -177,11 +178,11 @@ async def _run(args: argparse.Namespace, recorder=None) -> int:
             print("WARNING: --haptics-lost ignore-unsafe: the robot keeps full speed while the worker "
                   "is not being cued", file=sys.stderr)
         stop = stop_event()  # Ctrl-C ends the loop like --duration: robot stopped, summary printed
-        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals, clock=clock.tick,
-                                              rate_hz=args.rate, duration=args.duration, stop=stop,
-                                              haptics_lost=args.haptics_lost, slow_fraction=args.slow_fraction,
-                                              on_haptics=_haptics_line(args), telemetry=telemetry or None,
-                                              run_fields=_run_fields(args)))
+        spec = LiveSpec(rate_hz=args.rate, duration=args.duration, haptics_lost=args.haptics_lost,
+                        slow_fraction=args.slow_fraction, run_fields=_run_fields(args))
+        hooks = LiveHooks(on_haptics=_haptics_line(args), telemetry=telemetry or None)
+        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals, spec=spec, clock=clock.tick,
+                                              stop=stop, hooks=hooks))
         try:
             stats = await task
         except asyncio.CancelledError:
