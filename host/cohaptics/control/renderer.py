@@ -60,6 +60,29 @@ _BRANCH_SLOT = {
     Branch.FDCM: proto.SLOT_CRITICAL,
 }
 
+# The distance -> mode rule, when the controller gives no mode: the first
+# threshold (a RenderConfig field) the distance is within, innermost first;
+# beyond them all, POSITION. The scalar and the vectorised renderer both
+# read this table (mode_of_distance, slots_of_distances).
+_DISTANCE_MODES = (("d_act", Branch.FDCM), ("d_at", Branch.COLLISION_I))
+
+
+def mode_of_distance(config: "RenderConfig", d: float) -> Branch:
+    """The display mode distance ``d`` (m) implies (_DISTANCE_MODES)."""
+    for name, branch in _DISTANCE_MODES:
+        if d <= getattr(config, name):
+            return branch
+    return Branch.POSITION
+
+
+def slots_of_distances(config: "RenderConfig", d: np.ndarray) -> np.ndarray:
+    """The vibration slot of each distance's mode (_DISTANCE_MODES), in one
+    pass per threshold (NaN: POSITION's slot, as ``nan <= x`` is False)."""
+    slot = np.full(d.shape, _BRANCH_SLOT[Branch.POSITION])
+    for name, branch in reversed(_DISTANCE_MODES):
+        slot = np.where(d <= getattr(config, name), _BRANCH_SLOT[branch], slot)
+    return slot
+
 
 @dataclass(frozen=True)
 class RenderConfig(DictParams):
@@ -211,7 +234,7 @@ class HapticRenderer:
             sp = _setpoint(0.0, c.rest_depth_mm, proto.SLOT_SLIDE, False)
         else:
             if branch is None:
-                branch = Branch.FDCM if d <= c.d_act else (Branch.COLLISION_I if d <= c.d_at else Branch.POSITION)
+                branch = mode_of_distance(c, d)
             slot = _BRANCH_SLOT[branch] if c.vibration else proto.SLOT_SLIDE
             sp = _setpoint(self.position_mm(d), c.depth_mm, slot, True)
         self._last = sp
@@ -358,7 +381,7 @@ class HapticRenderers:
         frac = (c.window_far - d) / (c.window_far - c.window_near)
         pos = c.stroke_mm * np.minimum(np.maximum(frac, 0.0), 1.0)
         if c.vibration:
-            slot = np.where(d <= c.d_at, np.where(d <= c.d_act, proto.SLOT_CRITICAL, proto.SLOT_NEAR), proto.SLOT_SLIDE)
+            slot = slots_of_distances(c, d)
             if code is not None:
                 slot = np.where(code >= 0, code, slot)
             slot[far] = proto.SLOT_SLIDE

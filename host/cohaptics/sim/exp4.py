@@ -25,7 +25,7 @@ import numpy as np
 from cohaptics.control.ssm import SSMConfig, SSMLayer, protective_distance
 
 from .metrics import path_length, summarize
-from .runner import DT, Progress, RunTrace, _robot_loop, open_device, run_exp3, run_jobs, seed_streams
+from .runner import DT, Progress, RunSpec, RunTrace, _robot_loop, open_device, run_exp3, run_jobs, seed_streams
 from .scenarios import Exp3Scenario, collab_waypoints, collab_worker_task
 from .worker import TaskWorker
 
@@ -65,11 +65,10 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
     ssm_on = "ssm" in condition
     dev = open_device("in-process")
     try:
-        return _robot_loop(experiment="exp4", condition=condition, seed=seed, apf=e3.apf, render=e3.render,
-                           start=np.asarray(e3.cell.home, float), waypoints=collab_waypoints(e3.cell, e3.objects),
-                           v_ref=e3.v_ref, worker=worker, device=dev, tracker_noise=e3.tracker_noise,
-                           rng_tracker=rng_tracker, max_time=e3.max_time, settle=0.0, progress=None,
-                           ssm=SSMLayer(scn.ssm) if ssm_on else None, position_only=condition.startswith("ssm"))
+        spec = RunSpec("exp4", condition, seed, e3.apf, e3.render, e3.cell.home, collab_waypoints(e3.cell, e3.objects),
+                       e3.v_ref, e3.max_time, settle=0.0, tracker_noise=e3.tracker_noise,
+                       position_only=condition.startswith("ssm"))
+        return _robot_loop(spec, worker, dev, rng_tracker, ssm=SSMLayer(scn.ssm) if ssm_on else None)
     finally:
         dev.close()
 

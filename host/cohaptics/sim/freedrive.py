@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from .metrics import BRANCH_CODES, path_length, summarize
-from .runner import DT, RunTrace, _robot_loop, open_device, seed_streams
+from .runner import DT, RunSpec, RunTrace, _robot_loop, open_device, seed_streams
 from .scenarios import Exp2Scenario, Waypoint
 from .worker import Percept, WorkerParams, _lognormal, min_jerk
 
@@ -153,10 +153,9 @@ def run_freedrive(condition: str, seed: int = 0, scenario: FreeDriveScenario | N
     worker = GuidingWorker(scn, feedback=condition == "with", rng=rng_react)
     dev = open_device("in-process")
     try:
-        tr = _robot_loop(experiment="freedrive", condition=condition, seed=seed, apf=e2.apf, render=e2.render,
-                         start=np.asarray(e2.A, float), waypoints=[Waypoint(tuple(e2.B), 0.0, True, 1, "B")],
-                         v_ref=e2.v_ref, worker=worker, device=dev, tracker_noise=e2.tracker_noise,
-                         rng_tracker=rng_tracker, max_time=scn.max_time, settle=e2.settle, progress=None)
+        spec = RunSpec("freedrive", condition, seed, e2.apf, e2.render, e2.A, [Waypoint(tuple(e2.B), 0.0, True, 1, "B")],
+                       e2.v_ref, scn.max_time, settle=e2.settle, tracker_noise=e2.tracker_noise)
+        tr = _robot_loop(spec, worker, dev, rng_tracker)
     finally:
         dev.close()
     tr.info["events"] = dict(worker.events)

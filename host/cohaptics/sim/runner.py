@@ -38,6 +38,7 @@ import numpy as np
 
 import cohaptics_protocol as P
 from cohaptics.control import APFController, Branch, Goal, HapticRenderer, RenderConfig
+from cohaptics.cycle import ControlCycle, HapticsGuard, HapticsLostPolicy
 from cohaptics.device.cue_health import CueHealth, judge_cues
 from cohaptics.control.ssm import SSMLayer
 from cohaptics.robot.capsules import ARM_LINKS, elbow_point, whole_body_distance
@@ -352,6 +353,9 @@ class RunTrace:
         return {nm: getattr(self, nm)[::k // max(self.stride, 1)] for nm in names}
 
 
+_NO_HAND = [math.nan] * 3
+
+
 class _Recorder:
     """Per-step records in Python lists, made arrays once at the end:
     appending a tuple costs a tenth of writing the same values one by one
@@ -396,6 +400,32 @@ class _Recorder:
         if lost != was_lost:
             self.sink.event(Event(t, time.time(), "haptics_lost", {"on": lost, "reason": "cue health not OK"}))
         self.last = (code, lost)
+
+    def list_row(self, t: float, cyc: Any, code: int, label: int, pc: Percept, health: Any,
+                 hand: np.ndarray | None) -> None:
+        """One step kept in memory (the trace's arrays)."""
+        out, sp = cyc.out, cyc.setpoint
+        self.rows.append((t, out.d_ro, code, label, sp.position_mm, sp.depth_mm, sp.slot,
+                          pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
+        self.tcp.append(cyc.state.tcp_position.tolist())
+        if hand is not None:
+            self.hand.append(hand.tolist())
+
+    def sink_row(self, t: float, cyc: Any, code: int, label: int, pc: Percept, health: Any,
+                 hand: np.ndarray | None) -> None:
+        """One step streamed to the recording (cohaptics.record.ROW), and
+        the events of a change of stop or haptics state."""
+        state, out, sp = cyc.state, cyc.out, cyc.setpoint
+        lost = health not in (CueHealth.OK, None)
+        if (code, lost) != self.last:
+            self.changed(t, code, lost)
+        s = cyc.hand.tolist() if hand is not None else []
+        self.sink.add_row((t, time.time(), *state.q.tolist(), *out.qd.tolist(), *state.tcp_position.tolist(),
+                           *state.tcp_pose.ravel().tolist()[:12], *s, *s, 1.0, *([out.d_ro] if s else []), out.d_ro,
+                           code, float(out.protective_stop), 0.0, sp.position_mm, sp.depth_mm, sp.slot,
+                           math.nan if health is None else float(not lost), pc.position_mm, pc.depth_mm, pc.m1,
+                           pc.m2, *(_NO_HAND if hand is None else hand.tolist()), label))
+        self.steps += 1
 
     def trace(self, experiment: str, condition: str, seed: int, **kw: Any) -> RunTrace:
         if self.sink is not None:
@@ -499,133 +529,251 @@ def seed_streams(seed: int, n: int = 4) -> list[np.random.Generator]:
 # --- the robot loop (experiments 2 and 3) -------------------------------------------------------------
 
 
-def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: RenderConfig, start: np.ndarray,
-                waypoints: Sequence[Waypoint], v_ref: float, worker: TaskWorker | None, device: DeviceLink,
-                tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
-                progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
-                position_only: bool = False, whole_body: bool = False, recorder: Any = None,
-                log_hz: float = 10.0, telemetry: Any = None) -> RunTrace:
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the robot loop (experiments 2, 3, 4 and free drive): who
+    and what it is, the robot's task (start TCP, waypoints at ``v_ref``; it
+    holds until ``settle`` s and runs on ``tail`` s after the last waypoint,
+    at most ``max_time`` s), the controller and renderer settings, the
+    tracker noise (sd, m) and the logging rate.
+
+    position_only: the controller ignores the hand (the APF's position
+    controller; with an SSM layer that is the SSM controller) and the
+    display takes its mode from the distance. whole_body: the renderer and
+    the SSM layer use the whole-body distance (robot link capsules to the
+    forearm capsule; the smaller of it and the TCP distance); it is logged
+    at 10 Hz either way."""
+
+    experiment: str
+    condition: str
+    seed: int
+    apf: Any
+    render: RenderConfig
+    start: Any
+    waypoints: Sequence[Waypoint]
+    v_ref: float
+    max_time: float
+    settle: float = 0.0
+    tail: float = 0.5
+    tracker_noise: float = 0.0
+    log_hz: float = 10.0
+    position_only: bool = False
+    whole_body: bool = False
+
+    @property
+    def label(self) -> str:
+        return "%s/%s seed %d" % (self.experiment, self.condition, self.seed)
+
+
+@dataclass(frozen=True)
+class RunSinks:
+    """Where a run goes besides its trace: the progress bar, the MCAP
+    recorder it streams into (nothing kept in memory; see _Recorder) and
+    other telemetry sinks fed every step (:mod:`cohaptics.telemetry`: the
+    live view, LSL)."""
+
+    progress: Progress | None = None
+    recorder: Any = None
+    telemetry: Any = None
+
+
+def _robot_loop(spec: RunSpec, worker: TaskWorker | None, device: DeviceLink, rng_tracker: np.random.Generator, *,
+                ssm: SSMLayer | None = None, sinks: RunSinks = RunSinks()) -> RunTrace:
     """One run of the 100 Hz loop (:func:`_run_steps`), traced. ssm: an SSM
-    layer limiting the controller's output; position_only: the controller
-    ignores the hand (the APF's position controller; with ``ssm`` that is
-    the SSM controller) and the display takes its mode from the distance.
-    The device may be a radio link model around the emulated RecyGlide
-    (:mod:`cohaptics.sim.link`). Whole-body distance (robot link capsules to
-    the forearm capsule) is logged at 10 Hz; with ``whole_body`` the
-    renderer and the SSM layer use it too (the smaller of it and the TCP
-    distance). recorder: an McapRecorder the run streams into (nothing
-    kept in memory; see _Recorder). telemetry: other sinks fed every step
-    (:mod:`cohaptics.telemetry`: the live view, LSL)."""
+    layer limiting the controller's output. The device may be a radio link
+    model around the emulated RecyGlide (:mod:`cohaptics.sim.link`)."""
     kin_robot = SimRobot()
-    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, start, TOOL_DOWN))
-    if worker is None or position_only:
-        apf = apf.replace(allow_empty=True)
-    ctrl = APFController(apf, robot.kinematics)
+    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, np.asarray(spec.start, float), TOOL_DOWN))
+    apf = spec.apf.replace(allow_empty=True) if worker is None or spec.position_only else spec.apf
     x0 = robot.read_state().tcp_position.copy()
-    via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN)
-    rec = _Recorder(recorder)
-    rec.begin(experiment, condition, seed, 0 if worker is None else 1, log_hz=log_hz, d_at=apf.d_at,
-              d_act=apf.d_act, window_far=render.window_far, device=device.name)
-    wb_log: list[tuple[float, float, int]] = []
+    via = ViaPointTracker(x0, spec.waypoints, v_ref=spec.v_ref, orientation=TOOL_DOWN)
+    rec = _Recorder(sinks.recorder)
+    rec.begin(spec.experiment, spec.condition, spec.seed, 0 if worker is None else 1, log_hz=spec.log_hz,
+              d_at=apf.d_at, d_act=apf.d_act, window_far=spec.render.window_far, device=device.name)
     wall0 = time.perf_counter()
     frames0 = getattr(device, "frames", 0)
-    lost_steps = _run_steps(robot, ctrl, HapticRenderer(render), via, Goal(x0, None, TOOL_DOWN), device, worker,
-                            rec, wb_log,
-                            settle=settle, tail=tail, max_time=max_time, ssm=ssm, position_only=position_only,
-                            noise=_noise_rows(rng_tracker, tracker_noise).__next__ if tracker_noise > 0 else None,
-                            whole_body=whole_body, progress=progress,
-                            label="%s/%s seed %d" % (experiment, condition, seed),
-                            report=_StepReport(telemetry) if telemetry else None)
+    noise = _noise_rows(rng_tracker, spec.tracker_noise).__next__ if spec.tracker_noise > 0 else None
+    run = _SimCycle(spec, robot, APFController(apf, robot.kinematics), _ViaGoals(via, Goal(x0, None, TOOL_DOWN),
+                    spec.settle, spec.tail), device, worker, noise, ssm)
+    _run_steps(run, rec, sinks.progress, _StepReport(sinks.telemetry) if sinks.telemetry else None)
     completed = via.done
-    trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
+    trace = rec.trace(spec.experiment, spec.condition, spec.seed,
+                      task_time=via.done_time - spec.settle if completed else math.nan,
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
                       device_errors=len(getattr(device, "errors", ())),
-                      info=_run_info(worker, ssm, device, wb_log), haptics_lost_steps=lost_steps)
-    if progress is not None:
-        progress.finish_run(trace.sim_s)
+                      info=_run_info(worker, ssm, device, run.wb_log), haptics_lost_steps=run.guard.books.cycles)
+    if sinks.progress is not None:
+        sinks.progress.finish_run(trace.sim_s)
     return trace
 
 
-def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, via: ViaPointTracker,
-               hold: Goal, device: DeviceLink, worker: TaskWorker | None, rec: _Recorder, wb_log: list, *,
-               settle: float, tail: float, max_time: float, noise: Callable[[], np.ndarray] | None,
-               ssm: SSMLayer | None, position_only: bool, whole_body: bool, progress: Progress | None,
-               label: str, report: "_StepReport | None" = None) -> int:
-    """The 100 Hz steps, ``hold`` until ``settle``, on to ``tail`` s after the
-    last via point (or ``max_time``): tracker sample (hand + ``noise()``) ->
-    controller -> renderer -> device -> robot -> worker, recorded into
-    ``rec``. Returns the steps on which the device's cue health was not OK."""
-    empty = np.zeros((0, 3))
-    hand = worker.position.copy() if worker is not None else None
-    guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
-    seq = lost_steps = 0
-    end_k = None
-    # The loop runs ~10^4 times per run: look the per-step callables up once.
-    read_state, ctrl_step, render = robot.read_state, ctrl.step, renderer.render_output
-    send, apply, advance, rendered = device.send, robot.apply, device.advance, device.rendered
-    cue_health = getattr(device, "cue_health", None)
-    add_row, add_tcp, add_hand = rec.rows.append, rec.tcp.append, rec.hand.append
-    sink = rec.sink  # recording: one ROW per step to the MCAP recorder instead of the lists
-    if sink is not None:
-        add_row, clock, no_hand = sink.add_row, time.time, [math.nan] * 3
-    for k in range(int(round(max_time / DT))):
-        t = k * DT
-        state = read_state()
-        x = state.tcp_position
+_NO_POINTS = np.zeros((0, 3))
+_NO_POINTS.setflags(write=False)
+
+
+class _SimHands:
+    """The estimate stage of the simulation: the tracker reports the
+    worker's true hand (``hand``, moved by the loop after each step) plus
+    its noise; no worker: no points."""
+
+    def __init__(self, worker: TaskWorker | None, noise: Callable[[], np.ndarray] | None) -> None:
+        self.hand = worker.position.copy() if worker is not None else None
+        self.noise = noise
+
+    def update(self, now: float) -> np.ndarray:
+        hand = self.hand
+        if hand is None:
+            return _NO_POINTS
+        return hand if self.noise is None else hand + self.noise()
+
+
+class _ViaGoals:
+    """The goal stage: ``hold`` until ``settle`` s, then the via-point
+    tracker, then the last waypoint. ``end_k``: the step the run ends at
+    (``tail`` s after the last waypoint was reached); ``tracking``: whether
+    this step follows a waypoint (its label is logged)."""
+
+    def __init__(self, via: ViaPointTracker, hold: Goal, settle: float, tail: float) -> None:
+        self.via, self.hold, self.settle = via, hold, settle
+        self.tail_steps = max(1, int(round(tail / DT)))  # the run always ends after the step that reached the end
+        self.end_k: int | None = None
+        self.tracking = False
+
+    def goal(self, x: np.ndarray, t: float) -> Goal:
+        via, settle = self.via, self.settle
         if t >= settle:
             via.update(x, t)
-        if via.done and end_k is None:
-            end_k = k + int(round(tail / DT))
-        if end_k is not None and k >= end_k:
-            break
-        tracking = t >= settle and not via.done
-        goal = via.goal(x, t) if tracking else (hold if t < settle else Goal(via.E, None, TOOL_DOWN))
-        sample = empty if hand is None else (hand if noise is None else hand + noise())
-        if position_only:
-            out = replace(ctrl_step(state, empty, goal, DT), d_ro=_distance(x, sample))
-        else:
-            out = ctrl_step(state, sample, goal, DT)
-        if worker is not None and (whole_body or k % 10 == 0):
-            out = _whole_body_step(robot, worker, state.q, hand, out, whole_body, wb_log)
-        if ssm is not None:
-            out = ssm.limit(out, out.d_ro)
-        sp = renderer.render(out.d_ro, None) if position_only else render(out)
-        send(sp.frame(seq))
-        seq = (seq + 1) & 0xFF
-        apply(out.qd, DT, free_drive=out.free_drive, stop=out.protective_stop)
-        if guiding and robot.in_free_drive:
-            _guide(robot, worker.push_velocity())
-        advance(TICK_MS)
-        pc = rendered()
-        health = cue_health() if cue_health is not None else None
-        if health not in (CueHealth.OK, None):
-            lost_steps += 1  # counted, not acted on: the experiments model the cell as published
-        if report is not None:
-            report.step(t, state, sample, out, sp, pc, health)
-        code = _BRANCH_CODE[out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
-        if sink is not None:
-            lost = health not in (CueHealth.OK, None)
-            if (code, lost) != rec.last:
-                rec.changed(t, code, lost)
-            s = sample.tolist() if hand is not None else []
-            add_row((t, clock(), *state.q.tolist(), *out.qd.tolist(), *x.tolist(), *state.tcp_pose.ravel().tolist()[:12],
-                     *s, *s, 1.0, *([out.d_ro] if s else []), out.d_ro, code, float(out.protective_stop), 0.0,
-                     sp.position_mm, sp.depth_mm, sp.slot, math.nan if health is None else float(not lost),
-                     pc.position_mm, pc.depth_mm, pc.m1, pc.m2, *(no_hand if hand is None else hand.tolist()),
-                     via.label if tracking else 0))
-            rec.steps += 1
-        else:
-            add_row((t, out.d_ro, code, via.label if tracking else 0,
-                     sp.position_mm, sp.depth_mm, sp.slot, pc.position_mm, pc.depth_mm, pc.m1, pc.m2))
-            add_tcp(x.tolist())
-            if worker is not None:
-                add_hand(hand.tolist())
+        if via.done and self.end_k is None:
+            self.end_k = int(round(t / DT)) + self.tail_steps
+        self.tracking = tracking = t >= settle and not via.done
+        return via.goal(x, t) if tracking else (self.hold if t < settle else Goal(via.E, None, TOOL_DOWN))
+
+
+class _PositionOnly:
+    """The controller of a position-only run: the APF without the hand (its
+    position controller), reporting the hand's distance for the display."""
+
+    def __init__(self, ctrl: APFController) -> None:
+        self.ctrl_step = ctrl.step
+
+    def step(self, state: Any, sample: np.ndarray, goal: Goal, dt: float) -> Any:
+        return replace(self.ctrl_step(state, _NO_POINTS, goal, dt), d_ro=_distance(state.tcp_position, sample))
+
+
+class _WholeBody:
+    """A stage: the whole-body distance (robot capsules to the forearm),
+    logged every 10th step; with ``always`` computed every step and handed
+    to the controller output when smaller."""
+
+    def __init__(self, robot: SimRobot, worker: TaskWorker, hands: _SimHands, always: bool, log: list) -> None:
+        self.robot, self.worker, self.hands, self.always, self.log = robot, worker, hands, always, log
+        self.k = 0
+
+    def __call__(self, state: Any, sample: np.ndarray, out: Any) -> Any:
+        k, self.k = self.k, self.k + 1
+        if self.always or k % 10 == 0:
+            return _whole_body_step(self.robot, self.worker, state.q, self.hands.hand, out, self.always, self.log)
+        return out
+
+
+class _EmulatedDisplay:
+    """The render stage: the renderer's setpoint as SETPOINT frame bytes to
+    the emulated RecyGlide, whose clock then advances one tick; ``percept``
+    is what it rendered (what the worker feels)."""
+
+    def __init__(self, renderer: HapticRenderer, device: DeviceLink, by_distance: bool) -> None:
+        self.render = (lambda out: renderer.render(out.d_ro, None)) if by_distance else renderer.render_output
+        self.send, self.advance, self.rendered = device.send, device.advance, device.rendered
+        self.seq = 0
+        self.percept = Percept()
+
+    def show(self, out: Any) -> Any:
+        sp = self.render(out)
+        self.send(sp.frame(self.seq))
+        self.seq = (self.seq + 1) & 0xFF
+        self.advance(TICK_MS)
+        self.percept = self.rendered()
+        return sp
+
+
+class _LinkCues:
+    """The cue source of the simulation: the device link's cue health (the
+    SDK's rule); a link that cannot tell is not counted."""
+
+    def __init__(self, device: DeviceLink) -> None:
+        self.fn = getattr(device, "cue_health", None)
+        self.health: CueHealth | None = None
+
+    def lost(self, now: float, state: Any, out: Any) -> str | None:
+        self.health = health = self.fn() if self.fn is not None else None
+        return None if health in (CueHealth.OK, None) else str(health)
+
+    def describe(self) -> str:
+        return str(self.health)
+
+
+class _GuidedArm:
+    """The simulated arm as the cycle drives it: after each apply, a worker
+    holding the arm in free drive pushes it (guide()). The simulator's time
+    is the step index, so SimRobot.after_apply's clock is not advanced."""
+
+    def __init__(self, robot: SimRobot, worker: TaskWorker | None) -> None:
+        self.robot, self.read_state, self.apply = robot, robot.read_state, robot.apply
+        self.push = worker.push_velocity if hasattr(worker, "push_velocity") else None
+
+    def after_apply(self, dt: float) -> None:
+        if self.push is not None and self.robot.in_free_drive:
+            _guide(self.robot, self.push())
+
+
+class _SimCycle:
+    """The simulation's :class:`cohaptics.cycle.ControlCycle` and its stages:
+    tracker sample -> controller (-> whole-body distance -> SSM) -> the
+    ``ignore-unsafe`` policy (lost cues are counted, not acted on: the
+    experiments model the cell as published) -> robot (and guide) ->
+    renderer -> device."""
+
+    def __init__(self, spec: RunSpec, robot: SimRobot, ctrl: APFController, goals: _ViaGoals, device: DeviceLink,
+                 worker: TaskWorker | None, noise: Callable[[], np.ndarray] | None, ssm: SSMLayer | None) -> None:
+        self.spec, self.goals, self.worker, self.ssm = spec, goals, worker, ssm
+        self.hands = _SimHands(worker, noise)
+        self.wb_log: list[tuple[float, float, int]] = []
+        stages: list = []
         if worker is not None:
-            hand = worker.step(t + DT, DT, pc, x)
+            stages.append(_WholeBody(robot, worker, self.hands, spec.whole_body, self.wb_log))
+        if ssm is not None:
+            stages.append(lambda state, sample, out: ssm.limit(out, out.d_ro))
+        self.display = _EmulatedDisplay(HapticRenderer(spec.render), device, spec.position_only)
+        self.cues = _LinkCues(device)
+        self.guard = HapticsGuard(self.cues, HapticsLostPolicy.IGNORE)
+        self.cycle = ControlCycle(_GuidedArm(robot, worker), self.hands,
+                                  _PositionOnly(ctrl) if spec.position_only else ctrl, goals, self.guard,
+                                  display=self.display, stages=stages, period=DT)
+
+
+def _run_steps(run: _SimCycle, rec: _Recorder, progress: Progress | None, report: "_StepReport | None") -> None:
+    """The 100 Hz steps (one ControlCycle each), on to ``tail`` s after the
+    last via point (or ``max_time``), recorded into ``rec``; after each, the
+    worker feels what the device rendered and moves its hand."""
+    step, goals, hands, worker, display, cues = (run.cycle.step, run.goals, run.hands, run.worker, run.display,
+                                                 run.cues)
+    ssm, label = run.ssm, run.spec.label
+    row = rec.sink_row if rec.sink is not None else rec.list_row
+    for k in range(int(round(run.spec.max_time / DT))):
+        t = k * DT
+        if goals.end_k is not None and k >= goals.end_k:
+            break
+        cyc = step(t)
+        pc, health = display.percept, cues.health
+        if report is not None:
+            report.step(t, cyc.state, cyc.hand, cyc.out, cyc.setpoint, pc, health)
+        code = _BRANCH_CODE[cyc.out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
+        row(t, cyc, code, goals.via.label if goals.tracking else 0, pc, health, hands.hand)
+        if worker is not None:  # the worker's one seam: it feels pc and sees the TCP the step decided on
+            hands.hand = worker.step(t + DT, DT, pc, cyc.state.tcp_position)
         if progress is not None and k % 50 == 0:
             progress.update(t, "%s t=%5.1f s" % (label, t))
-    return lost_steps
 
 
 class _StepReport:
@@ -749,12 +897,11 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
 
         dev = RadioLink(dev, scn.link, rng_link)
     try:
-        return _robot_loop(experiment="exp3", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
-                           start=np.asarray(scn.cell.home, float), waypoints=collab_waypoints(scn.cell, scn.objects),
-                           v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
-                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress,
-                           whole_body=bool(getattr(scn, "whole_body", False)), recorder=recorder,
-                           log_hz=scn.log_hz, telemetry=telemetry)
+        spec = RunSpec("exp3", condition, seed, scn.apf, scn.render, scn.cell.home,
+                       collab_waypoints(scn.cell, scn.objects), scn.v_ref, scn.max_time, settle=0.0,
+                       tracker_noise=scn.tracker_noise, log_hz=scn.log_hz,
+                       whole_body=bool(getattr(scn, "whole_body", False)))
+        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder, telemetry))
     finally:
         if own:
             dev.close()
@@ -776,11 +923,9 @@ def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None
     own = device is None
     dev = device if device is not None else open_device("in-process")
     try:
-        return _robot_loop(experiment="exp2", condition=condition, seed=seed, apf=scn.apf, render=scn.render,
-                           start=np.asarray(scn.A, float), waypoints=[Waypoint(tuple(scn.B), 0.0, True, 1, "B")],
-                           v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
-                           rng_tracker=rng_tracker, max_time=scn.max_time, settle=scn.settle, progress=progress,
-                           recorder=recorder, log_hz=scn.log_hz)
+        spec = RunSpec("exp2", condition, seed, scn.apf, scn.render, scn.A, [Waypoint(tuple(scn.B), 0.0, True, 1, "B")],
+                       scn.v_ref, scn.max_time, settle=scn.settle, tracker_noise=scn.tracker_noise, log_hz=scn.log_hz)
+        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder))
     finally:
         if own:
             dev.close()
