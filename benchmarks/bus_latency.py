@@ -112,7 +112,7 @@ class BusCell:
         self.tracker = TrackerNode(bus, keys, {w: HandTracker(_Held(hands[j])) for j, w in enumerate(roster.workers)},
                                    ck.tracker)
         self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0), SimRobot(),
-                                 ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
+                                 ck) for r in roster.robots]
         self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(w, roster, state_max_age=1.0), None, ck.robot,
                                     ck.haptics[w]) for w in roster.workers]
         for n in [self.tracker, *self.robots, *self.haptics]:

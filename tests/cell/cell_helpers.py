@@ -89,8 +89,7 @@ class Cell:
 
     def make_robot(self, r: str, port: int | None = None) -> RobotNode:
         cfg = RobotNodeConfig(r, self.roster, **self.robot_kw)
-        return RobotNode(client_bus(port or self.port), self.kx, cfg, SimRobot(), self.keys.tracker, self.keys.haptics,
-                         self.keys.robot[r])
+        return RobotNode(client_bus(port or self.port), self.kx, cfg, SimRobot(), self.keys)
 
     def make_haptics(self, w: str, device="emu:") -> HapticsNode:
         return HapticsNode(client_bus(self.port), self.kx, HapticsNodeConfig(w, self.roster), device,

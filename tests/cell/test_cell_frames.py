@@ -22,7 +22,7 @@ def test_links_of_an_offset_robot_are_in_the_cell_frame():
     base = np.array([4.8, 0.5, 0.0])
     robot = SimRobot(kinematics=CellKinematics(base))
     node = RobotNode(BusConfig(connect=("tcp/127.0.0.1:9",)), Keys("cell"), RobotNodeConfig("r2", roster), robot,
-                     ck.tracker, ck.haptics, ck.robot["r2"])  # not started: decide() needs no bus
+                     ck)  # not started: decide() needs no bus
     try:
         body = node.state_body(node.decide(0.0))
         links, tcp = np.array(body["links"]), np.array(body["tcp"])

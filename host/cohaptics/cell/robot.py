@@ -25,18 +25,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Mapping, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
 from cohaptics.control import APFConfig, APFController, Branch, HandSample
 from cohaptics.cycle import ControlCycle, GoalCycler, HapticsGuard, default_goals
-from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.robot import RobotBackend
 from cohaptics.robot.kinematics import fk_frames
 
 from .bus import KIND_STATE, BusConfig, BusError, Inbox, Keys, Sealer, zenoh_put
-from .config import RobotNodeConfig
+from .config import CellKeys, RobotNodeConfig
 from .feeds import HealthFeed, WorkerFeed
 from .node import Node
 
@@ -116,16 +115,20 @@ class RobotNodeStats:
 class RobotNode(Node):
     """Drives ``robot`` (a RobotBackend) for the cell; see the module docstring.
 
-    point_keys: worker -> its tracker key; haptics_keys: worker -> its haptics
-    node's key; robot_key: seals this node's state."""
+    cell_keys (:class:`cohaptics.cell.config.CellKeys`): ``tracker[w]``
+    checks w's points, ``haptics[w]`` w's cue reports, ``robot[name]`` seals
+    this node's state."""
 
     kind = "robot"
 
     def __init__(self, bus: BusConfig, keys: Keys, config: RobotNodeConfig, robot: RobotBackend,
-                 point_keys: Mapping[str, TrackerKey], haptics_keys: Mapping[str, TrackerKey],
-                 robot_key: TrackerKey, *, goals: Optional[GoalCycler] = None, apf: Optional[APFConfig] = None,
+                 cell_keys: CellKeys, *, goals: Optional[GoalCycler] = None, apf: Optional[APFConfig] = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(bus, keys, config.name, rate_hz=config.rate_hz, clock=clock)
+        point_keys, haptics_keys = cell_keys.tracker, cell_keys.haptics
+        if config.name not in cell_keys.robot:
+            raise BusError("robot node %s has no robot key to seal its state" % config.name)
+        robot_key = cell_keys.robot[config.name]
         missing = [w for w in config.roster.workers if w not in point_keys or w not in haptics_keys]
         if missing:
             raise BusError("robot node %s has no tracker or haptics key for %s" % (config.name, ", ".join(missing)))

@@ -113,8 +113,7 @@ def robot_node(layout: CellLayout, name: str, bus: BusConfig, keys: Keys, ck: Ce
 
     spec = layout.robot(name)
     cfg = RobotNodeConfig(name, roster_of(layout), **config)
-    return RobotNode(bus, keys, cfg, sim_robot(spec), ck.tracker, ck.haptics, ck.robot[name],
-                     goals=TaskGoals(spec), apf=sim_apf_config(allow_empty=True))
+    return RobotNode(bus, keys, cfg, sim_robot(spec), ck, goals=TaskGoals(spec), apf=sim_apf_config(allow_empty=True))
 
 
 class WorkerGroup:

@@ -113,8 +113,7 @@ def _robot(spec: Mapping[str, Any], bus: BusConfig, keys: Keys, roster: Roster, 
 
     cfg = RobotNodeConfig(spec["name"], roster, **{k: spec[k] for k in _ROBOT_KEYS if k in spec})
     goals = GoalCycler(spec["goals"]) if spec.get("goals") else None
-    return RobotNode(bus, keys, cfg, open_robot(spec.get("robot", "sim")), ck.tracker, ck.haptics,
-                     ck.robot[cfg.name], goals=goals)
+    return RobotNode(bus, keys, cfg, open_robot(spec.get("robot", "sim")), ck, goals=goals)
 
 
 def main(argv: Optional[List[str]] = None) -> int:

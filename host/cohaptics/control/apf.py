@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -566,6 +566,7 @@ def apf_step(
     if P is None:
         return protective_stop(replace(cstate, hold_R=hold_R), why, x_r)
     dists, i, d, n = _nearest(P, x_r)
+    near = _Near(x_r, d, i, dists, n, P)
 
     # Recovery from a protective stop.
     valid_time = cstate.valid_time
@@ -586,11 +587,48 @@ def apf_step(
     if d > cfg.d_at:
         v = acceleration_ramp(cfg, v_pc, cstate.v_prev.tolist(), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
-        avoid = (Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
+        avoid = _Avoid(Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
     else:
         v_r = (J[:3] @ qd_meas).tolist()
-        avoid = _avoid(cfg, cstate, d, n, e, v_pc, v_r, dists, i, x_r, P)
-    return _command(cfg, kin, cstate, q, J, R, hold_R, x_r, d, i, dists, v_pc, valid_time, avoid)
+        avoid = _avoid(cfg, cstate, near, e, v_pc, v_r)
+    return _command(cfg, kin, cstate, _Pose(q, J, R, hold_R), near, v_pc, valid_time, avoid)
+
+
+class _Near(NamedTuple):
+    """Where the TCP and the tracked points are this step: the TCP x_r, the
+    nearest point's distance d, index i and unit normal n (away from it),
+    every point's distance and the points P."""
+
+    x_r: np.ndarray
+    d: float
+    i: int
+    dists: np.ndarray
+    n: Vec3
+    P: np.ndarray
+
+
+class _Pose(NamedTuple):
+    """The robot side of a moving step: joints q, Jacobian J, TCP rotation
+    R and the orientation to hold."""
+
+    q: np.ndarray
+    J: np.ndarray
+    R: np.ndarray
+    hold_R: np.ndarray
+
+
+class _Avoid(NamedTuple):
+    """A moving branch's decision: the branch, the TCP velocity v (3 floats),
+    the tangent kept for the next step, theta_C, the obstacle type, the
+    weight w and the reason."""
+
+    branch: Branch
+    v: Vec3
+    tangent: np.ndarray | None
+    theta_c: float
+    otype: int
+    weight: float
+    reason: str
 
 
 def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists: np.ndarray,
@@ -610,10 +648,9 @@ def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists
     return out, st
 
 
-def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, v_pc: Vec3, v_r: Vec3In,
-           dists: np.ndarray, i: int, x_r: np.ndarray, P: np.ndarray) -> tuple:
-    """The collision branches (eqs. 2 and 3): (branch, v, tangent, theta_C,
-    type, w, reason)."""
+def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Near, e: Vec3, v_pc: Vec3, v_r: Vec3In) -> _Avoid:
+    """The collision branches (eqs. 2 and 3)."""
+    d, n, dists, i = near.d, near.n, near.dists, near.i
     theta_c, otype = classify(cfg, v_r, v_pc, n)
     w = math.exp(-cfg.tau * d)
     kn = cfg.k_normal * min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
@@ -638,17 +675,18 @@ def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, 
     p0, p1, p2 = v_pc
     v0, v1, v2 = wc * p0 + w * r0, wc * p1 + w * r1, wc * p2 + w * r2
     if dists.shape[0] > 1:
-        a0, a1, a2 = _others_repulsion(cfg, dists, i, x_r, P)
+        a0, a1, a2 = _others_repulsion(cfg, dists, i, near.x_r, near.P)
         v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
-    return branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason
+    return _Avoid(branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason)
 
 
-def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, q: np.ndarray, J: np.ndarray,
-             R: np.ndarray, hold_R: np.ndarray, x_r: np.ndarray, d: float, i: int, dists: np.ndarray,
-             v_pc: Vec3, valid_time: float, avoid: tuple) -> tuple[ControlOutput, ControllerState]:
+def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, pose: _Pose, near: _Near, v_pc: Vec3,
+             valid_time: float, avoid: _Avoid) -> tuple[ControlOutput, ControllerState]:
     """Orientation hold, inverse kinematics and joint-speed limits for the
-    TCP velocity ``v`` of a moving branch; the output and new state."""
+    TCP velocity ``avoid.v`` of a moving branch; the output and new state."""
     branch, (v0, v1, v2), tangent, theta_c, otype, w, reason = avoid
+    q, J, R, hold_R = pose
+    x_r, d, i, dists = near.x_r, near.d, near.i, near.dists
     o0, o1, o2 = orientation_error3(hold_R, R)
     ko = cfg.k_orient
     o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)
