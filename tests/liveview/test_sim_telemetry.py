@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from cohaptics.liveview import Pacer
+from cohaptics.liveview import RealTimeHold
 from cohaptics.sim.runner import run_exp3
 from cohaptics.sim.scenarios import Exp3Scenario
 from cohaptics.telemetry import Telemetry
@@ -65,7 +65,7 @@ class _C:
 
 
 def test_pacer_holds_the_loop_to_real_time_and_restarts_with_a_new_run():
-    p, clock = Pacer(), _FakeTime()
+    p, clock = RealTimeHold(), _FakeTime()
     p._time = clock
     p.cycle(_C(0.0))
     p.cycle(_C(0.01))

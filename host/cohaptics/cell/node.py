@@ -5,8 +5,9 @@ A node is used in-process (tests, the one-process baseline) as::
     node.start(); node.step(); ...; node.close()
 
 or as a process with :meth:`Node.run` (blocking; paced at ``rate_hz`` by the
-one :class:`cohaptics.cycle.Pacer`: late cycles counted, never bursted). ``step()`` never blocks on the bus: Zenoh's
-callbacks only store bytes, the step reads them.
+one :class:`cohaptics.cycle.Pacer`: late cycles counted, never bursted).
+``step()`` never blocks on the bus: Zenoh's callbacks only store bytes, the
+step reads them.
 """
 
 from __future__ import annotations

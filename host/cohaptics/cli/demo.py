@@ -53,13 +53,13 @@ def run(args: argparse.Namespace) -> int:
     if not (args.live or args.lsl):
         execute(3, args, "cohaptics demo")
         return 0
-    from cohaptics.liveview import Pacer
+    from cohaptics.liveview import RealTimeHold
     from cohaptics.robot import SimRobot
     from cohaptics.sim.scenarios import Exp3Scenario
     from cohaptics.timing import RATE_HZ
 
     args.telemetry = open_view_sinks(args, SimRobot().kinematics, Exp3Scenario().apf, RATE_HZ)
-    args.telemetry.add(Pacer())  # last: the sinks get each step, then the run waits for the clock
+    args.telemetry.add(RealTimeHold())  # last: the sinks get each step, then the run waits for the clock
     try:
         execute(3, args, "cohaptics demo")
     finally:

@@ -12,7 +12,7 @@ from typing import Any
 
 from cohaptics import extras
 
-__all__ = ["open_live_view", "Pacer"]
+__all__ = ["open_live_view", "RealTimeHold"]
 
 
 def open_live_view(kinematics: Any, *, d_at: float, d_act: float, host: str = "127.0.0.1", port: int = 8765,
@@ -21,13 +21,14 @@ def open_live_view(kinematics: Any, *, d_at: float, d_act: float, host: str = "1
     extras.require("foxglove", extras.LIVE, "the live view (--live)")
     from .server import LiveView
 
-    return LiveView(kinematics, d_at=d_at, d_act=d_act, host=host, port=port, **kw)
+    return LiveView(kinematics, zones=(d_at, d_act), host=host, port=port, **kw)
 
 
-class Pacer:
+class RealTimeHold:
     """A sink that holds a simulated loop back to real time, so a viewer
     sees the run as it would happen. For simulations only: it sleeps on the
-    loop's thread (a real loop is paced by its own clock)."""
+    loop's thread (a real loop is paced by its own clock,
+    :class:`cohaptics.cycle.Pacer`)."""
 
     def __init__(self, speed: float = 1.0) -> None:
         import time

@@ -14,7 +14,7 @@ nothing accumulates in the viewer; points that disappear are deleted.
 
 from __future__ import annotations
 
-from typing import List, Optional, Sequence
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 from foxglove.messages import (Color, LinePrimitive, LinePrimitiveLineType, Point3, Pose, Quaternion,
@@ -61,10 +61,12 @@ def _robot(kin: Kinematics, q: np.ndarray, stamp: Timestamp) -> SceneEntity:
 
 
 def scene_update(kin: Kinematics, q: np.ndarray, tcp: np.ndarray, points: np.ndarray, tracker_ok: bool,
-                 d_at: float, d_act: float, wall: float, gone: Sequence[int] = ()) -> SceneUpdate:
+                 wall: float, *, zones: Tuple[float, float], gone: Sequence[int] = ()) -> SceneUpdate:
     """The scene at joint angles ``q`` with TCP ``tcp`` and tracked points
-    ``points`` ((N, 3), base frame; NaN rows are not drawn); ``gone``: point
-    indices drawn before and absent now (deleted)."""
+    ``points`` ((N, 3), base frame; NaN rows are not drawn), each drawn with
+    its ``zones`` = (d_AT, d_ACT) spheres; ``gone``: point indices drawn
+    before and absent now (deleted)."""
+    d_at, d_act = zones
     sec = int(wall)
     stamp = Timestamp(sec=sec, nsec=int((wall - sec) * 1e9))
     entities: List[SceneEntity] = [
@@ -94,4 +96,4 @@ class SceneBuilder:
         now = {i for i, p in enumerate(pts) if np.all(np.isfinite(p))}
         gone = sorted(self._drawn - now)
         self._drawn = now
-        return scene_update(self.kin, q, tcp, pts, tracker_ok, self.d_at, self.d_act, wall, gone)
+        return scene_update(self.kin, q, tcp, pts, tracker_ok, wall, zones=(self.d_at, self.d_act), gone=gone)

@@ -86,8 +86,8 @@ class _Snap:
 class LiveView:
     """A :class:`cohaptics.telemetry.Sink` serving the loop live to Foxglove.
 
-    ``kinematics``: the robot's model (links are drawn from it); ``d_at`` /
-    ``d_act``: the controller's thresholds (drawn as spheres). ``port`` 0
+    ``kinematics``: the robot's model (links are drawn from it); ``zones``:
+    the controller's thresholds (d_AT, d_ACT), drawn as spheres. ``port`` 0
     picks a free one (read it back from :attr:`port`).
 
     ``cycle()`` / ``event()`` only copy the record into a bounded queue; a
@@ -95,7 +95,7 @@ class LiveView:
     ``publish_period`` s (a lone log call wakes the SDK's runtime: up to
     ms measured here; back to back they cost ~1 us)."""
 
-    def __init__(self, kinematics: Kinematics, *, d_at: float, d_act: float, host: str = LOOPBACK,
+    def __init__(self, kinematics: Kinematics, *, zones: "tuple[float, float]", host: str = LOOPBACK,
                  port: int = DEFAULT_PORT, scene_hz: float = 30.0, name: str = "cohaptics",
                  publish_period: float = 0.02, queue_len: int = 1000) -> None:
         self._ctx = foxglove.Context()  # our own: channels of other sinks (an MCAP writer) stay apart
@@ -103,7 +103,7 @@ class LiveView:
         self._control_ch = foxglove.Channel(topics.CONTROL, schema=topics.CONTROL_SCHEMA, context=self._ctx)
         self._device_ch = foxglove.Channel(topics.DEVICE, schema=topics.DEVICE_SCHEMA, context=self._ctx)
         self._events_ch = foxglove.Channel(topics.EVENTS, schema=topics.EVENT_SCHEMA, context=self._ctx)
-        self._scene = SceneBuilder(kinematics, d_at, d_act)
+        self._scene = SceneBuilder(kinematics, *zones)
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
         self._next_scene = -math.inf
         self._prev: Optional[tuple] = None  # (t, tcp) of the last cycle, for the TCP speed
