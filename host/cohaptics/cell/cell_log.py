@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 
 from cohaptics.errors import CohapticsError
-from cohaptics.sim.metrics import BRANCH_CODES
+from cohaptics.control.apf import BRANCH_CODES
 
 __all__ = ["RobotTrack", "RobotTrackBuilder", "CellLog", "branch_code"]
 

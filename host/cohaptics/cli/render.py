@@ -15,6 +15,7 @@ import asyncio
 import math
 from typing import Any, List
 
+from cohaptics.control.apf import Branch
 from cohaptics.errors import ConfigError
 from ._args import non_negative, positive
 from ._device import add_device_options, interrupted, open_device, sleep_or_stop, stop_event
@@ -30,7 +31,7 @@ Each row: distance, mode, the setpoint sent (position mm, depth mm, slot) and
 the device's status afterwards (state, position, depth, m1 %, m2 %, slot).
 """
 
-MODES = ("auto", "position", "collision_I", "collision_II", "fdcm", "protective_stop")
+MODES = ("auto",) + tuple(b.value for b in Branch)  # the controller's branches, from the one list
 
 
 def register(sub: "argparse._SubParsersAction") -> None:
@@ -125,4 +126,7 @@ def _auto_mode(renderer: Any, d: float) -> str:
     c = renderer.config
     if d >= c.window_far:
         return "auto:no-cue"
-    return "auto:" + ("fdcm" if d <= c.d_act else "collision" if d <= c.d_at else "position")
+    from cohaptics.control.renderer import mode_of_distance
+
+    mode = mode_of_distance(c, d)  # the renderer's own rule
+    return "auto:" + ("collision" if mode is Branch.COLLISION_I else mode.value)

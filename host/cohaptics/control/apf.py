@@ -124,6 +124,19 @@ class Branch(str, Enum):
     def __str__(self) -> str:
         return self.value
 
+    @property
+    def code(self) -> int:
+        """This branch's number in recordings, logs and streams (BRANCH_CODES)."""
+        return BRANCH_CODES[self.value]
+
+
+# Each branch's number where a number is recorded (the MCAP "branch" column,
+# the 10 Hz CSV logs, LSL, the live view's branch_code): fixed, never
+# renumbered, so old recordings keep their meaning. The one list of them.
+BRANCH_CODES = {Branch.POSITION.value: 0, Branch.COLLISION_I.value: 1, Branch.COLLISION_II.value: 2,
+                Branch.FDCM.value: 3, Branch.PROTECTIVE_STOP.value: 4}
+BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
+
 
 @dataclass(frozen=True, eq=False)
 class HandSample:

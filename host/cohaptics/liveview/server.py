@@ -27,7 +27,7 @@ from foxglove.channels import SceneUpdateChannel
 from cohaptics.device.cue_health import CueHealth
 from cohaptics.publisher import BatchPublisher
 from cohaptics.robot.kinematics import Kinematics
-from cohaptics.sim.metrics import BRANCH_CODES
+from cohaptics.control.apf import BRANCH_CODES
 from cohaptics.telemetry import Cycle, Event
 
 from . import topics

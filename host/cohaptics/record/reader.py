@@ -24,6 +24,11 @@ from . import schemas as S
 
 __all__ = ["RunLog", "Recording", "read_recording", "RecordingError"]
 
+# A run whose run_start has no period_s was written before runs stated
+# their period, when every loop ran at 100 Hz: a fact about those files,
+# not the host's rate (cohaptics.timing), which every new run records.
+LEGACY_PERIOD_S = 0.01
+
 
 class RecordingError(CohapticsError):
     """Not a cohaptics recording, or unreadable (one line)."""
@@ -89,7 +94,7 @@ class Recording:
 def _stride(meta: dict, hz: Optional[float]) -> int:
     if hz is None:
         return 1
-    period = float(meta.get("period_s", 0.01))
+    period = float(meta.get("period_s", LEGACY_PERIOD_S))
     return max(1, int(round(1.0 / (hz * period))))
 
 

@@ -48,7 +48,7 @@ def _pad(values: Any, n: int) -> List[float]:
 
 def cycle_row(c: Cycle, n_points: int) -> tuple:
     """The flat :data:`schemas.ROW` of a telemetry Cycle (P = ``n_points``)."""
-    from cohaptics.sim.metrics import BRANCH_CODES
+    from cohaptics.control.apf import BRANCH_CODES
 
     tcp = np.asarray(c.tcp, dtype=float)
     if tcp.shape == (4, 4):

@@ -20,7 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from .metrics import BRANCH_CODES, path_length, summarize
+from cohaptics.control.apf import BRANCH_CODES
+
+from .metrics import path_length, summarize
 from .runner import DT, RunSpec, RunTrace, _robot_loop, open_device, seed_streams
 from .scenarios import Exp2Scenario, Waypoint
 from .worker import Percept, WorkerParams, _lognormal, min_jerk

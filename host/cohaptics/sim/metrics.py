@@ -28,6 +28,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from cohaptics.control.apf import BRANCH_CODES, BRANCH_NAMES  # beside Branch; re-exported for the metrics' readers
+
 from .effects import PAPER_EXP3, P_VALUE_NOTE, exp1_per_seed_claims, exp3_effects, exp3_per_seed_claims
 
 __all__ = [
@@ -50,8 +52,6 @@ __all__ = [
     "exp1_metrics",
 ]
 
-BRANCH_CODES = {"position": 0, "collision_I": 1, "collision_II": 2, "fdcm": 3, "protective_stop": 4}
-BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
 AVOID_CODES = (1, 2)
 
 

@@ -48,7 +48,7 @@ from cohaptics.timing import PERIOD_S
 from cohaptics.robot import SimRobot
 from cohaptics.robot.kinematics import dls_solve
 
-from .metrics import BRANCH_CODES, experiment_metrics
+from .metrics import experiment_metrics
 from .scenarios import (
     TOOL_DOWN,
     Exp1Scenario,
@@ -83,10 +83,10 @@ __all__ = [
 ]
 
 DT = PERIOD_S  # s, controller and device period (100 Hz)
-TICK_MS = 10
+TICK_MS = int(round(DT * 1000.0))  # the device's clock advances one control period per step
 NOISE_BLOCK = 1024  # control steps of tracker noise drawn at once
 EMULATORS = ("in-process", "micropython")
-_BRANCH_CODE = {b: BRANCH_CODES[b.value] for b in Branch}
+_BRANCH_CODE = {b: b.code for b in Branch}
 
 
 # --- device links -------------------------------------------------------------------------
@@ -395,8 +395,9 @@ class _Recorder:
         from cohaptics.telemetry import Event
 
         was_code, was_lost = self.last
-        if (code == 4) != (was_code == 4):
-            self.sink.event(Event(t, time.time(), "protective_stop", {"on": code == 4, "reason": "controller"}))
+        stop = Branch.PROTECTIVE_STOP.code
+        if (code == stop) != (was_code == stop):
+            self.sink.event(Event(t, time.time(), "protective_stop", {"on": code == stop, "reason": "controller"}))
         if lost != was_lost:
             self.sink.event(Event(t, time.time(), "haptics_lost", {"on": lost, "reason": "cue health not OK"}))
         self.last = (code, lost)
