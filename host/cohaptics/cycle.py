@@ -111,6 +111,7 @@ class HapticsGuard:
         self.cues, self.policy = cues, HapticsLostPolicy.parse(policy)
         self.fraction, self.on_change = check_slow_fraction(fraction), on_change
         self.books = HapticsBooks(self.policy.value)
+        self.acts = self.policy.acts
         self.lost = False
         self.confirmed = False
 
@@ -188,9 +189,9 @@ class ControlCycle:
         out = self.controller.step(state, hand, self.goals.goal(state.tcp_position, now), period)
         for stage in self.stages:
             out = stage(state, hand, out)
-        acts = guard.policy.acts
+        acts = guard.acts
         lost = guard.judge(now, state, out, period) if acts else None
-        qd, halt = guard.hold(lost is not None, out.qd, out.protective_stop)
+        qd, halt = (out.qd, out.protective_stop) if lost is None else guard.hold(True, out.qd, out.protective_stop)
         self.robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
         self.robot.after_apply(period)
         sp = self.display.show(out)

@@ -579,7 +579,6 @@ def apf_step(
     if P is None:
         return protective_stop(replace(cstate, hold_R=hold_R), why, x_r)
     dists, i, d, n = _nearest(P, x_r)
-    near = _Near(x_r, d, i, dists, n, P)
 
     # Recovery from a protective stop.
     valid_time = cstate.valid_time
@@ -597,37 +596,33 @@ def apf_step(
     g0, g1, g2 = xg
     e = (g0 - xr0, g1 - xr1, g2 - xr2)
     v_pc = position_control(cfg, e, xg_dot)
+    frame = _Frame(q, J, R, hold_R, x_r, d, i, dists, n, P)
     if d > cfg.d_at:
         v = acceleration_ramp(cfg, v_pc, cstate.v_prev.tolist(), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
         avoid = _Avoid(Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
     else:
         v_r = (J[:3] @ qd_meas).tolist()
-        avoid = _avoid(cfg, cstate, near, e, v_pc, v_r)
-    return _command(cfg, kin, cstate, _Pose(q, J, R, hold_R), near, v_pc, valid_time, avoid)
+        avoid = _avoid(cfg, cstate, frame, e, v_pc, v_r)
+    return _command(cfg, kin, cstate, frame, v_pc, valid_time, avoid)
 
 
-class _Near(NamedTuple):
-    """Where the TCP and the tracked points are this step: the TCP x_r, the
-    nearest point's distance d, index i and unit normal n (away from it),
-    every point's distance and the points P."""
+class _Frame(NamedTuple):
+    """A moving step's geometry: the robot side (joints q, Jacobian J, TCP
+    rotation R, the orientation to hold) and where the tracked points are
+    (the TCP x_r, the nearest point's distance d, index i and unit normal n
+    away from it, every point's distance, the points P)."""
 
+    q: np.ndarray
+    J: np.ndarray
+    R: np.ndarray
+    hold_R: np.ndarray
     x_r: np.ndarray
     d: float
     i: int
     dists: np.ndarray
     n: Vec3
     P: np.ndarray
-
-
-class _Pose(NamedTuple):
-    """The robot side of a moving step: joints q, Jacobian J, TCP rotation
-    R and the orientation to hold."""
-
-    q: np.ndarray
-    J: np.ndarray
-    R: np.ndarray
-    hold_R: np.ndarray
 
 
 class _Avoid(NamedTuple):
@@ -661,7 +656,7 @@ def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists
     return out, st
 
 
-def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Near, e: Vec3, v_pc: Vec3, v_r: Vec3In) -> _Avoid:
+def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Frame, e: Vec3, v_pc: Vec3, v_r: Vec3In) -> _Avoid:
     """The collision branches (eqs. 2 and 3)."""
     d, n, dists, i = near.d, near.n, near.dists, near.i
     theta_c, otype = classify(cfg, v_r, v_pc, n)
@@ -693,13 +688,12 @@ def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Near, e: Vec3, v_pc: 
     return _Avoid(branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason)
 
 
-def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, pose: _Pose, near: _Near, v_pc: Vec3,
+def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, frame: _Frame, v_pc: Vec3,
              valid_time: float, avoid: _Avoid) -> tuple[ControlOutput, ControllerState]:
     """Orientation hold, inverse kinematics and joint-speed limits for the
     TCP velocity ``avoid.v`` of a moving branch; the output and new state."""
     branch, (v0, v1, v2), tangent, theta_c, otype, w, reason = avoid
-    q, J, R, hold_R = pose
-    x_r, d, i, dists = near.x_r, near.d, near.i, near.dists
+    q, J, R, hold_R, x_r, d, i, dists, _, _ = frame
     o0, o1, o2 = orientation_error3(hold_R, R)
     ko = cfg.k_orient
     o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)

@@ -1,16 +1,22 @@
 """Runs the simulated experiments end to end, with the firmware in the loop.
 
-One control step (100 Hz, dt = 10 ms) of experiments 2 and 3:
+One control step (timing.RATE_HZ, 100 Hz: dt = 10 ms) of experiments 2, 3,
+4 and free drive is one :class:`cohaptics.cycle.ControlCycle` (the live
+loop's and the robot node's), then the worker:
 
 1. the tracker reports the worker's hand (plus tracker noise);
 2. the APF controller steps on the kinematic UR10's state and the goal of
-   the via-point tracker, and gives joint speeds and its branch;
-3. the haptic renderer turns (d_RO, branch) into a setpoint, whose SETPOINT
+   the via-point tracker, and gives joint speeds and its branch; the
+   whole-body distance and the SSM layer are stages after it;
+3. the haptics-lost policy is ``ignore-unsafe``: lost cues are counted,
+   not acted on (the experiments model the cell as published);
+4. the robot integrates the joint speeds (a worker holding the arm in free
+   drive pushes it through guide());
+5. the haptic renderer turns (d_RO, branch) into a setpoint, whose SETPOINT
    frame **bytes** (the protocol codec's encoding) go to the emulated
-   RecyGlide: the firmware's own ``Device.handle``;
-4. the robot integrates the joint speeds; the device's clock advances 10 ms
-   and the firmware ticks (slew, patterns, PWM);
-5. the worker model feels what the device actually rendered (contact
+   RecyGlide: the firmware's own ``Device.handle``; the device's clock
+   advances one period and the firmware ticks (slew, patterns, PWM);
+6. the worker model feels what the device actually rendered (contact
    position/depth from the servo pulses, motor duties) and moves its hand.
 
 Device links: ``in-process`` (default) runs the firmware in this process on a
