@@ -596,15 +596,20 @@ def apf_step(
     g0, g1, g2 = xg
     e = (g0 - xr0, g1 - xr1, g2 - xr2)
     v_pc = position_control(cfg, e, xg_dot)
-    frame = _Frame(q, J, R, hold_R, x_r, d, i, dists, n, P)
+    frame = _named(_Frame, (q, J, R, hold_R, x_r, d, i, dists, n, P))
     if d > cfg.d_at:
         v = acceleration_ramp(cfg, v_pc, cstate.v_prev.tolist(), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
-        avoid = _Avoid(Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
+        avoid = _named(_Avoid, (Branch.POSITION, v, None, math.nan, 0, 0.0, reason))
     else:
         v_r = (J[:3] @ qd_meas).tolist()
         avoid = _avoid(cfg, cstate, frame, e, v_pc, v_r)
     return _command(cfg, kin, cstate, frame, v_pc, valid_time, avoid)
+
+
+# Builds a named tuple from its fields in order without the Python-level
+# __new__ the class generates: one interpreter call less per use on the 100 Hz path.
+_named = tuple.__new__
 
 
 class _Frame(NamedTuple):
@@ -685,7 +690,8 @@ def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Frame, e: Vec3, v_pc:
     if dists.shape[0] > 1:
         a0, a1, a2 = _others_repulsion(cfg, dists, i, near.x_r, near.P)
         v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
-    return _Avoid(branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason)
+    v = approach_cap((v0, v1, v2), v_pc, n, cfg.v_max)
+    return _named(_Avoid, (branch, v, tangent, theta_c, otype, w, reason))
 
 
 def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, frame: _Frame, v_pc: Vec3,
