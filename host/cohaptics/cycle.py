@@ -33,7 +33,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, List, Optional, Sequence
+from typing import Any, Callable, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -46,6 +46,7 @@ __all__ = ["CycleError", "HapticsLostPolicy", "SLOW_FRACTION", "check_slow_fract
            "default_goals", "check_rate"]
 
 SLOW_FRACTION = 0.25  # default share of the controller's speed while haptics are lost
+_new_tuple = tuple.__new__
 
 
 class CycleError(CohapticsError):
@@ -144,8 +145,7 @@ class HapticsGuard:
         return qd, stop
 
 
-@dataclass
-class CycleStep:
+class CycleStep(NamedTuple):
     """What one cycle decided."""
 
     now: float
@@ -197,7 +197,8 @@ class ControlCycle:
         sp = self.display.show(out)
         if not acts:
             lost = guard.judge(now, state, out, period)
-        return CycleStep(now, state, hand, out, qd, halt, sp, lost)
+        # tuple.__new__: the named tuple without its generated __new__ (one call less per cycle)
+        return _new_tuple(CycleStep, (now, state, hand, out, qd, halt, sp, lost))
 
 
 class Pacer:
