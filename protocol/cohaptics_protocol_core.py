@@ -42,7 +42,7 @@ else:  # CPython (host SDK, firmware tests), even with a PyPI "micropython" arou
 # SEALED_STATUS (PROTOCOL.md, Versioning and Sealed events); the factory
 # envelope (errors 19, 20; status flag 0x10).
 PROTO_MAJOR = 2
-PROTO_MINOR = 0
+PROTO_MINOR = 1
 
 # --- GATT layout -----------------------------------------------------------
 SERVICE_UUID = "c0a70001-5e1d-4b7a-9f3c-52ec0bada701"
@@ -195,6 +195,8 @@ CFG_CONTACT_Y = 19
 CFG_HOME_POS = 20
 CFG_HOME_LIFT = 21
 CFG_US_PER_90 = 22
+CFG_CONTACT_SPEED = 23
+CFG_SERVO_MS_PER_60 = 24
 
 CONFIG_KEYS = (
     (CFG_LINK_TIMEOUT_MS, "link_timeout_ms", 100, 10000, 500),
@@ -219,6 +221,11 @@ CONFIG_KEYS = (
     (CFG_HOME_POS, "home_pos", 0, POS_MAX, 0),
     (CFG_HOME_LIFT, "home_lift_um", 0, 10000, 3000),
     (CFG_US_PER_90, "us_per_90deg", 300, 2000, 1000),
+    # The contact's speed along its path, and the servo's own top speed
+    # (its datasheet's time per 60 deg; hobby servos 100..200 ms at
+    # 4.8-6 V, the default the slow end): PROTOCOL.md, Motion.
+    (CFG_CONTACT_SPEED, "contact_speed_mm_s", 5, 500, 150),
+    (CFG_SERVO_MS_PER_60, "servo_ms_per_60deg", 50, 2000, 200),
 )
 
 CONFIG_BY_KEY = {}
@@ -259,6 +266,7 @@ ENVELOPE_LIMITS = (  # (key, lo, hi); other keys: their CONFIG_KEYS range
     (CFG_US_PER_90, 1000, 1000),
     (CFG_AXIS_SEP, 20000, 20000), (CFG_PROXIMAL, 25000, 25000), (CFG_DISTAL, 50000, 50000),
     (CFG_CONTACT_Y, 40000, 45000),
+    (CFG_CONTACT_SPEED, 5, 300), (CFG_SERVO_MS_PER_60, 200, 2000),
 )
 _PULSE_PAIRS = ((CFG_S1_PULSE_MIN, CFG_S1_PULSE_MAX), (CFG_S2_PULSE_MIN, CFG_S2_PULSE_MAX))
 

@@ -7,6 +7,23 @@
 # SETPOINT plus tick(), allocates nothing: tests run it under heap_lock().
 # Its functions are @micropython.native: a bytecode frame above 11 words
 # would come from the heap at every call (see cohaptics_protocol_core).
+#
+# Motion (PROTOCOL.md, Motion): every tick moves the commanded contact
+# point (position, depth; 0.01 mm, depth < 0 above the contact line)
+# towards its goal along a straight line in task space, at most
+# contact_speed_mm_s (in |dpos| + |ddepth|), and maps that point through
+# the servo table; the whole step is scaled so that the faster servo moves
+# at most min(slew_deg_s, 60 deg per servo_ms_per_60deg). Home, STOP, the
+# watchdog's safe state and boot rise to the home lift before travelling.
+# So between two ticks the contact stays on the segment between two points
+# of the envelope's box, never on the linkage's own curve. A config change
+# that moves the contact (a table key: calibration, geometry, contact_y)
+# builds its table in slices, one per main-loop pass (build_slice), while
+# the OLD table drives the contact to the new home; only then the new table
+# takes over, from the point the old pulses reach under the new config.
+# Unbounded: the first pulse after power-up (the servos' position is
+# unknown; they go to home on their own path), and a servo that cannot
+# follow its own speed (servo_ms_per_60deg set faster than the servo is).
 
 from array import array
 
@@ -29,7 +46,8 @@ from cohaptics_protocol_core import (
     VIB_OFF,
 )
 from recyglide import config
-from recyglide.fivebar import ServoMap
+from recyglide.fivebar import ServoMap, stroke_to_xy
+from recyglide.grid import DEPTH_BOTTOM, DEPTH_TOP, DEPTH_UNIT
 
 try:  # the viper twin where the port compiles it; the codec's own otherwise
     from recyglide.fast import decode_setpoint_into
@@ -38,18 +56,20 @@ except (ImportError, SyntaxError):  # CPython, or a port without a native emitte
 from recyglide.patterns import USER_DEFAULT_LOOPS, PatternBank, Player, threshold_map
 from recyglide.ticks import TICKS_HALF, TICKS_MASK, ticks_add  # TICKS_MASK: app.loop imports it from here too
 
-FW_VERSION = (0, 2, 0)
-MAX_TICK_MS = 100  # slew budget cap after a stall, so a late tick cannot jump
+FW_VERSION = (0, 3, 0)
+MAX_TICK_MS = 100  # motion budget cap after a stall, so a late tick cannot jump
+BUILD_SLICE = 16  # solves a table rebuild may start per main-loop pass (fivebar.ServoMap.build_step)
+_SCALE_TRIES = 6  # rescalings of a task step whose servo motion exceeds the joint limit
 # Token bucket for commands that rebuild the servo table or write flash, so a
 # flood of them cannot starve the 100 Hz path.
 HEAVY_BURST = 8
 HEAVY_REFILL_MS = 100
 
+# Keys the servo table depends on: a change rebuilds it (heavy, rate-limited).
 _GEOMETRY_KEYS = (
     P.CFG_S1_PULSE_MIN, P.CFG_S1_PULSE_MAX, P.CFG_S1_TRIM, P.CFG_S1_DIR, P.CFG_S1_NEUTRAL,
     P.CFG_S2_PULSE_MIN, P.CFG_S2_PULSE_MAX, P.CFG_S2_TRIM, P.CFG_S2_DIR, P.CFG_S2_NEUTRAL,
-    P.CFG_AXIS_SEP, P.CFG_PROXIMAL, P.CFG_DISTAL, P.CFG_CONTACT_Y, P.CFG_HOME_POS,
-    P.CFG_HOME_LIFT, P.CFG_US_PER_90, P.CFG_SLEW_DEG_S,
+    P.CFG_AXIS_SEP, P.CFG_PROXIMAL, P.CFG_DISTAL, P.CFG_CONTACT_Y, P.CFG_US_PER_90,
 )
 
 
@@ -78,13 +98,11 @@ class Device:
         except Exception:
             self.flags |= P.FLAG_CONFIG_DEFAULTED
         self.player = Player(self.bank)  # ticks_diff inline: the 2**30 wrap of every port
+        self.pending = None  # the table being built (build_slice), or None
+        self.transit_p = 0  # where the old table waits for it (0.01 mm)
+        self.transit_d = 0
         self.cfg = cfg
-        if self._configure(cfg):
-            # Stored geometry the linkage cannot use: fall back to defaults
-            # (the factory's, kept even if they fail the reach check).
-            self.cfg = config.defaults(envelope)
-            self._configure(self.cfg, False)
-            self.flags |= P.FLAG_CONFIG_DEFAULTED
+        self._boot_table(envelope)
         self.auth = None
         if secret is not None:
             from recyglide.auth import Auth
@@ -96,8 +114,15 @@ class Device:
         self.trusted = True  # the frame being handled may actuate
         self.heavy_tokens = HEAVY_BURST
         self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
-        self.target = array("i", [0, 0])  # servo targets, ns
-        self.pulse = array("i", [0, 0])  # servo outputs after slew, ns
+        self.target = array("i", [0, 0])  # servo pulses of the goal, ns
+        self.pulse = array("i", [0, 0])  # servo outputs: the commanded point's pulses, ns
+        self.nxt = array("i", [0, 0])  # the next step's pulses (scratch)
+        self.goal_p = self.servos.home_pos  # where the contact is going (0.01 mm)
+        self.goal_d = self.servos.home_depth
+        self.cur_p = self.goal_p  # the commanded contact point (0.01 mm)
+        self.cur_d = self.goal_d
+        self.lift_first = True  # rise to the goal's depth before travelling
+        self.resync = False  # the pulses are not yet the table's for the commanded point
         self.at = array("i", [0, 0])  # contact the targets command (STATUS), after clamping
         self.mix = bytearray(2)  # pattern intensities before thresholds
         self.out = bytearray(2)  # motor duties written
@@ -125,30 +150,103 @@ class Device:
         self.last_status = now
         self.last_refill = now
         self._home()
+        # The first pulse: home, from wherever the servos are (unbounded).
+        self.cur_p = self.goal_p
+        self.cur_d = self.goal_d
         self.pulse[0] = self.target[0]
         self.pulse[1] = self.target[1]
         self.tick(now)
 
     # configuration (float work allowed: not the 100 Hz path) -------------------
-    def _configure(self, cfg, check=True):
-        """Rebuild the servo lookup table (float work, ~10-150 ms here, seconds
-        on an ESP32, so the build feeds the watchdog): geometry, calibration
-        and slew keys only. With check, refuse (and change nothing) unless
-        the linkage reaches the contact line over the stroke."""
+    def _boot_table(self, envelope):
+        # The factory defaults' table now (its build feeds the watchdog);
+        # a stored config with other table keys is checked (bounded: the
+        # contact line's nodes) and then built in slices after boot, so a
+        # bad stored config never holds the board for seconds.
+        defaults = config.defaults(envelope)
+        self.servos = ServoMap(defaults, self.hal.feed)
+        self._settings(self.cfg)
+        for k in _GEOMETRY_KEYS:
+            if self.cfg[k] != defaults[k]:
+                break
+        else:
+            return
+        if self._check_table(self.cfg) is None:
+            # Stored geometry the linkage cannot use: fall back to defaults
+            # (the factory's, kept even if they fail the reach check).
+            self.cfg = defaults
+            self._settings(defaults)
+            self.flags |= P.FLAG_CONFIG_DEFAULTED
+
+    def _check_table(self, cfg):
+        """A table for cfg, not yet built, or None if the linkage cannot
+        reach the contact line over the stroke with it (bounded work: one
+        solve per line node). Float work: not the 100 Hz path."""
         try:
-            servos = ServoMap(cfg, self.hal.feed)
-            step = servos.max_step_ns(cfg[P.CFG_SLEW_DEG_S], 1)
+            servos = ServoMap(cfg, None, False)
+            ok = servos.line_reachable(self.stroke_cap)
         except Exception:
-            return P.ERR_CONFIG_CONFLICT
-        if check and not servos.line_reachable(self.stroke_cap):
-            return P.ERR_CONFIG_CONFLICT
-        self.servos = servos
-        self.step_per_ms = step
-        self._settings(cfg)
-        return 0
+            return None
+        if not ok:
+            return None
+        self._begin_rebuild(servos)
+        return servos
+
+    def _begin_rebuild(self, new):
+        # The old table drives the contact to where the new home is (its
+        # pulses under the old calibration), lifted, and waits there.
+        self.pending = new
+        q = None
+        if new.anchor is not None or new.solve(*stroke_to_xy(new.home_pos / 100.0, 0.0, new.geom)) is not None:
+            q = new.solve_point(new.home_pos, new.home_depth)
+        c = None if q is None else self.servos.contact_from_pulses(q[0], q[1])
+        if c is None:  # no pulses for it yet: the same place on the stroke, as lifted past the new line
+            x, y = stroke_to_xy(new.home_pos / 100.0, new.home_depth / 100.0, new.geom)
+            c = (new.home_pos / 100.0, y - self.servos.geom.contact_y)
+        p = int(c[0] * 100.0 + 0.5)
+        d = int(c[1] * 100.0 + 0.5)
+        hi = self.stroke_cap
+        self.transit_p = 0 if p < 0 else hi if p > hi else p
+        # Never past the old line while waiting: above it, down to the top.
+        self.transit_d = DEPTH_TOP if d < DEPTH_TOP else 0 if d > 0 else d
+        if getattr(self, "goal_p", None) is not None:
+            self._home()
+
+    def build_slice(self):
+        """One slice of a pending table build (app.step calls it each pass
+        after the tick); the swap once it is built and the contact waits at
+        the transit point. Float work, bounded by BUILD_SLICE solves plus
+        one node; nothing to do (no allocation) when no build is pending."""
+        new = self.pending
+        if new is None:
+            return
+        if not new.build_step(BUILD_SLICE) or self.cur_p != self.goal_p or self.cur_d != self.goal_d:
+            return
+        self.pending = None
+        c = new.contact_from_pulses(self.pulse[0], self.pulse[1])
+        self.servos = new
+        self._settings(self.cfg)
+        self.resync = True  # walk the pulses onto the new table's first (see _move)
+        if c is not None:
+            p = int(c[0] * 100.0 + 0.5)
+            d = int(c[1] * 100.0 + 0.5)
+            self.cur_p = 0 if p < 0 else P.POS_MAX if p > P.POS_MAX else p
+            self.cur_d = DEPTH_TOP if d < DEPTH_TOP else DEPTH_BOTTOM if d > DEPTH_BOTTOM else d
+        if self.state == P.STATE_ACTIVE:
+            self._aim()
+        else:
+            self._home()
 
     def _settings(self, cfg):
         # Cheap keys, applied without touching the servo table.
+        for servos in (self.servos, self.pending):
+            if servos is not None:
+                servos.home_pos = cfg[P.CFG_HOME_POS]
+                servos.home_depth = -(cfg[P.CFG_HOME_LIFT] // 10)
+        self.speed = cfg[P.CFG_CONTACT_SPEED]  # mm/s = um/ms
+        joint = 60000 // cfg[P.CFG_SERVO_MS_PER_60]  # deg/s the servo itself can do
+        slew = cfg[P.CFG_SLEW_DEG_S]
+        self.joint_ns_ms = self.servos.max_step_ns(slew if slew < joint else joint, 1)
         self.timeout = cfg[P.CFG_LINK_TIMEOUT_MS]
         self.status_period = cfg[P.CFG_STATUS_PERIOD_MS]
         self.thr1 = cfg[P.CFG_M1_THRESHOLD]
@@ -287,12 +385,11 @@ class Device:
             capped = True
         self.position = pos
         self.depth = depth
-        if self.servos.pulses(pos, depth, self.target) or capped:
+        self.state = STATE_ACTIVE
+        if self._aim() or capped:
             self.flags |= FLAG_CLAMPED
         else:
             self.flags &= ~FLAG_CLAMPED
-        self.servos.contact(self.at)
-        self.state = STATE_ACTIVE
         if vib == VIB_OFF:
             self.player.stop()
             self.direct_on = False
@@ -385,23 +482,16 @@ class Device:
         old = self.cfg[key]
         self.cfg[key] = value
         err = P.check_config_set(self.cfg, self.env)
-        if err == 0 and key in _GEOMETRY_KEYS:
-            err = self._configure(self.cfg)
+        if err == 0 and key in _GEOMETRY_KEYS and self._check_table(self.cfg) is None:
+            err = P.ERR_CONFIG_CONFLICT
         if err:
             self.cfg[key] = old
             return err
-        if key not in _GEOMETRY_KEYS:
-            self._settings(self.cfg)
-            return 0
-        # A narrower pulse range must hold from the next tick, not after slew.
-        for i in range(2):
-            lo, hi = self.servos.pulse_limits_ns(i)
-            self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
-        if self.state == P.STATE_ACTIVE:
-            self.servos.pulses(self.position, self.depth, self.target)
-            self.servos.contact(self.at)
-        else:
-            self._home()
+        self._settings(self.cfg)
+        if self.pending is not None and key not in _GEOMETRY_KEYS:
+            self._begin_rebuild(self.pending)  # the new home may have moved: so does the transit point
+        elif self.state != P.STATE_ACTIVE:
+            self._home()  # home may have moved (home_pos, home_lift)
         return 0
 
     def _stop_all(self):
@@ -412,13 +502,129 @@ class Device:
 
     @micropython.native
     def _home(self):
-        self.servos.home(self.target)
+        # Goal home, rising first; while a table is built, the transit point.
+        if self.pending is None:
+            self.goal_p = self.servos.home_pos
+            self.goal_d = self.servos.home_depth
+        else:
+            self.goal_p = self.transit_p
+            self.goal_d = self.transit_d
+        self.lift_first = True
+        self.servos.pulses(self.goal_p, self.goal_d, self.target)
         self.servos.home_contact(self.at)
+
+    @micropython.native
+    def _aim(self):
+        # Goal the last setpoint (straight there); FLAG_CLAMPED if the
+        # workspace clamps it. While a table is built the contact waits at
+        # the transit point and goes there after the swap.
+        if self.pending is not None:
+            return 0
+        self.goal_p = self.position
+        self.goal_d = self.depth * DEPTH_UNIT
+        self.lift_first = False
+        flag = self.servos.pulses(self.goal_p, self.goal_d, self.target)
+        self.servos.contact(self.at)
+        return flag
+
+    @micropython.native
+    def _move(self, dt):
+        # One tick of motion: towards the goal (straight up first while
+        # lift_first), at most speed * dt in |dpos| + |ddepth|, the whole
+        # step shrunk until neither servo moves more than joint_ns_ms * dt.
+        p = self.cur_p
+        d = self.cur_d
+        gp = self.goal_p
+        gd = self.goal_d
+        if self.lift_first:
+            if d > gd:
+                gp = p
+            else:
+                self.lift_first = False
+        rp = gp - p
+        rd = gd - d
+        dist = (rp if rp >= 0 else -rp) + (rd if rd >= 0 else -rd)
+        s = self.speed * dt // 10  # um/ms * ms -> 0.01 mm
+        limit = self.joint_ns_ms * dt  # ns this tick, < 2**22
+        if self.resync:
+            self._catch_up(limit)
+            return
+        if dist == 0 or s <= 0:
+            return
+        nxt = self.nxt
+        pulse = self.pulse
+        np = gp
+        nd = gd
+        over = True
+        for _ in range(_SCALE_TRIES):
+            if s >= dist:
+                s = dist
+                np = gp
+                nd = gd
+            else:
+                np = p + rp * s // dist
+                nd = d + rd * s // dist
+            self.servos.pulses(np, nd, nxt)
+            a = nxt[0] - pulse[0]
+            a = a if a >= 0 else -a
+            b = nxt[1] - pulse[1]
+            b = b if b >= 0 else -b
+            a = a if a > b else b
+            if a <= limit:
+                over = False
+                break
+            # Shrink by limit / a, rounded down (in 1/1024: no product
+            # reaches 2**30, so no long int on a 32-bit port).
+            t = s * (limit // ((a >> 10) + 1)) >> 10
+            s = t if t < s else s - 1
+            if s <= 0:
+                # Not even 0.01 mm fits: the pulses are not the table's for
+                # the commanded point (a stall, a new table). Walk them there.
+                self.resync = True
+                self._catch_up(limit)
+                return
+        self.cur_p = np
+        self.cur_d = nd
+        if over:
+            # Still too fast after every shrink (a servo at its pulse limit
+            # on a clamped cell does not shrink with the step): walk the
+            # pulses there within the limit instead.
+            self.resync = True
+            self._catch_up(limit)
+            return
+        pulse[0] = nxt[0]
+        pulse[1] = nxt[1]
+
+    @micropython.native
+    def _catch_up(self, limit):
+        # The pulses onto the table's for the commanded point, both servos
+        # scaled alike (a straight line in joint space, a short one: the
+        # two pulse pairs reach nearly the same point), the faster at most
+        # limit ns this tick. Scaled in 1/1024 of us: products < 2**30.
+        nxt = self.nxt
+        pulse = self.pulse
+        self.servos.pulses(self.cur_p, self.cur_d, nxt)
+        a = nxt[0] - pulse[0]
+        b = nxt[1] - pulse[1]
+        m = a if a >= 0 else -a
+        mb = b if b >= 0 else -b
+        m = m if m > mb else mb
+        if m <= limit:
+            pulse[0] = nxt[0]
+            pulse[1] = nxt[1]
+            self.resync = False
+            return
+        r = limit // ((m >> 10) + 1)  # < 1024 * limit / m
+        # Magnitudes, rounded down, then the sign: never more than limit.
+        d = ((a if a >= 0 else -a) >> 10) * r >> 10 << 10
+        pulse[0] += d if a >= 0 else -d
+        d = ((b if b >= 0 else -b) >> 10) * r >> 10 << 10
+        pulse[1] += d if b >= 0 else -d
 
     # 100 Hz path ---------------------------------------------------------------------
     @micropython.native
     def tick(self, now):
-        """Advance patterns, apply slew, write actuators, feed the watchdog."""
+        """Advance patterns, move the contact, write actuators, feed the watchdog."""
         hal = self.hal
         # ticks_diff inline (recyglide.ticks: the 2**30 wrap of every port)
         dt = (now - self.last_tick) & TICKS_MASK
@@ -453,20 +659,8 @@ class Device:
         out = self.out
         out[0] = threshold_map(mix[0], self.thr1)
         out[1] = threshold_map(mix[1], self.thr2)
-        step = self.step_per_ms * dt
-        pulse = self.pulse
-        target = self.target
-        for i in range(2):
-            p = pulse[i]
-            t = target[i]
-            if t > p + step:
-                p += step
-            elif t < p - step:
-                p -= step
-            else:
-                p = t
-            pulse[i] = p
-        hal.actuate(out, pulse)  # both motors, both servos: one call
+        self._move(dt)
+        hal.actuate(out, self.pulse)  # both motors, both servos: one call
         hal.feed()
 
     def _enter_safe(self, now):

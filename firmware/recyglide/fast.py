@@ -34,7 +34,7 @@ from cohaptics_protocol_core import (
     VIB_KEEP,
     VIB_OFF,
 )
-from recyglide.grid import DEPTH_STEP, N_DEPTH, N_POS, POS_STEP
+from recyglide.grid import DEPTH_BOTTOM, DEPTH_STEP, DEPTH_TOP, N_DEPTH, N_POS, POS_STEP
 
 
 @micropython.viper
@@ -66,7 +66,8 @@ def decode_setpoint_into(buf, n: int, out) -> int:
 def pulses(self, pos: int, depth: int, out) -> int:
     """fivebar.ServoMap.pulses on machine ints (bound as the method)."""
     pos_max = int(POS_MAX)
-    depth_max = int(DEPTH_MAX)
+    depth_top = int(DEPTH_TOP)
+    depth_span = int(DEPTH_BOTTOM) - depth_top
     ps = int(POS_STEP)
     ds = int(DEPTH_STEP)
     nd = int(N_DEPTH)
@@ -77,11 +78,12 @@ def pulses(self, pos: int, depth: int, out) -> int:
     elif pos > pos_max:
         pos = pos_max
         flag = int(FLAG_CLAMPED)
+    depth -= depth_top  # the grid's rows count from the top
     if depth < 0:
         depth = 0
         flag = int(FLAG_CLAMPED)
-    elif depth > depth_max:
-        depth = depth_max
+    elif depth > depth_span:
+        depth = depth_span
         flag = int(FLAG_CLAMPED)
     i = pos // ps
     if i > int(N_POS) - 2:

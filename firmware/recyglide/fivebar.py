@@ -27,9 +27,11 @@
 # in the config is treated as +1; a swapped pulse range is sorted.
 #
 # All float work happens in ServoMap() (configuration time): it builds a
-# lookup table over the protocol's setpoint grid, solving each point once,
-# and calls its feed() (the watchdog) after every row. ServoMap.pulses() is
-# the 100 Hz path: integer bilinear interpolation, no allocation.
+# lookup table over the contact's whole path (recyglide.grid: the stroke,
+# from 10 mm above the contact line to 4 mm past it), solving each point
+# once, at once (feeding the watchdog after every row) or in budgeted
+# steps (build_step, one per main-loop pass). ServoMap.pulses() is the
+# 100 Hz path: integer bilinear interpolation, no allocation.
 
 import math
 from array import array
@@ -63,7 +65,9 @@ const = micropython.const
 
 # The LUT grid (POS_STEP, DEPTH_STEP, N_POS, N_DEPTH): recyglide.grid,
 # shared with the viper kernel (recyglide.fast).
-from recyglide.grid import DEPTH_STEP, N_DEPTH, N_POS, POS_STEP  # noqa: E402
+from recyglide.grid import DEPTH_BOTTOM, DEPTH_STEP, DEPTH_TOP, N_DEPTH, N_POS, POS_STEP  # noqa: E402
+
+DEPTH_SPAN = DEPTH_BOTTOM - DEPTH_TOP  # the grid's depth range, 0.01 mm
 
 # Keep away from singular poses: each elbow must not be within MIN_MU of
 # fully stretched or folded, and the two distal links must meet at P at an
@@ -258,13 +262,19 @@ class ServoMap:
     home() are the allocation-free hot path. Servo index i: 0 = servo 1
     (axis at -x), 1 = servo 2; out[i] receives that servo's pulse in ns.
 
-    feed: called after every row of the build (the hardware watchdog's
-    feed): a build with clamped nodes takes seconds on an ESP32, more than
-    the watchdog allows; one row is at most N_DEPTH clamp searches or
-    _ANCHOR_GRID + 1 anchor samples."""
+    The table spans the contact's whole path (recyglide.grid): the stroke
+    from DEPTH_TOP (10 mm above the contact line, the largest home lift)
+    to 4 mm past it, so home and every retreat are table points too.
 
-    def __init__(self, cfg=None, feed=None):
-        self.geom = g = geometry_from_config(cfg)
+    build=True builds the whole table now; feed (the hardware watchdog's
+    feed) is called after every row: one row is at most N_DEPTH clamp
+    searches or _ANCHOR_GRID + 1 anchor samples. build=False leaves it to
+    build_step(), which the device calls once per main-loop pass so that a
+    rebuild never stalls the loop and its links (issue 22 §3). `work`
+    counts the inverse-kinematics solves done, the build's unit of cost."""
+
+    def __init__(self, cfg=None, feed=None, build=True):
+        self.geom = geometry_from_config(cfg)
         us90 = cfg_value(cfg, CFG_US_PER_90)
         self.us90 = us90
         self.s1 = _Servo(
@@ -285,50 +295,144 @@ class ServoMap:
         )
         self._cos_mu = math.cos(math.radians(MIN_MU_DEG))
         self._cos_gamma = math.cos(math.radians(MIN_GAMMA_DEG))
-        self.anchor = self._find_anchor(feed)
-        self.feasible = self.anchor is not None
+        # Home: the contact lifted home_lift_um above the line at home_pos.
+        self.home_pos = cfg_value(cfg, CFG_HOME_POS)
+        self.home_depth = -(cfg_value(cfg, CFG_HOME_LIFT) // 10)
+        self.work = 0
+        self.anchor = None
+        self.feasible = False
         # Nodes interleaved: lut[2 * (i * N_DEPTH + j) + s], s = servo index.
-        self._lut = lut = array("i", [0] * (2 * N_POS * N_DEPTH))
+        self._lut = array("i", [0] * (2 * N_POS * N_DEPTH))
         # The contact each node's pulses command after clamping, the same
-        # layout: position (0.01 mm), depth (0.1 mm). STATUS reports it.
-        self._at = at = array("i", [0] * (2 * N_POS * N_DEPTH))
+        # layout: position (0.01 mm), depth (0.1 mm, 0 when lifted). STATUS
+        # reports it.
+        self._at = array("i", [0] * (2 * N_POS * N_DEPTH))
         self._k = 0  # cell of the last pulses() call, for contact()
         self._fp = 0
         self._fd = 0
-        node_clamped = bytearray(N_POS * N_DEPTH)
+        self._node_clamped = bytearray(N_POS * N_DEPTH)
         self.clamped_nodes = 0
-        for i in range(N_POS):
-            for j in range(N_DEPTH):
-                x, y = stroke_to_xy(i * POS_STEP / 100.0, j * DEPTH_STEP / 10.0, g)
-                k = i * N_DEPTH + j
-                p1, p2, c, cx, cy = self._solve_clamped(x, y)
-                lut[2 * k] = p1
-                lut[2 * k + 1] = p2
-                at[2 * k], at[2 * k + 1] = _setpoint_units(cx, cy, g)
-                if c:
-                    node_clamped[k] = 1
-                    self.clamped_nodes += 1
-            if feed is not None:
-                feed()
         # Per cell: 1 if any corner node was clamped (flag for pulses()).
-        self._cell_clamped = cc = bytearray((N_POS - 1) * (N_DEPTH - 1))
+        self._cell_clamped = bytearray((N_POS - 1) * (N_DEPTH - 1))
+        self.home_clamped = False
+        self.built = False
+        self._next = -1  # the build's cursor: -1 the anchor's centre, then anchor rows, then nodes
+        self._anchor_row = 0
+        self._anchor_d = 0.0
+        if build:
+            while not self.build_step(None, feed):
+                pass
+
+    # --- the build, in steps -----------------------------------------------------
+    def build_step(self, budget=None, feed=None):
+        """Advance the build; returns True once the table is complete.
+        budget: start no new node or anchor row once `budget` more solves
+        were done (one node costs at most _BISECT + 2 solves, an anchor row
+        2 * (_ANCHOR_GRID + 1)); None: one row of the table (feed called)."""
+        if self.built:
+            return True
+        stop = self.work + (budget if budget is not None else 1 << 28)
+        row_end = -1
+        while self.work < stop:
+            if self._next < 0:
+                self._anchor_step()
+                if feed is not None:
+                    feed()
+                if budget is None:
+                    return False
+                continue
+            if row_end < 0:
+                row_end = self._next + N_DEPTH - self._next % N_DEPTH
+            self._node(self._next)
+            self._next += 1
+            if self._next >= N_POS * N_DEPTH:
+                self._finish()
+                if feed is not None:
+                    feed()
+                return True
+            if self._next == row_end:
+                if feed is not None:
+                    feed()
+                if budget is None:
+                    return False
+                row_end = -1
+        return False
+
+    def _anchor_step(self):
+        # The clamp's anchor: the setpoint box centre when feasible, else the
+        # feasible FK point nearest it over the servo-limited joint box,
+        # sampled one joint-space row per step.
+        g = self.geom
+        cx, cy = stroke_to_xy(_HALF_STROKE, DEPTH_MAX / 20.0, g)
+        n = _ANCHOR_GRID
+        if self._anchor_row == 0 and self.anchor is None and self.solve(cx, cy) is not None:
+            self.anchor = (cx, cy)
+            self._anchor_row = n + 1
+        if self._anchor_row <= n:
+            a1 = self.s1.angle(self.s1.lo_ns)
+            b1 = self.s1.angle(self.s1.hi_ns)
+            a2 = self.s2.angle(self.s2.lo_ns)
+            b2 = self.s2.angle(self.s2.hi_ns)
+            t1 = a1 + (b1 - a1) * self._anchor_row / n
+            for j in range(n + 1):
+                self.work += 1
+                p = fk(t1, a2 + (b2 - a2) * j / n, g)
+                if p is None or self.solve(p[0], p[1]) is None:
+                    continue
+                d = (p[0] - cx) ** 2 + (p[1] - cy) ** 2
+                if self.anchor is None or d < self._anchor_d:
+                    self.anchor = p
+                    self._anchor_d = d
+            self._anchor_row += 1
+        if self._anchor_row > n:
+            self.feasible = self.anchor is not None
+            self._next = 0
+
+    def _node(self, k):
+        i = k // N_DEPTH
+        j = k - i * N_DEPTH
+        g = self.geom
+        p1, p2, c, cx, cy = self.solve_point(i * POS_STEP, DEPTH_TOP + j * DEPTH_STEP)
+        lut = self._lut
+        at = self._at
+        lut[2 * k] = p1
+        lut[2 * k + 1] = p2
+        at[2 * k], at[2 * k + 1] = _setpoint_units(cx, cy, g)
+        if c:
+            self._node_clamped[k] = 1
+            self.clamped_nodes += 1
+
+    def solve_point(self, pos, depth):
+        """(p1_ns, p2_ns, clamped, x, y) for the contact at pos, depth (0.01
+        mm, depth < 0 lifted), as the table's nodes are solved. A lifted
+        point the servos cannot reach is clamped straight down towards the
+        line (when its line point is reachable), so the lifted path keeps
+        its position and never dips below the line; others towards the
+        anchor."""
+        g = self.geom
+        x, y = stroke_to_xy(pos / 100.0, depth / 100.0, g)
+        anchor = None
+        if depth < 0 and self.solve(x, y) is None and self.solve(x, g.contact_y) is not None:
+            anchor = (x, g.contact_y)
+        return self._solve_clamped(x, y, anchor)
+
+    def _finish(self):
+        nc = self._node_clamped
+        cc = self._cell_clamped
         for i in range(N_POS - 1):
             for j in range(N_DEPTH - 1):
                 k = i * N_DEPTH + j
-                if node_clamped[k] | node_clamped[k + 1] | node_clamped[k + N_DEPTH] | node_clamped[k + N_DEPTH + 1]:
+                if nc[k] | nc[k + 1] | nc[k + N_DEPTH] | nc[k + N_DEPTH + 1]:
                     cc[i * (N_DEPTH - 1) + j] = 1
-        hx = cfg_value(cfg, CFG_HOME_POS) / 100.0 - _HALF_STROKE
-        hy = g.contact_y - cfg_value(cfg, CFG_HOME_LIFT) / 1000.0
-        h1, h2, hc, cx, cy = self._solve_clamped(hx, hy)
-        self._home1 = h1
-        self._home2 = h2
-        self.home_clamped = hc
-        self._home_pos = _setpoint_units(cx, cy, g)[0]  # lifted: depth reported 0
+        self.built = True
+        out = array("i", [0, 0])
+        self.home_clamped = self.pulses(self.home_pos, self.home_depth, out) != 0
 
     # --- configuration-time float helpers ------------------------------------
     def solve(self, x, y):
         """Exact pulses (p1_ns, p2_ns) for target (x, y) mm if it lies in the
         reachable, servo-limited, non-singular workspace, else None."""
+        self.work += 1
         p = _pose(x, y, self.geom)
         if p is None:
             return None
@@ -357,12 +461,14 @@ class ServoMap:
         c = self._bisect(x, y)
         return None if c is None else (c[0], c[1], True)
 
-    def _bisect(self, x, y):
-        # (x, y, pulses) of the last feasible point from the anchor toward an
-        # infeasible target, or None without an anchor. pulses is that
-        # point's solve() (the same float expression, so the same point),
-        # or None if no step was feasible: the caller solves it then.
-        a = self.anchor
+    def _bisect(self, x, y, a=None):
+        # (x, y, pulses) of the last feasible point from the anchor a (the
+        # map's anchor by default) toward an infeasible target, or None
+        # without an anchor. pulses is that point's solve() (the same float
+        # expression, so the same point), or None if no step was feasible:
+        # the caller solves it then.
+        if a is None:
+            a = self.anchor
         if a is None:
             return None
         ax, ay = a
@@ -381,13 +487,13 @@ class ServoMap:
                 hi = t
         return ax + lo * (x - ax), ay + lo * (y - ay), best
 
-    def _solve_clamped(self, x, y):
+    def _solve_clamped(self, x, y, anchor=None):
         # (p1_ns, p2_ns, clamped, x, y): pulses and the point they reach.
         # Each point is solved once (the table build is boot-time work).
         p = self.solve(x, y)
         if p is not None:
             return p[0], p[1], False, x, y
-        c = self._bisect(x, y)
+        c = self._bisect(x, y, anchor)
         if c is None:
             # Nothing reachable: park both servos mid-range, never out of range.
             s1 = self.s1
@@ -411,34 +517,6 @@ class ServoMap:
             i += 1
         x, y = stroke_to_xy(stroke / 100.0, 0.0, g)
         return self.solve(x, y) is not None
-
-    def _find_anchor(self, feed=None):
-        g = self.geom
-        cx, cy = stroke_to_xy(_HALF_STROKE, DEPTH_MAX / 20.0, g)
-        if self.solve(cx, cy) is not None:
-            return cx, cy
-        # Sample the servo-limited joint box; keep the feasible FK point
-        # nearest the setpoint box centre.
-        best = None
-        bd = 0.0
-        a1 = self.s1.angle(self.s1.lo_ns)
-        b1 = self.s1.angle(self.s1.hi_ns)
-        a2 = self.s2.angle(self.s2.lo_ns)
-        b2 = self.s2.angle(self.s2.hi_ns)
-        n = _ANCHOR_GRID
-        for i in range(n + 1):
-            t1 = a1 + (b1 - a1) * i / n
-            for j in range(n + 1):
-                p = fk(t1, a2 + (b2 - a2) * j / n, g)
-                if p is None or self.solve(p[0], p[1]) is None:
-                    continue
-                d = (p[0] - cx) ** 2 + (p[1] - cy) ** 2
-                if best is None or d < bd:
-                    best = p
-                    bd = d
-            if feed is not None:
-                feed()
-        return best
 
     def angles_from_pulses(self, p1_ns, p2_ns):
         """Pulses (ns) -> proximal link angles (th1, th2) rad, linkage frame."""
@@ -467,13 +545,13 @@ class ServoMap:
     # --- hot path: integers only, no allocation -------------------------------
     @micropython.native
     def home(self, out):
-        out[0] = self._home1
-        out[1] = self._home2
+        """Home's pulses (the contact lifted home_lift_um at home_pos)."""
+        self.pulses(self.home_pos, self.home_depth, out)
 
     @micropython.native
     def home_contact(self, at):
         """Where home puts the contact: at[0] position, at[1] depth 0 (lifted)."""
-        at[0] = self._home_pos
+        at[0] = self.home_pos
         at[1] = 0
 
     @micropython.native
@@ -494,9 +572,10 @@ class ServoMap:
 
     @micropython.native
     def pulses(self, pos, depth, out):
-        """Write servo pulses (ns) for setpoint pos (0.01 mm) and depth
-        (0.1 mm) into out[0], out[1]. Out-of-range inputs are clamped.
-        Returns FLAG_CLAMPED if the input or the workspace clamped, else 0."""
+        """Write servo pulses (ns) for the contact at pos and depth (both
+        0.01 mm; depth < 0 is above the contact line, down to DEPTH_TOP)
+        into out[0], out[1]. Out-of-range inputs are clamped. Returns
+        FLAG_CLAMPED if the input or the workspace clamped, else 0."""
         flag = 0
         if pos < 0:
             pos = 0
@@ -504,11 +583,12 @@ class ServoMap:
         elif pos > POS_MAX:
             pos = POS_MAX
             flag = FLAG_CLAMPED
+        depth -= DEPTH_TOP  # the grid's rows count from the top
         if depth < 0:
             depth = 0
             flag = FLAG_CLAMPED
-        elif depth > DEPTH_MAX:
-            depth = DEPTH_MAX
+        elif depth > DEPTH_SPAN:
+            depth = DEPTH_SPAN
             flag = FLAG_CLAMPED
         i = pos // POS_STEP
         if i > N_POS - 2:

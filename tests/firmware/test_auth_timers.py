@@ -64,7 +64,7 @@ for auth in (False, True):
     if auth:
         s.login()
     def heavy(seq):
-        f = P.encode_command(P.OP_SET_CONFIG, seq, P.CFG_SLEW_DEG_S, 500 + seq)
+        f = P.encode_command(P.OP_SET_CONFIG, seq, P.CFG_S1_TRIM, seq % 20 - 10)  # a table key: heavy
         return s.send(s.seal(f) if auth else f)['event']
     burst = [heavy(i) for i in range(HEAVY_BURST + 1)]  # in one instant
     out.append(burst.count('ack') == HEAVY_BURST and burst[-1] == 'error')
