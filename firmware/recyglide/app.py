@@ -27,16 +27,15 @@ def _all_closed(links):
 
 def step(device, links, now):
     """One 100 Hz period at tick time `now`: the device tick, then the status
-    push to every link when it is due, then one slice of a pending servo
-    table build. The board's loop and every emulator (cohaptics.emu) call
-    this, so they cannot drift apart. Allocates nothing outside a table
-    build: the status frame is the device's own buffer."""
+    push to every link when it is due. The board's loop and every emulator
+    (cohaptics.emu) call this, so they cannot drift apart. Allocates
+    nothing outside a servo table rebuild (Device.tick builds one slice per
+    call): the status frame is the device's own buffer."""
     device.tick(now)
     if device.status_due(now):
         frame = device.status_frame(now)
         for link in links:
             link.send(frame)
-    device.build_slice()
 
 
 def _waiter(links, period_ms):

@@ -213,10 +213,10 @@ class Device:
             self._home()
 
     def build_slice(self):
-        """One slice of a pending table build (app.step calls it each pass
-        after the tick); the swap once it is built and the contact waits at
-        the transit point. Float work, bounded by BUILD_SLICE solves plus
-        one node; nothing to do (no allocation) when no build is pending."""
+        """One slice of a pending table build (the tick calls it after the
+        actuator write while one is pending); the swap once it is built and
+        the contact waits at the transit point. Float work, bounded by
+        BUILD_SLICE solves plus one node."""
         new = self.pending
         if new is None:
             return
@@ -227,6 +227,11 @@ class Device:
         self.servos = new
         self._settings(self.cfg)
         self.resync = True  # walk the pulses onto the new table's first (see _move)
+        # A narrower pulse range holds from this tick on (the transit point
+        # put the pulses near the new table's, so this moves them little).
+        for i in range(2):
+            lo, hi = new.pulse_limits_ns(i)
+            self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
         if c is not None:
             p = int(c[0] * 100.0 + 0.5)
             d = int(c[1] * 100.0 + 0.5)
@@ -662,6 +667,8 @@ class Device:
         self._move(dt)
         hal.actuate(out, self.pulse)  # both motors, both servos: one call
         hal.feed()
+        if self.pending is not None:
+            self.build_slice()  # float work: only while a table is rebuilt
 
     def _enter_safe(self, now):
         # Link lost: contact home, a short cue, then motors off (the cue slot

@@ -65,7 +65,7 @@ const = micropython.const
 
 # The LUT grid (POS_STEP, DEPTH_STEP, N_POS, N_DEPTH): recyglide.grid,
 # shared with the viper kernel (recyglide.fast).
-from recyglide.grid import DEPTH_BOTTOM, DEPTH_STEP, DEPTH_TOP, N_DEPTH, N_POS, POS_STEP  # noqa: E402
+from recyglide.grid import DEPTH_BOTTOM, DEPTH_STEP, DEPTH_TOP, DEPTH_UNIT, N_DEPTH, N_POS, POS_STEP  # noqa: E402,F401
 
 DEPTH_SPAN = DEPTH_BOTTOM - DEPTH_TOP  # the grid's depth range, 0.01 mm
 

@@ -89,11 +89,28 @@ def boot(stored):
             cfg[k] = stored[k]
         assert config.ConfigStore(fs).save(cfg, []) == 0
     dev = Device(hal, fs)
+    boot_ms = hal.board_us // 1000  # before the main loop (and the links) start
     stored_kept = True
     for k in stored or ():
         stored_kept = stored_kept and dev.cfg[k] == stored[k]
     hal.feed()  # the main loop's first tick
-    return hal, dev, stored_kept
+    return hal, dev, stored_kept, boot_ms
+
+
+def loop_until_built(hal, dev):
+    # The main loop while a table is rebuilt in slices: the longest board
+    # time one pass (tick + slice) took, i.e. how long the links waited.
+    worst = 0
+    passes = 0
+    while dev.pending is not None or dev.resync:
+        t0 = hal.board_us
+        hal.advance(10)
+        dev.last_rx = hal.ticks_ms()  # the host keeps the link alive
+        dev.tick(hal.ticks_ms())
+        gap = (hal.board_us - t0) // 1000
+        worst = gap if gap > worst else worst
+        passes += 1
+    return worst, passes
 
 
 def report(name, hal, extra):
@@ -101,19 +118,25 @@ def report(name, hal, extra):
 
 
 for name, stored in CASES:
-    hal, dev, kept = boot(stored)
-    report(name, hal, "%%d %%s" %% (dev.servos.clamped_nodes, kept))
+    hal, dev, kept, boot_ms = boot(stored)
+    worst_pass, passes = loop_until_built(hal, dev)
+    report(name, hal, "%%d %%s %%d %%d %%d" %% (dev.servos.clamped_nodes, kept, boot_ms, worst_pass, passes))
 
-# At run time too: a SET_CONFIG that narrows a servo rebuilds the table.
-hal, dev, kept = boot(None)
+# At run time too: a SET_CONFIG that narrows a servo rebuilds the table;
+# handle() itself only checks the contact line, the build runs in slices.
+hal, dev, kept, boot_ms = boot(None)
 hal.worst = 0
 hal.fed_at = hal.board_us
+worst_handle = worst_pass = 0
 for key, value, event in SETS:
     frame = P.encode_command(P.OP_SET_CONFIG, 1, key, value)
+    t0 = hal.board_us
     r = P.decode_event(bytes(dev.handle(bytearray(frame), len(frame))))
+    worst_handle = max(worst_handle, (hal.board_us - t0) // 1000)
     assert r["event"] == event, r
+    worst_pass = max(worst_pass, loop_until_built(hal, dev)[0])
 hal.feed()
-report("set_config", hal, dev.servos.clamped_nodes)
+report("set_config", hal, "%%d %%d %%d" %% (dev.servos.clamped_nodes, worst_handle, worst_pass))
 """
 
 # Stored configs: narrowed servos the linkage still works with (clamped
@@ -130,6 +153,7 @@ CASES = [
 # At run time: each SET_CONFIG of a geometry key rebuilds; the refused one
 # builds a clamped table before the reach check refuses it.
 SETS = [(k, v, "ack") for k, v in sorted(NARROW_OK.items())] + [(P.CFG_S1_PULSE_MAX, 1300, "error")]
+NARROW_KEPT_CLAMPED = 185  # 8 below the line as before, the rest lifted nodes a narrow servo cannot reach
 
 
 def _run(mp, us_per_solve=2500):
@@ -141,20 +165,40 @@ def _run(mp, us_per_solve=2500):
     return rows
 
 
+# The longest the main loop may be held (board ms at the pessimistic
+# figure) by one pass while a table is rebuilt, or by one SET_CONFIG:
+# BUILD_SLICE solves plus the node or anchor row it started, or the
+# contact line's check. Before issue 22 a stored config held the board
+# 13-20 s at boot without servicing a link, a SET_CONFIG 0.86-20 s.
+PASS_BUDGET_MS = 250
+
+
 def test_boot_with_any_stored_config_feeds_the_watchdog_in_time(mp):
     rows = _run(mp)
     assert sorted(rows) == sorted([c[0] for c in CASES] + ["set_config"])
     for name, (ok, worst, total, rest) in rows.items():
         assert ok, "%s: %d ms without a feed at board speed (whole build %d ms)" % (name, worst, total)
     # The cases are the heavy ones they claim to be: clamped nodes, a
-    # stored config kept or refused, and builds longer than the watchdog in
-    # total, so only the feeds during the build keep the board alive.
-    assert rows["narrow_kept"][3] == ["8", "True"]
-    assert rows["narrow_servo_1"][3] == ["0", "False"]
-    assert rows["tiny_servo_2"][3] == ["0", "False"]
-    assert rows["set_config"][3] == ["8"]
-    for name in ("narrow_servo_1", "tiny_servo_2", "set_config"):
-        assert rows[name][2] > 2 * 2000, name
+    # stored config kept or refused.
+    assert rows["narrow_kept"][3][:2] == ["%d" % NARROW_KEPT_CLAMPED, "True"]
+    assert rows["narrow_servo_1"][3][:2] == ["0", "False"]
+    assert rows["tiny_servo_2"][3][:2] == ["0", "False"]
+    assert rows["set_config"][3][0] == "%d" % NARROW_KEPT_CLAMPED
+
+
+def test_no_stored_or_runtime_config_holds_the_loop(mp):
+    rows = _run(mp)
+    default_boot = int(rows["default"][3][2])
+    for name in ("default", "narrow_kept", "narrow_servo_1", "tiny_servo_2"):
+        clamped, kept, boot_ms, worst_pass, passes = rows[name][3]
+        # Boot builds only the factory defaults' table before the loop starts
+        # (plus the stored config's line check); a kept stored config is
+        # built in slices by the running loop, a refused one not at all.
+        assert int(boot_ms) <= default_boot + PASS_BUDGET_MS, (name, boot_ms)
+        assert int(worst_pass) <= PASS_BUDGET_MS, (name, worst_pass)
+    assert int(rows["narrow_kept"][3][4]) > 20  # it really was built across many passes
+    _clamped, worst_handle, worst_pass = rows["set_config"][3]
+    assert int(worst_handle) <= PASS_BUDGET_MS and int(worst_pass) <= PASS_BUDGET_MS
 
 
 def test_virtual_watchdog_bites_a_build_that_never_feeds(mp):

@@ -35,12 +35,12 @@ def send(dev, frame):
 def test_setpoint_moves_servos_and_plays_mode():
     hal, dev = make()
     home = list(dev.pulse)
-    assert send(dev, P.encode_setpoint(1, 7500, 20, P.SLOT_CRITICAL)) is None
+    assert send(dev, P.encode_setpoint(1, 3750, 20, P.SLOT_CRITICAL)) is None
     run(hal, dev, 400)  # within the 500 ms link timeout
     assert list(dev.pulse) != home
     assert dev.state == P.STATE_ACTIVE and list(dev.mix) == [70, 70]
     pos, depth = dev.servos.contact_from_pulses(dev.pulse[0], dev.pulse[1])
-    assert abs(pos - 75.0) < 0.1 and abs(depth - 2.0) < 0.1
+    assert abs(pos - 37.5) < 0.1 and abs(depth - 2.0) < 0.1
 
 
 @pytest.mark.parametrize("vec", json.loads((ROOT / "protocol" / "golden_vectors.json").read_text())["invalid_commands"],

@@ -39,7 +39,7 @@ def lut_values(sm):
 
 
 def contact_error(sm, pos, depth, out):
-    sm.pulses(pos, depth, out)
+    sm.pulses(pos, depth * fb.DEPTH_UNIT, out)  # the table's depth is in 0.01 mm
     got = sm.contact_from_pulses(out[0], out[1])
     assert got is not None
     return math.hypot(got[0] - pos / 100.0, got[1] - depth / 10.0)
@@ -76,13 +76,16 @@ def test_default_servo_map_needs_no_clamping_and_stays_in_servo_range():
     assert sm.feasible and sm.clamped_nodes == 0 and not sm.home_clamped
     out = array("i", [0, 0])
     for pos, depth in grid(125, 5):
-        assert sm.pulses(pos, depth, out) == 0
+        assert sm.pulses(pos, depth * fb.DEPTH_UNIT, out) == 0
     # default neutral centres the 110 deg (117 deg with home lift) travel in
     # the +-90 deg that 500..2500 us give: at least 25 deg of margin each end
+    # down to the default lift, 10 deg up to the table's top (10 mm lifted)
     margin_ns = int(25 * 1000000 / 90)
     for i, v in enumerate(lut_values(sm)):
         lo, hi = sm.pulse_limits_ns(i % 2)
-        assert lo + margin_ns < v < hi - margin_ns
+        lifted = fb.DEPTH_TOP + (i // 2 % fb.N_DEPTH) * fb.DEPTH_STEP < -300
+        m = int(10 * 1000000 / 90) if lifted else margin_ns
+        assert lo + m < v < hi - m
     sm.home(out)
     assert all(500000 + margin_ns < v < 2500000 - margin_ns for v in out)
 
@@ -151,9 +154,10 @@ def test_lut_within_0p1mm_of_exact_ik_fine_offgrid():
 def test_lut_matches_exact_pulses_at_nodes():
     sm = fb.ServoMap({})
     out = array("i", [0, 0])
-    for pos, depth in grid(fb.POS_STEP, fb.DEPTH_STEP):
-        sm.pulses(pos, depth, out)
-        assert tuple(out) == sm.solve(*target(pos, depth))
+    for pos in range(0, P.POS_MAX + 1, fb.POS_STEP):
+        for depth in range(fb.DEPTH_TOP, fb.DEPTH_BOTTOM + 1, fb.DEPTH_STEP):  # 0.01 mm, lifted too
+            sm.pulses(pos, depth, out)
+            assert tuple(out) == sm.solve(*fb.stroke_to_xy(pos / 100.0, depth / 100.0, DEFAULT))
 
 
 @settings(max_examples=200, deadline=None)
@@ -185,9 +189,10 @@ def test_hot_path_products_stay_small_ints():
 # --- clamping --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("pos,depth,expect", [
-    (-1, 0, (0, 0)), (-10**9, -10**9, (0, 0)), (P.POS_MAX + 1, 20, (P.POS_MAX, 20)),
-    (10**12, 10**12, (P.POS_MAX, P.DEPTH_MAX)), (3000, -5, (3000, 0)), (3000, 41, (3000, P.DEPTH_MAX)),
+@pytest.mark.parametrize("pos,depth,expect", [  # the table's units: 0.01 mm both
+    (-1, 0, (0, 0)), (-10**9, -10**9, (0, fb.DEPTH_TOP)), (P.POS_MAX + 1, 200, (P.POS_MAX, 200)),
+    (10**12, 10**12, (P.POS_MAX, fb.DEPTH_BOTTOM)), (3000, fb.DEPTH_TOP - 1, (3000, fb.DEPTH_TOP)),
+    (3000, fb.DEPTH_BOTTOM + 1, (3000, fb.DEPTH_BOTTOM)),
 ])
 def test_out_of_range_setpoints_are_clamped_and_flagged(pos, depth, expect):
     sm = fb.ServoMap({})
@@ -234,7 +239,7 @@ def test_unreachable_configs_are_clamped_safely(cfg):
     check_map_safe(sm)
     if sm.feasible:
         # every clamped node is a genuine feasible pose
-        for pos, depth in grid(fb.POS_STEP, fb.DEPTH_STEP):
+        for pos, depth in grid(fb.POS_STEP, 10):
             x, y = target(pos, depth, sm.geom)
             c = sm.clamp(x, y)
             assert sm.solve(c[0], c[1]) is not None
@@ -311,7 +316,7 @@ def expected_ns(theta_rad, cfg, servo):
 ])
 def test_pulses_follow_documented_servo_model(cfg):
     sm = fb.ServoMap(cfg)
-    for pos, depth in grid(fb.POS_STEP * 3, fb.DEPTH_STEP):
+    for pos, depth in grid(fb.POS_STEP * 3, 10):
         x, y = target(pos, depth)
         exact = sm.solve(x, y)
         if exact is None:
@@ -328,8 +333,8 @@ def test_trim_shifts_pulses_and_keeps_contact():
     trim = fb.ServoMap({P.CFG_S1_TRIM: 90, P.CFG_S2_TRIM: -180})
     a, b = array("i", [0, 0]), array("i", [0, 0])
     for pos, depth in grid(375, 10):
-        base.pulses(pos, depth, a)
-        trim.pulses(pos, depth, b)
+        base.pulses(pos, depth * fb.DEPTH_UNIT, a)
+        trim.pulses(pos, depth * fb.DEPTH_UNIT, b)
         assert b[0] - a[0] == pytest.approx(100000, abs=2)  # 9 deg at 1000 us / 90 deg
         assert b[1] - a[1] == pytest.approx(-200000, abs=2)
         c = trim.contact_from_pulses(b[0], b[1])
@@ -349,7 +354,7 @@ def test_direction_mirrors_pulses_about_1500():
         assert va + vb == pytest.approx(3000000, abs=1)
     # and the mirrored map still drives the same contact point
     out = array("i", [0, 0])
-    b.pulses(1234, 17, out)
+    b.pulses(1234, 170, out)
     assert b.contact_from_pulses(out[0], out[1]) == pytest.approx((12.34, 1.7), abs=0.1)
 
 
@@ -366,11 +371,11 @@ def test_narrow_pulse_range_clamps_workspace_not_pulses():
     out = array("i", [0, 0])
     flags = set()
     for pos, depth in grid(125, 10):
-        flags.add(sm.pulses(pos, depth, out))
+        flags.add(sm.pulses(pos, depth * fb.DEPTH_UNIT, out))
         assert 1000000 <= out[0] <= 1900000
     assert flags == {0, P.FLAG_CLAMPED}
     # mid-stroke is still exact
-    assert sm.pulses(3750, 20, out) == 0
+    assert sm.pulses(3750, 200, out) == 0
     assert sm.contact_from_pulses(out[0], out[1]) == pytest.approx((37.5, 2.0), abs=0.1)
 
 
@@ -435,7 +440,7 @@ out = array('i', [0, 0])
 worst = 0.0
 for pos in range(0, P.POS_MAX + 1, 37):
     for depth in range(0, P.DEPTH_MAX + 1, 3):
-        sm.pulses(pos, depth, out)
+        sm.pulses(pos, depth * 10, out)  # the table's depth: 0.01 mm
         c = sm.contact_from_pulses(out[0], out[1])
         e = math.sqrt((c[0] - pos / 100.0) ** 2 + (c[1] - depth / 10.0) ** 2)
         if e > worst:
@@ -446,7 +451,7 @@ lo1, hi1 = bad.pulse_limits_ns(0)
 lo2, hi2 = bad.pulse_limits_ns(1)
 ok = True
 for pos in (-100, 0, 3000, 7500, 99999):
-    for depth in (-3, 0, 40, 77):
+    for depth in (-1003, 0, 400, 770):
         f = bad.pulses(pos, depth, out)
         ok = ok and f == P.FLAG_CLAMPED and lo1 <= out[0] <= hi1 and lo2 <= out[1] <= hi2
 print(ok)

@@ -52,6 +52,9 @@ HOT = [
     ("recyglide.fivebar", "ServoMap.home_contact"),
     ("recyglide.fivebar", "ServoMap.contact"),
     ("recyglide.device", "Device._home"),
+    ("recyglide.device", "Device._aim"),
+    ("recyglide.device", "Device._move"),
+    ("recyglide.device", "Device._catch_up"),
     ("recyglide.patterns", "threshold_map"),
     ("recyglide.patterns", "PatternBank.count"),
     ("recyglide.patterns", "Player.ensure"),
@@ -146,11 +149,11 @@ def test_every_hot_path_function_is_native_code_under_micropython():
 @needs_native
 def test_the_type_check_tells_bytecode_apart():
     # The same check on functions known to stay bytecode (configuration time).
-    out = run_micropython("HOT = %r\nVIPER = %r\n" % ([("recyglide.device", "Device._configure"),
+    out = run_micropython("HOT = %r\nVIPER = %r\n" % ([("recyglide.device", "Device._check_table"),
                                                        ("recyglide.fivebar", "ServoMap.solve")],
                                                       [("recyglide.fivebar", "ServoMap.plain_pulses")]) + TYPES)
     # bytecode is neither; a native function is not viper
-    assert out.strip() == ("bytecode: ['recyglide.device.Device._configure', 'recyglide.fivebar.ServoMap.solve', "
+    assert out.strip() == ("bytecode: ['recyglide.device.Device._check_table', 'recyglide.fivebar.ServoMap.solve', "
                            "'recyglide.fivebar.ServoMap.plain_pulses']")
 
 

@@ -62,7 +62,7 @@ class Probe:
 
     def tick(self):
         self.hal.advance(PERIOD_MS)
-        app.step(self.dev, (), self.hal.ticks_ms())  # the tick and a slice of any table build
+        app.step(self.dev, (), self.hal.ticks_ms())  # the tick (and a slice of any table build)
         self.ticks += 1
         self.measure()
 

@@ -4,11 +4,13 @@ import json
 import cohaptics_protocol as P
 from recyglide.device import Device
 from recyglide.hal_emu import EmuHal, MemFS
+from fw_helpers import finish_rebuild
 
 
 def _set(dev, key, value):
     dev.hal.advance(1000)  # refill the heavy-command bucket
     r = P.decode_event(bytes(dev.handle(P.encode_command(P.OP_SET_CONFIG, 1, key, value), 7)))
+    finish_rebuild(dev, dev.hal)  # the new table takes over once built
     return r["code"] if r["event"] == "error" else 0
 
 

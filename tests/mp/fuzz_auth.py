@@ -58,7 +58,7 @@ _ACT_NAMES = ("state", "target0", "target1", "pulse0", "pulse1", "hal_servo0", "
               "hal_motor1", "mix", "out", "playing_slot", "playing", "scale", "loops", "seg", "seg_pos",
               "passes_left", "direct_on", "direct", "direct_timed", "direct_until", "position", "depth",
               "slot", "last_rx", "flags")
-_REST_NAMES = ("bank_gen", "bank_pending", "bank_patterns", "bank_staging", "cfg", "servo_table", "heavy_tokens",
+_REST_NAMES = ("bank_gen", "bank_pending", "bank_patterns", "bank_staging", "cfg", "servo_table", "table_rebuild", "heavy_tokens",
                "heavy_refill", "flash_writes", "timeout", "status_period", "thresholds")
 
 
@@ -179,7 +179,7 @@ class AuthHarness(F.Harness):
                d.direct_until, d.position, d.depth, d.slot, d.last_rx, d.flags & ~P.FLAG_AUTHENTICATED)
         b = d.bank
         rest = (bytes(b.gen), b.pending(), bytes(b.dur) + bytes(b.ints) + bytes(b.n) + bytes(b.loops),
-                bytes(b._st_dur) + bytes(b._st_ints), dict(d.cfg), d.servos, d.heavy_tokens, d.last_refill,
+                bytes(b._st_dur) + bytes(b._st_ints), dict(d.cfg), d.servos, d.pending, d.heavy_tokens, d.last_refill,
                 self.fs.steps, d.timeout, d.status_period, (d.thr1, d.thr2))
         return (act, rest, d.seq)
 
@@ -198,7 +198,10 @@ class AuthHarness(F.Harness):
     def _went_safe(self, b):
         # state SAFE, contact at home, no direct vibration (the link-lost cue may play)
         d = self.dev
-        d.servos.home(self.home)
+        if d.pending is not None:  # a rebuild parks the contact at its transit point instead
+            d.servos.pulses(d.transit_p, d.transit_d, self.home)
+        else:
+            d.servos.home(self.home)
         return (b[0] == P.STATE_SAFE and d.target[0] == self.home[0] and d.target[1] == self.home[1]
                 and not d.direct_on and d.player.playing_slot in (P.SLOT_NONE, P.SLOT_LINK_LOST))
 

@@ -384,6 +384,7 @@ class Harness:
         self.stale = [False, False]
         self.prevd = [-1, -1]
         self.servos = self.dev.servos
+        self.pending = self.dev.pending  # the table rebuild in progress (one per throttled command)
         self.up = None  # model of the DEFINE upload in progress: [slot, total, next]
         self.up_known = True
         self.rb_tokens = D.HEAVY_BURST  # mirror of the heavy-command bucket
@@ -503,8 +504,7 @@ class Harness:
             if not ok:
                 self.flag("no_reply", bytes(buf[:n]).hex())
             else:
-                exp = self.exp
-                d.servos.pulses(buf[2] | (buf[3] << 8), buf[4], exp)
+                exp = self._goal_pulses(buf[2] | (buf[3] << 8), buf[4])
                 if d.state != P.STATE_ACTIVE or d.target[0] != exp[0] or d.target[1] != exp[1]:
                     self.flag("setpoint_not_applied", bytes(buf[:n]).hex())
         else:
@@ -524,8 +524,8 @@ class Harness:
                 self._accept_checks(buf, n, op, seq, ev, r, fp[0])
         if d.state != P.STATE_IDLE and d.state != P.STATE_ACTIVE and d.state != P.STATE_SAFE:
             self.flag("bad_state", str(d.state))
-        if d.servos is not self.servos:
-            self._rebuilt(op, n, buf)
+        if d.pending is not None and d.pending is not self.pending:
+            self._rebuilt(op, n, buf)  # a rebuild began (the swap comes ticks later)
         if op == P.OP_DEFINE and n >= P.DEFINE_HEADER:
             self._define_model(buf, n, reply is not None and reply[0] == P.EV_ACK)
 
@@ -639,10 +639,21 @@ class Harness:
         if e != want:
             self.flag("reply_kind", bytes(buf[:n]).hex() + " -> " + r.hex())
 
+    def _goal_pulses(self, pos, depth):
+        # The pulses a setpoint aims at: its own (the table's depth is 0.01
+        # mm), or, while a table is rebuilt, the transit point's (parked).
+        d = self.dev
+        exp = self.exp
+        if d.pending is not None:
+            d.servos.pulses(d.transit_p, d.transit_d, exp)
+        else:
+            d.servos.pulses(min(pos, d.stroke_cap), min(depth, d.depth_cap) * 10, exp)
+        return exp
+
     def _rebuilt(self, op, n, buf):
         # The LUT was rebuilt: only a throttled command may do that.
         self.rebuilds += 1
-        self.servos = self.dev.servos
+        self.pending = self.dev.pending
         now = self.hal.ticks_ms()
         dt = self.hal.ticks_diff(now, self.rb_refill)
         if dt >= D.HEAVY_REFILL_MS:
@@ -826,8 +837,7 @@ class Harness:
             return
         if r is not None:
             self.flag("probe_setpoint_refused", f.hex() + " -> " + bytes(r).hex())
-        exp = self.exp
-        d.servos.pulses(pos, depth, exp)
+        exp = self._goal_pulses(pos, depth)
         if d.target[0] != exp[0] or d.target[1] != exp[1]:
             self.flag("probe_target", "%s target %d %d want %d %d"
                       % (f.hex(), d.target[0], d.target[1], exp[0], exp[1]))
@@ -840,13 +850,16 @@ class Harness:
             if d.player.playing_slot != vib or d.slot != vib or d.direct_on:
                 self.flag("probe_vib_slot", f.hex())
         for _ in range(3):
-            g0 = abs(d.target[0] - d.pulse[0])
-            g1 = abs(d.target[1] - d.pulse[1])
+            # Task-space motion: the commanded point closes on its goal
+            # every tick (or the pulses close on the table's, after a swap).
+            g = abs(d.goal_p - d.cur_p) + abs(d.goal_d - d.cur_d)
+            r0 = d.resync
+            q = (d.pulse[0], d.pulse[1])
             self.tick(10)
-            n0 = abs(d.target[0] - d.pulse[0])
-            n1 = abs(d.target[1] - d.pulse[1])
-            if (g0 and n0 >= g0) or (g1 and n1 >= g1) or (not g0 and n0) or (not g1 and n1):
-                self.flag("probe_slew", "gaps %d %d -> %d %d" % (g0, g1, n0, n1))
+            ng = abs(d.goal_p - d.cur_p) + abs(d.goal_d - d.cur_d)
+            moved = (d.pulse[0], d.pulse[1]) != q
+            if not (r0 or d.resync or d.pending is not None) and ((g and ng >= g) or (not g and (ng or moved))):
+                self.flag("probe_slew", "distance %d -> %d" % (g, ng))
         if vib == P.VIB_OFF and (d.mix[0] or d.mix[1]):
             self.flag("probe_motors_on", "%d %d" % (d.mix[0], d.mix[1]))
         slot = 1 + rng.below(P.BUILTIN_SLOTS)
@@ -871,7 +884,8 @@ class Harness:
             self.flag("probe_status", repr(e))
             return
         if (ev["event"] != "status" or ev["seq"] != seq3 or ev["state"] != P.STATE_ACTIVE
-                or ev["position"] != pos or ev["depth"] != depth or ev["slot"] != slot):
+                or (self.dev.pending is None and (ev["position"] != pos or ev["depth"] != depth))
+                or ev["slot"] != slot):  # (a table rebuild parks the contact: STATUS says where)
             self.flag("probe_status", bytes(r).hex())
 
     def _probe_send(self, f):

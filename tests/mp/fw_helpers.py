@@ -16,13 +16,30 @@ def ik(x, y, geom):
     return p[0], p[1]
 
 
+def finish_rebuild(dev, hal, period_ms=10):
+    """Tick (keeping the link alive) until a pending servo table rebuild
+    has taken over: a table key's SET_CONFIG builds it in slices while the
+    old table parks the contact. Returns the ticks it took."""
+    n = 0
+    while dev.pending is not None or dev.resync:
+        dev.last_rx = hal.ticks_ms()
+        hal.advance(period_ms)
+        dev.tick(hal.ticks_ms())
+        n += 1
+    return n
+
+
 def lut_checksum(servo_map):
     """Order-sensitive checksum of a ServoMap's table and home pulses."""
     c = 0
     for v in servo_map._lut:
         c = (c * 31 + v) % 1000000007
-    c = (c * 31 + servo_map._home1) % 1000000007
-    return (c * 31 + servo_map._home2) % 1000000007
+    from array import array
+
+    home = array("i", [0, 0])
+    servo_map.home(home)
+    c = (c * 31 + home[0]) % 1000000007
+    return (c * 31 + home[1]) % 1000000007
 
 
 def define(bank, slot, segments, loops=USER_DEFAULT_LOOPS):

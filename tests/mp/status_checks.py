@@ -2,6 +2,7 @@
 import cohaptics_protocol as P
 from recyglide.device import Device
 from recyglide.hal_emu import EmuHal, MemFS
+from fw_helpers import finish_rebuild
 
 
 def _status(dev, hal):
@@ -24,6 +25,7 @@ def applied():
     # servo 2 cannot swing far enough for the deepest point at position 0
     r = dev.handle(P.encode_command(P.OP_SET_CONFIG, 1, P.CFG_S2_PULSE_MAX, 2150), 7)
     out.append(P.decode_event(bytes(r))["event"])
+    finish_rebuild(dev, hal)  # the new table takes over once built
     dev.handle(P.encode_setpoint(2, 0, 40, P.VIB_OFF), 6)
     out.append(_status(dev, hal))
     dev.handle(P.encode_command(P.OP_STOP, 3), 2)
