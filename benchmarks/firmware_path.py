@@ -36,22 +36,24 @@ import micropython
 import cohaptics_protocol as P
 from recyglide.device import Device
 from recyglide.fivebar import ServoMap, stroke_to_xy
+from recyglide.grid import DEPTH_BOTTOM, DEPTH_TOP
 from recyglide.hal_emu import EmuHal, MemFS
 
 POS_STEP = 37  # the frames' stroke grid: 203 x 41 = 8,323 workspace points
 
 
 class FloatIKServoMap(ServoMap):
-    # The old baseline: the firmware's own float IK per frame (pose twice,
-    # acos then cos of the same values, bisection clamp).
+    # The old baseline: the firmware's own float IK per lookup (pose twice,
+    # acos then cos of the same values, bisection clamp). The table's
+    # units: position and depth in 0.01 mm, depth < 0 lifted.
     @micropython.native
     def pulses(self, pos, depth, out):
         flag = 0
-        if pos < 0 or pos > P.POS_MAX or depth < 0 or depth > P.DEPTH_MAX:
+        if pos < 0 or pos > P.POS_MAX or depth < DEPTH_TOP or depth > DEPTH_BOTTOM:
             flag = P.FLAG_CLAMPED
             pos = min(max(pos, 0), P.POS_MAX)
-            depth = min(max(depth, 0), P.DEPTH_MAX)
-        return self.exact(stroke_to_xy(pos / 100.0, depth / 10.0, self.geom), out, flag)
+            depth = min(max(depth, DEPTH_TOP), DEPTH_BOTTOM)
+        return self.exact(stroke_to_xy(pos / 100.0, depth / 100.0, self.geom), out, flag)
 
     @micropython.native
     def exact(self, xy, out, flag):
@@ -225,7 +227,7 @@ def identical():
             x, y = stroke_to_xy(pos / 100.0, depth / 10.0, sm.geom)
             p1, p2, c = sm._solve_clamped(x, y)[:3]
             clamped += 1 if c else 0
-            sm.pulses(pos, depth, out)
+            sm.pulses(pos, depth * 10, out)  # the table's depth unit: 0.01 mm
             bad += 0 if (out[0] == p1 and out[1] == p2) else 1
     return n, bad, clamped
 
@@ -247,7 +249,7 @@ def max_pulse_diff(kind):
 def kin_loop(servos):
     # The servo kinematics alone, over the same setpoints.
     out = [0, 0]
-    args = [(f[2] | (f[3] << 8), f[4]) for f in frames]
+    args = [(f[2] | (f[3] << 8), f[4] * 10) for f in frames]
 
     def go(n):
         for i in range(n):

@@ -73,6 +73,14 @@ _GEOMETRY_KEYS = (
 )
 
 
+def _grid_point(c, pos_hi, depth_hi):
+    # (position, depth) mm -> 0.01 mm, in [0, pos_hi] x [DEPTH_TOP, depth_hi].
+    p = int(c[0] * 100.0 + 0.5)
+    d = int(c[1] * 100.0 + 0.5)
+    return (0 if p < 0 else pos_hi if p > pos_hi else p,
+            DEPTH_TOP if d < DEPTH_TOP else depth_hi if d > depth_hi else d)
+
+
 class Device:
     def __init__(self, hal, fs=None, caps_flags=0, secret=None, rng=None, envelope=None):
         """secret: (device_id, key) from auth.load_secret(); when given, only
@@ -98,9 +106,17 @@ class Device:
         except Exception:
             self.flags |= P.FLAG_CONFIG_DEFAULTED
         self.player = Player(self.bank)  # ticks_diff inline: the 2**30 wrap of every port
+        # Motion (see the header): points in 0.01 mm, pulses in ns.
+        self.target = array("i", [0, 0])  # servo pulses of the goal
+        self.pulse = array("i", [0, 0])  # servo outputs: the commanded point's pulses
+        self.nxt = array("i", [0, 0])  # the next step's pulses (scratch)
+        self.at = array("i", [0, 0])  # contact the goal commands (STATUS), after clamping
+        self.goal_p = self.goal_d = 0  # where the contact is going
+        self.cur_p = self.cur_d = 0  # the commanded contact point
+        self.lift_first = True  # rise to the goal's depth before travelling
+        self.resync = False  # the pulses are not yet the table's for the commanded point
         self.pending = None  # the table being built (build_slice), or None
-        self.transit_p = 0  # where the old table waits for it (0.01 mm)
-        self.transit_d = 0
+        self.transit_p = self.transit_d = 0  # where the old table parks the contact meanwhile
         self.cfg = cfg
         self._boot_table(envelope)
         self.auth = None
@@ -114,16 +130,6 @@ class Device:
         self.trusted = True  # the frame being handled may actuate
         self.heavy_tokens = HEAVY_BURST
         self.sp = [0, 0, 0, 0]  # seq, position, depth, vib scratch for the decoder
-        self.target = array("i", [0, 0])  # servo pulses of the goal, ns
-        self.pulse = array("i", [0, 0])  # servo outputs: the commanded point's pulses, ns
-        self.nxt = array("i", [0, 0])  # the next step's pulses (scratch)
-        self.goal_p = self.servos.home_pos  # where the contact is going (0.01 mm)
-        self.goal_d = self.servos.home_depth
-        self.cur_p = self.goal_p  # the commanded contact point (0.01 mm)
-        self.cur_d = self.goal_d
-        self.lift_first = True  # rise to the goal's depth before travelling
-        self.resync = False  # the pulses are not yet the table's for the commanded point
-        self.at = array("i", [0, 0])  # contact the targets command (STATUS), after clamping
         self.mix = bytearray(2)  # pattern intensities before thresholds
         self.out = bytearray(2)  # motor duties written
         self.state = P.STATE_IDLE
@@ -179,7 +185,8 @@ class Device:
             self.flags |= P.FLAG_CONFIG_DEFAULTED
 
     def _check_table(self, cfg):
-        """A table for cfg, not yet built, or None if the linkage cannot
+        """Start rebuilding the servo table for cfg (build_slice builds it)
+        and return it, or None, changing nothing, if the linkage cannot
         reach the contact line over the stroke with it (bounded work: one
         solve per line node). Float work: not the 100 Hz path."""
         try:
@@ -203,14 +210,9 @@ class Device:
         if c is None:  # no pulses for it yet: the same place on the stroke, as lifted past the new line
             x, y = stroke_to_xy(new.home_pos / 100.0, new.home_depth / 100.0, new.geom)
             c = (new.home_pos / 100.0, y - self.servos.geom.contact_y)
-        p = int(c[0] * 100.0 + 0.5)
-        d = int(c[1] * 100.0 + 0.5)
-        hi = self.stroke_cap
-        self.transit_p = 0 if p < 0 else hi if p > hi else p
-        # Never past the old line while waiting: above it, down to the top.
-        self.transit_d = DEPTH_TOP if d < DEPTH_TOP else 0 if d > 0 else d
-        if getattr(self, "goal_p", None) is not None:
-            self._home()
+        # In the stroke, never past the old line while waiting.
+        self.transit_p, self.transit_d = _grid_point(c, self.stroke_cap, 0)
+        self._home()
 
     def build_slice(self):
         """One slice of a pending table build (the tick calls it after the
@@ -233,10 +235,7 @@ class Device:
             lo, hi = new.pulse_limits_ns(i)
             self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
         if c is not None:
-            p = int(c[0] * 100.0 + 0.5)
-            d = int(c[1] * 100.0 + 0.5)
-            self.cur_p = 0 if p < 0 else P.POS_MAX if p > P.POS_MAX else p
-            self.cur_d = DEPTH_TOP if d < DEPTH_TOP else DEPTH_BOTTOM if d > DEPTH_BOTTOM else d
+            self.cur_p, self.cur_d = _grid_point(c, P.POS_MAX, DEPTH_BOTTOM)
         if self.state == P.STATE_ACTIVE:
             self._aim()
         else:

@@ -3,7 +3,6 @@ and the firmware in the loop (frames through the protocol, actuator trace
 against the renderer's commands, the worker fed with what was rendered)."""
 
 import io
-import math
 
 import numpy as np
 import pytest
@@ -121,9 +120,14 @@ def test_device_actuator_trace_matches_renderer_commands(which):
     np.testing.assert_array_equal(vib, np.where(tr.sp_slot == 0, P.VIB_OFF, tr.sp_slot))
     assert {P.SLOT_NEAR} <= set(vib.tolist())  # the avoidance mode was rendered
     # 2. the servo pulses the firmware wrote follow the commanded contact
-    #    through an independent servo map and the slew limit, tick by tick
+    #    (task-space motion, PROTOCOL.md Motion), checked physically through
+    #    an independent servo map, tick by tick: no servo faster than the
+    #    joint limit, the contact inside the envelope's box, and where a
+    #    setpoint was held long enough, the contact there
     sm = ServoMap(None)
-    step = sm.max_step_ns(600, 1) * 10  # default slew 600 deg/s, 10 ms ticks
+    defaults = {r[0]: r[4] for r in P.CONFIG_KEYS}
+    joint = min(defaults[P.CFG_SLEW_DEG_S], 60000 // defaults[P.CFG_SERVO_MS_PER_60])
+    step = sm.max_step_ns(joint, 1) * 10  # deg/s -> ns per 10 ms tick
     s0 = dev.emu.servo_trace(0)
     s1 = dev.emu.servo_trace(1)
     m0 = dev.emu.motor_trace(0)
@@ -134,12 +138,17 @@ def test_device_actuator_trace_matches_renderer_commands(which):
     home = [0, 0]
     sm.home(home)
     np.testing.assert_array_equal(p, home)
-    tgt = [0, 0]
+    held = 0
     for k in range(n):
-        sm.pulses(int(pos[k]), int(depth[k]), tgt)
-        for i in range(2):
-            p[i] = tgt[i] if abs(tgt[i] - p[i]) <= step else p[i] + math.copysign(step, tgt[i] - p[i])
-        assert (s0[k + 1, 1], s1[k + 1, 1]) == (p[0], p[1]), "servo trace differs at tick %d" % (k + 1)
+        q = (int(s0[k + 1, 1]), int(s1[k + 1, 1]))
+        assert max(abs(q[0] - p[0]), abs(q[1] - p[1])) <= step, "a servo too fast at tick %d" % (k + 1)
+        p = q
+        c = sm.contact_from_pulses(q[0], q[1])
+        lift = defaults[P.CFG_HOME_LIFT] / 1000.0
+        assert -0.05 <= c[0] <= 75.05 and -lift - 0.05 <= c[1] <= 4.3, "contact %r at tick %d" % (c, k + 1)
+        held = held + 1 if k and (pos[k], depth[k]) == (pos[k - 1], depth[k - 1]) else 0
+        if held >= 100:  # 1 s on one setpoint: the contact is there
+            assert c == pytest.approx((pos[k] / 100.0, depth[k] / 10.0), abs=0.1), "tick %d" % (k + 1)
         a, b = MODE_INTENSITY[int(vib[k])]
         assert (m0[k + 1, 1], m1[k + 1, 1]) == (_expected_duty(a), _expected_duty(b)), "motors at tick %d" % (k + 1)
     # 3. the worker was fed with what the actuators did: contact from the pulses
@@ -264,15 +273,19 @@ def test_rendered_follows_pulses_motors_and_servo_map():
     assert r3[:2] == at_rest[:2]
     assert tuple(r3) == fresh() and r3.m1 > 0 and r3.m2 > 0
     pulses = tuple(emu.device.pulse)
-    reply = emu.handle(P.encode_command(P.OP_SET_CONFIG, 4, P.CFG_S1_TRIM, 50))  # new servo map, same pulses
+    reply = emu.handle(P.encode_command(P.OP_SET_CONFIG, 4, P.CFG_S1_TRIM, 50))  # a new servo map, built in slices
     assert P.decode_event(reply)["event"] != "error"
     assert tuple(emu.device.pulse) == pulses
+    old = emu.device.servos
+    while emu.device.servos is old:
+        emu.handle(P.encode_command(P.OP_HEARTBEAT, 5))
+        emu.advance(10)
     r4 = emu.rendered()
     assert tuple(r4) == fresh() and r4.position_mm != r3.position_mm
     # the runner's Percept follows the same way
     dev = InProcessDevice()
     dev.send(P.encode_setpoint(0, 4000, 20, P.VIB_OFF))
-    dev.advance(300)
+    dev.advance(450)
     p1 = dev.rendered()
     assert dev.rendered() is p1 and p1.position_mm == pytest.approx(40.0, abs=0.5)
     dev.send(P.encode_setpoint(1, 1000, 20, P.VIB_OFF))
