@@ -68,8 +68,8 @@ class FastFloatIK(FloatIKServoMap):
     # firmware's (bit-identical, checked), without recomputing the pose or
     # taking acos then cos; outside the workspace it clamps as the table did.
     def __init__(self, cfg=None):
+        self.e = [0.0, 0.0, 0.0, 0.0]  # the two elbows (the build's last step already looks up home)
         super().__init__(cfg)
-        self.e = [0.0, 0.0, 0.0, 0.0]  # the two elbows
 
     @micropython.native
     def leg(self, bx, x, y, side, e, k):

@@ -56,7 +56,7 @@ def test_in_process_authenticated_session(store):
         dev = await connect("emu:virtual", emulator=emu, keystore=store)
         assert dev.caps.auth_required and emu.device.flags & P.FLAG_AUTHENTICATED
         dev.set_setpoint(60.0, 2.0, "near")
-        emu.advance(300)
+        emu.advance(480)  # from home, 65 mm at the default contact speed (150 mm/s)
         pos, depth, m1, m2 = emu.rendered()
         assert abs(pos - 60.0) < 0.2 and emu.device.mix[0] == 40 and m1 > 0
         await dev.define_pattern(9, [(100, 10, 90, 0, 0), (50, 90, 90, 30, 30), (70, 0, 0, 0, 0)], loops=2)
