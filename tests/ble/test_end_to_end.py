@@ -23,7 +23,7 @@ from ble_helpers import all_combinations, close_sdk, open_sdk, run, start_periph
 
 N_SETPOINTS = 1000
 WINDOW = 4  # setpoints between two status round trips: below the firmware's 8-frame BLE ring
-STEP = 7  # 0.07 mm between setpoints: distinct servo pulses, always within one tick of slew
+STEP = 7  # 0.07 mm between setpoints: distinct servo pulses, always within one tick of motion
 
 
 def servo_pairs(trace):
@@ -75,7 +75,7 @@ def expected_pairs(setpoints):
     out = array("i", [0, 0])
     pairs = []
     for pos, depth in setpoints:
-        servos.pulses(pos, depth, out)
+        servos.pulses(pos, depth * 10, out)  # the table's depth: 0.01 mm
         pairs.append((out[0], out[1]))
     return pairs
 
@@ -117,10 +117,11 @@ def test_1000_setpoints_without_response_all_reach_the_actuators_in_order(centra
             dev = await open_sdk(central)
             try:
                 await dev.set_config("slew_deg_s", 3000)  # with response
+                await dev.set_config("contact_speed_mm_s", 300)  # each setpoint below is one tick away
                 await dev.send_setpoint(0.0, 0.0, "off")
                 await dev.get_status()
                 await probe.clear_trace()
-                setpoints = [(i * STEP, (i * 3) % (P.DEPTH_MAX + 1)) for i in range(N_SETPOINTS)]
+                setpoints = [(i * STEP, (i % 5) * 3) for i in range(N_SETPOINTS)]  # depth steps <= 1.2 mm
                 seqs = []
                 for i, (pos, depth) in enumerate(setpoints):
                     seqs.append(await dev.send_setpoint(pos / 100.0, depth / 10.0, "keep"))
