@@ -146,6 +146,7 @@ class LiveStats:
     min_distance_m: float = float("inf")
     stopped_cleanly: bool = False
     haptics: HapticsBooks = field(default_factory=HapticsBooks)  # the haptics-lost policy's books
+    haptic_device: bool = True  # False: run without a device (--device none), nothing was cued
 
     @property
     def haptics_policy(self) -> str:
@@ -190,6 +191,8 @@ class LiveStats:
                    self.haptics_summary(), "cleanly" if self.stopped_cleanly else "NOT confirmed"))
 
     def haptics_summary(self) -> str:
+        if not self.haptic_device:
+            return "no haptic device (--device none): the worker was never cued"
         if not self.haptics_lost_events:
             if not self.haptics_lost_cycles:
                 return "haptics confirmed throughout"
@@ -283,7 +286,7 @@ async def run_live(robot: RobotBackend, tracker: "HandTracker | MultiHandTracker
         window_far=renderer.config.window_far), hooks.on_haptics)
     cues = _DeviceCues(device)
     guard = HapticsGuard(cues, spec.haptics_lost, spec.slow_fraction, on_haptics)
-    stats = LiveStats(haptics=guard.books)
+    stats = LiveStats(haptics=guard.books, haptic_device=device is not None)
     cycle = ControlCycle(robot, _Tracked(tracker), APFController(cfg, robot.kinematics), goals, guard,
                          display=_DeviceDisplay(device, renderer), period=period)
     pacer = Pacer(period, clock=clock, duration=spec.duration, stop=stop)

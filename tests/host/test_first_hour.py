@@ -142,3 +142,9 @@ def test_ur_extra_hint_is_quoted_with_its_pin(monkeypatch):
     with pytest.raises(RobotError) as e:
         load_ur_rtde()
     assert "pip install 'cohaptics[ur]'" in str(e.value) and "ur_rtde" in str(e.value).split("cohaptics[ur]'")[1]
+
+
+def test_run_without_a_device_does_not_claim_haptics_were_confirmed():
+    proc = _cli("run", "--mocap", "sim", "--device", "none", "--duration", "0.5")
+    assert proc.returncode == 0, proc.stderr
+    assert "haptics confirmed" not in proc.stdout and "the worker was never cued" in proc.stdout
