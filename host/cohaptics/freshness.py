@@ -53,13 +53,16 @@ NONCE_LEN = 8
 
 @dataclass(frozen=True)
 class FreshnessPolicy:
-    """The bounds. Defaults: a 10 ms control period, a LAN.
+    """The bounds. Defaults: a 10 ms control period, a LAN (:meth:`for_period`).
 
     max_age: the oldest a message may be when it is used, seconds. Default
-      40 ms = two control periods of 10 ms + max_rtt (see :meth:`for_period`).
-    max_rtt: the longest a challenge's round trip may take, seconds. 20 ms:
-      a LAN answers in under 1 ms, a 500 Hz sender adds up to 2 ms before
-      its next message; the rest is scheduling slack on a loaded host.
+      40 ms = two control periods + a 20 ms link round trip.
+    max_rtt: the longest a challenge's round trip may take, seconds, as the
+      receiver sees it: a receiver that reads once per control period sees
+      an echo up to one period after it came, so the default is the 20 ms
+      link round trip (a LAN answers in under 1 ms, a 500 Hz sender adds up
+      to 2 ms before its next message, the rest is slack for a loaded host)
+      + one 10 ms period = 30 ms.
     interval: seconds between challenges (default 50 ms: 20 echoes/s).
     drift: relative rate error of the two clocks (default 1e-4, 100 ppm,
       well above a quartz oscillator's), widening the offset bound between
@@ -67,7 +70,7 @@ class FreshnessPolicy:
     """
 
     max_age: float = 0.04
-    max_rtt: float = 0.02
+    max_rtt: float = 0.03
     interval: float = 0.05
     drift: float = 1e-4
 
@@ -83,13 +86,16 @@ class FreshnessPolicy:
                              "includes one round trip" % (self.max_rtt, self.max_age))
 
     @classmethod
-    def for_period(cls, period: float, max_rtt: float = 0.02, periods: int = 2, **kw: float) -> "FreshnessPolicy":
-        """max_age = ``periods`` control periods + ``max_rtt``: the controller may
-        act on a message made ``periods`` cycles ago, plus what the round trip
-        leaves uncertain."""
-        if not (math.isfinite(period) and period > 0) or int(periods) < 1:
-            raise ValueError("period must be > 0 s and periods >= 1, got %r, %r" % (period, periods))
-        return cls(max_age=int(periods) * float(period) + float(max_rtt), max_rtt=float(max_rtt), **kw)
+    def for_period(cls, period: float, link_rtt: float = 0.02, periods: int = 2, **kw: float) -> "FreshnessPolicy":
+        """The bounds of a receiver reading once per control ``period``:
+        max_age = ``periods`` periods + ``link_rtt`` (the controller may act on
+        a message made ``periods`` cycles ago, plus what the round trip leaves
+        uncertain); max_rtt = ``link_rtt`` + one period (the read's lag)."""
+        if not (math.isfinite(period) and period > 0) or int(periods) < 1 or not link_rtt > 0:
+            raise ValueError("period and link_rtt must be > 0 s and periods >= 1, got %r, %r, %r"
+                             % (period, link_rtt, periods))
+        return cls(max_age=int(periods) * float(period) + float(link_rtt), max_rtt=float(link_rtt) + float(period),
+                   **kw)
 
 
 @dataclass(frozen=True)
@@ -148,6 +154,7 @@ class EchoClock:
         self._outstanding = None
         rtt = now - t_c
         if rtt > self.policy.max_rtt:
+            self._last_issue = None  # the next challenge is due at once
             self._fault = EchoFault("slow_echo", "slow_echo: a challenge's round trip took %.0f ms (limit %.0f ms): "
                                     "the link delays messages" % (rtt * 1e3, self.policy.max_rtt * 1e3))
             return True

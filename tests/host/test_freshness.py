@@ -110,8 +110,8 @@ def test_policy_refuses_nonsense(kw):
 
 def test_policy_for_period():
     p = FreshnessPolicy.for_period(0.01)
-    assert p.max_age == pytest.approx(0.04) and p.max_rtt == 0.02
-    assert FreshnessPolicy() == p
+    assert p.max_age == pytest.approx(0.04) and p.max_rtt == pytest.approx(0.03)
+    assert FreshnessPolicy().max_age == p.max_age and FreshnessPolicy().max_rtt == p.max_rtt
     with pytest.raises(ValueError):
         FreshnessPolicy.for_period(0.0)
 
