@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Antilatency (the paper's tracker) -> signed CHP2 poses for `cohaptics run --mocap udp:...`.
+"""Antilatency (the paper's tracker) -> signed CHP3 poses for `cohaptics run --mocap udp:...`.
 
 Antilatency ships no Python SDK, so this bridge has two halves:
 
@@ -8,8 +8,13 @@ Antilatency ships no Python SDK, so this bridge has two halves:
   program built on the Antilatency SDK (docs/mocap.md sketches it: it prints
   what ``ITrackingCotask::getExtrapolatedState`` returns). STAGE is the
   tracking stability stage; only ``Tracking6Dof`` is an optical fix;
-* a sender: every state becomes one CHP2 datagram signed with the tracker
-  key (cohaptics.mocap.PoseSigner). Any other stage (blind IMU
+* a sender: every state becomes one CHP3 datagram signed with the tracker
+  key (cohaptics.mocap.pose_auth.PoseSender), to the host and to every
+  receiver that challenges the bridge, each echoing that receiver's newest
+  challenge so it can bound the pose's true age (protocol/PROTOCOL.md, Pose
+  stream). Challenges are answered with the next state, so the reader must
+  run at the tracker's rate (tens of ms between states make every echo
+  late: the receiver stops the robot). Any other stage (blind IMU
   extrapolation, 3-DoF, initialisation), and a line that cannot be read, is
   sent as a NaN position: the receiver's guard stops the robot; the bridge
   never repeats an old pose as new.
@@ -32,14 +37,13 @@ from __future__ import annotations
 import argparse
 import math
 import shlex
-import socket
 import subprocess
 import sys
 import time
 from typing import IO, Callable, Iterable, Iterator
 
 from cohaptics.errors import CohapticsError
-from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
+from cohaptics.mocap.pose_auth import PoseSender, TrackerKey
 
 OPTICAL_STAGE = "Tracking6Dof"
 LOST = (math.nan, math.nan, math.nan)
@@ -68,13 +72,12 @@ def parse_state(line: str, native: bool = False):
 
 
 class Bridge:
-    """Reader lines -> signed datagrams to ``addr``."""
+    """Reader lines -> signed datagrams through ``sender`` (a PoseSender)."""
 
-    def __init__(self, signer: PoseSigner, addr: tuple, *, native: bool = False, tracker_id: int = 0,
+    def __init__(self, sender: PoseSender, *, native: bool = False, tracker_id: int = 0,
                  clock: Callable[[], float] = time.monotonic, log: IO[str] = sys.stderr) -> None:
-        self.signer, self.addr, self.native, self.tracker_id = signer, addr, native, tracker_id
+        self.sender, self.native, self.tracker_id = sender, native, tracker_id
         self.clock, self.log = clock, log
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sent = self.lost = self.bad = 0
 
     def send_line(self, line: str) -> None:
@@ -85,7 +88,7 @@ class Bridge:
             print("antilatency_bridge: unreadable state (%s): sending tracker-lost" % e, file=self.log)
             pos, quat = LOST, IDENTITY
         self.lost += pos is LOST
-        self.sock.sendto(self.signer.packet(self.clock(), pos, quat, self.tracker_id), self.addr)
+        self.sender.send(self.clock(), pos, quat, self.tracker_id)
         self.sent += 1
 
     def run(self, lines: Iterable[str]) -> None:
@@ -94,7 +97,7 @@ class Bridge:
                 self.send_line(line)
 
     def close(self) -> None:
-        self.sock.close()
+        self.sender.close()
 
 
 def _lines(args) -> Iterator[str]:
@@ -117,11 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tracker-id", type=int, default=0, help="tracker id in every packet (0..255)")
     args = p.parse_args(argv)
     try:
-        signer = PoseSigner(TrackerKey.load(args.key_file))
+        sender = PoseSender(TrackerKey.load(args.key_file), [(args.host, args.port)])
     except CohapticsError as e:
         print("antilatency_bridge: error: %s" % e, file=sys.stderr)
         return 2
-    bridge = Bridge(signer, (args.host, args.port), native=args.frame == "native", tracker_id=args.tracker_id)
+    bridge = Bridge(sender, native=args.frame == "native", tracker_id=args.tracker_id)
     try:
         bridge.run(_lines(args))
     except KeyboardInterrupt:

@@ -2,8 +2,11 @@
 """Send simulated hand poses over UDP, for tests of `cohaptics run --mocap udp:...`.
 
 With --key-file (a tracker key from `cohaptics keys tracker new NAME --out
-FILE`) every packet is signed: format CHP2, cohaptics/mocap/pose_auth.py,
-69 bytes. Without it the packets are unauthenticated CHP1
+FILE`) every packet is signed: format CHP3, 81 bytes (protocol/PROTOCOL.md,
+Pose stream; cohaptics.mocap.pose_auth.PoseSender). The sender answers the
+receivers' signed challenges: each receiver (--host/--port, every --also,
+and any that challenges it) gets its own packet echoing its newest
+challenge, from which it bounds the pose's true age. Without it the packets are unauthenticated CHP1
 (cohaptics/mocap/sources.py, 44 bytes, 45 with --tracker-id), which the
 receiver takes on loopback only. The hand moves on a horizontal circle;
 packets are stamped with time.monotonic() so `timestamps="source"` also works
@@ -11,6 +14,7 @@ on the same machine.
 
     python tools/udp_pose_sender.py --port 7700 --duration 10
     python tools/udp_pose_sender.py --host 10.0.0.5 --port 9870 --key-file hand.key
+    python tools/udp_pose_sender.py --port 9870 --also 10.0.0.6:9870 --key-file hand.key  # two receivers
     python tools/udp_pose_sender.py --port 7700 --nan-every 500   # tracking-loss drill
 
 Sends to 127.0.0.1 unless --host is given. Stops after --duration seconds
@@ -26,7 +30,7 @@ import sys
 import time
 
 from cohaptics.errors import CohapticsError
-from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
+from cohaptics.mocap.pose_auth import PoseSender, TrackerKey
 from cohaptics.mocap.sources import encode_packet
 
 
@@ -43,6 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tracker-id", type=int, default=None, help="append this tracker id (0..255)")
     p.add_argument("--key-file", metavar="FILE",
                    help="tracker key file: sign every packet (CHP2); see 'cohaptics keys tracker new'")
+    p.add_argument("--also", action="append", default=[], metavar="HOST:PORT",
+                   help="another receiver (CHP3 only; repeat for more)")
     p.add_argument("--nan-every", type=int, default=0, metavar="N",
                    help="send a NaN position (tracking lost) every N packets (default: never)")
     args = p.parse_args(argv)
@@ -51,10 +57,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracker_id is not None and not 0 <= args.tracker_id <= 255:
         p.error("--tracker-id must be 0..255")
 
+    if args.also and not args.key_file:
+        p.error("--also needs --key-file (CHP1 goes to one loopback receiver)")
     signer = None
     if args.key_file:
         try:
-            signer = PoseSigner(TrackerKey.load(args.key_file))
+            extra = [(h, int(port)) for h, _, port in (a.rpartition(":") for a in args.also)]
+            signer = PoseSender(TrackerKey.load(args.key_file), [(args.host, args.port)] + extra)
+        except ValueError:
+            p.error("--also takes HOST:PORT, got %s" % " ".join(args.also))
         except CohapticsError as e:
             p.error(str(e))
     period = 1.0 / args.rate
@@ -76,10 +87,9 @@ def main(argv: list[str] | None = None) -> int:
             yaw = a + math.pi / 2
             quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
             if signer is not None:
-                pkt = signer.packet(now, pos, quat, args.tracker_id or 0)
+                signer.send(now, pos, quat, args.tracker_id or 0)
             else:
-                pkt = encode_packet(seq, now, pos, quat, args.tracker_id)
-            sock.sendto(pkt, (args.host, args.port))
+                sock.sendto(encode_packet(seq, now, pos, quat, args.tracker_id), (args.host, args.port))
             seq += 1
             next_t += period
             delay = next_t - time.monotonic()
@@ -91,7 +101,13 @@ def main(argv: list[str] | None = None) -> int:
         pass
     finally:
         sock.close()
-    print("sent %d %s packets to %s:%d" % (seq, "CHP2" if signer else "CHP1", args.host, args.port), file=sys.stderr)
+        if signer is not None:
+            signer.close()
+    if signer is not None:
+        print("sent %d CHP3 poses (%d datagrams), answered %d challenges" % (seq, signer.sent, signer.challenges),
+              file=sys.stderr)
+    else:
+        print("sent %d CHP1 packets to %s:%d" % (seq, args.host, args.port), file=sys.stderr)
     return 0
 
 

@@ -1,4 +1,4 @@
-"""Authenticated hand poses (CHP2) and the UDP source's fault checks (issue 12 §1).
+"""Authenticated hand poses (CHP2; CHP3's echo: test_pose_age.py) and the UDP source's fault checks (issue 12 §1).
 
 Real sockets on 127.0.0.1 throughout. The on-path spoofer sends from the real
 bridge's own address (SO_REUSEPORT), so only the counter and MAC checks can
@@ -19,8 +19,9 @@ import pytest
 
 from cohaptics.live import GoalCycler, default_goals, open_tracker, run_live
 from cohaptics.mocap import HandTracker
-from cohaptics.mocap.pose_auth import (PACKET_SIZE, PoseAuthError, PoseSigner, TrackerKey, decode_signed,
-                                       encode_body, encode_signed)
+from cohaptics.freshness import FreshnessPolicy
+from cohaptics.mocap.pose_auth import (PACKET_SIZE, PoseAuthError, PoseSender, PoseSigner, TrackerKey,
+                                       decode_signed, encode_body, encode_signed, encode_signed3)
 from cohaptics.mocap.sources import PoseSourceError, UdpPoseSource, encode_packet
 from cohaptics.robot.sim import SimRobot
 
@@ -59,8 +60,11 @@ def drain(src, want, tries=400):
 
 @pytest.fixture
 def chp2():
+    """A loopback source that takes CHP2 (freshness=None): the format, sender
+    and counter checks are the ones CHP3 goes through too (test_pose_age.py
+    has the echo)."""
     clock = Clock()
-    src = UdpPoseSource(0, clock=clock, key=KEY, wall=lambda: WALL + clock.t - 100.0)
+    src = UdpPoseSource(0, clock=clock, key=KEY, wall=lambda: WALL + clock.t - 100.0, freshness=None)
     tx = sender()
     yield src, tx, clock
     tx.close()
@@ -343,34 +347,71 @@ def test_run_live_protective_stops_under_chp1_spoofing_mid_run():
     assert set(attacked) == {"protective_stop"} and moved == 0.0
 
 
-def test_run_live_protective_stops_under_chp2_spoofing_mid_run():
-    tracker = open_tracker("udp:127.0.0.1:0", tracker_key=KEY)
-    signer = PoseSigner(KEY)
+class _LateSocket:
+    """A spoofer's socket on the real bridge's port, bound at its first datagram:
+    SO_REUSEPORT spreads the receiver's challenges over the sockets on that
+    port, and the honest bridge must get them until the attack starts."""
+
+    def __init__(self, port):
+        self.port, self.sock = port, None
+
+    def sendto(self, data, addr):
+        if self.sock is None:
+            self.sock = sender(self.port)
+        return self.sock.sendto(data, addr)
+
+    def close(self):
+        if self.sock is not None:
+            self.sock.close()
+
+
+def test_run_live_protective_stops_under_chp3_spoofing_mid_run():
+    # Loose freshness bounds: this is about the MAC and the counter, on a
+    # shared machine whose late cycles would otherwise be slow echoes.
+    tracker = HandTracker(UdpPoseSource(0, key=KEY, freshness=FreshnessPolicy(max_age=1.0, max_rtt=0.5)))
     real = sender()
-    spoof = sender(real.getsockname()[1])
+    bridge = PoseSender(KEY, [tracker.source.address], sock=real)
+    spoof = _LateSocket(real.getsockname()[1])
+
+    def honest(k, p):
+        bridge.send(None, p)
+        return None
+
     try:
         branches, attacked, moved = _run_spoofed(
-            tracker, real, spoof, lambda k, p: signer.packet(0.0, p),
-            lambda k, p: encode_body(KEY.id, signer.counter + 8, 0.0, p) + bytes(16))
+            tracker, _Quiet(), spoof, honest,
+            lambda k, p: encode_signed3(KEY, bridge.signer.counter + 8, 0.0, p)[:-16] + bytes(16))
     finally:
-        real.close()
+        bridge.close()
         spoof.close()
         tracker.close()
     assert "protective_stop" not in branches[5:40]
     assert set(attacked) == {"protective_stop"} and moved == 0.0
 
 
-def test_udp_pose_sender_tool_signs_with_a_key_file(tmp_path):
+class _Quiet:
+    """The honest bridge sends by itself (PoseSender): nothing to send here."""
+
+    def sendto(self, data, addr):
+        assert data is None
+
+
+def test_udp_pose_sender_tool_signs_and_answers_challenges(tmp_path):
     from pathlib import Path
 
     keyfile = tmp_path / "hand.key"
     keyfile.write_text(KEY.key_file())
     tool = Path(__file__).resolve().parents[2] / "tools" / "udp_pose_sender.py"
-    with UdpPoseSource(0, key=KEY) as src:
-        proc = subprocess.run([sys.executable, str(tool), "--port", str(src.address[1]), "--key-file", str(keyfile),
-                               "--rate", "200", "--duration", "0.2"], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 0 and "CHP2" in proc.stderr, proc.stderr
-        drain(src, 10)
-        # Every packet authenticates. (Read in one burst after the sender ended,
-        # a sender stall of over 50 ms could show as a counter jump: not checked.)
-        assert src.stats.accepted > 0 and src.stats.bad_mac == src.stats.malformed == src.stats.other_sender == 0
+    with UdpPoseSource(0, key=KEY, freshness=FreshnessPolicy(max_age=5.0, max_rtt=2.0)) as src:
+        proc = subprocess.Popen([sys.executable, str(tool), "--port", str(src.address[1]), "--key-file",
+                                 str(keyfile), "--rate", "200", "--duration", "1.0"], stderr=subprocess.PIPE,
+                                text=True)
+        while proc.poll() is None:  # read while it sends, as the loop would: the challenges go out
+            src.read()
+            time.sleep(0.005)
+        err = proc.stderr.read()
+        proc.stderr.close()
+        assert proc.returncode == 0 and "CHP3" in err, err
+        # Every packet authenticates; the echoes came back and the poses were used.
+        assert src.stats.echoes > 0 and src.stats.accepted > 0, src.stats
+        assert src.stats.bad_mac == src.stats.malformed == src.stats.other_sender == 0

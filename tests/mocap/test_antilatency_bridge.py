@@ -1,7 +1,10 @@
 """tools/antilatency_bridge.py, the sending half: a stand-in for the SDK
 reader (its text lines; the Antilatency SDK and hardware are not here)
-feeds the real bridge, whose signed CHP2 datagrams go into the real
-UdpPoseSource and SampleGuard over loopback."""
+feeds the real bridge, whose signed CHP3 datagrams go into the real
+UdpPoseSource and SampleGuard over loopback, and whose PoseSender answers
+the source's challenges. The freshness bounds are loosened to seconds here:
+what these tests check is the content, on a shared machine (the age bound
+has its own tests, test_pose_age.py)."""
 
 import importlib.util
 import time
@@ -10,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cohaptics.freshness import FreshnessPolicy
 from cohaptics.mocap import HandTracker, TrackerKey, UdpPoseSource
+from cohaptics.mocap.pose_auth import PoseSender
 
 TOOL = Path(__file__).resolve().parents[2] / "tools" / "antilatency_bridge.py"
 spec = importlib.util.spec_from_file_location("antilatency_bridge", TOOL)
@@ -21,8 +26,8 @@ spec.loader.exec_module(bridge_mod)
 @pytest.fixture
 def link():
     key = TrackerKey.generate("alt")
-    source = UdpPoseSource(0, "127.0.0.1", key=key)
-    bridge = bridge_mod.Bridge(bridge_mod.PoseSigner(key), source.address)
+    source = UdpPoseSource(0, "127.0.0.1", key=key, freshness=FreshnessPolicy(max_age=10.0, max_rtt=5.0))
+    bridge = bridge_mod.Bridge(PoseSender(key, [source.address]))
     yield bridge, source
     bridge.close()
     source.close()
@@ -36,11 +41,18 @@ def _receive(source, n_before):
     return source.read()
 
 
+def _echoed(bridge, source, line):
+    """The first state makes the source challenge the bridge; the second echoes it."""
+    bridge.send_line(line)
+    _receive(source, 0)
+    bridge.send_line(line)
+    return _receive(source, 1)
+
+
 def test_an_optical_fix_arrives_signed_and_right_handed(link):
     bridge, source = link
-    bridge.send_line("Tracking6Dof 0.1 1.2 0.7 1 0 0 0")  # Unity frame: y up, z forward
-    sample = _receive(source, 0)
-    assert source.stats.accepted == 1 and source.take_fault() is None
+    sample = _echoed(bridge, source, "Tracking6Dof 0.1 1.2 0.7 1 0 0 0")  # Unity frame: y up, z forward
+    assert source.stats.echoes == 1 and source.stats.accepted == 1 and source.take_fault() is None
     np.testing.assert_allclose(sample.position, [0.1, 0.7, 1.2], atol=1e-6)  # z up
 
 
@@ -69,13 +81,13 @@ def test_the_frame_conversion_is_the_reflection_of_the_rotation():
 def test_anything_but_an_optical_fix_stops_the_robot(link, line):
     bridge, source = link
     tracker = HandTracker(source)
-    for i in range(4):
+    for i in range(5):
         bridge.send_line("Tracking6Dof 0.1 1.2 %.3f 1 0 0 0" % (0.7 + 0.001 * i))
         _receive(source, i)
         est = tracker.update(time.monotonic())
     assert est.ok
     bridge.send_line(line)
-    _receive(source, 4)
+    _receive(source, 5)
     est = tracker.update(time.monotonic())
     assert not est.ok and est.code == "nonfinite" and est.position is None
     assert bridge.lost == 1

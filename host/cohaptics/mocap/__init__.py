@@ -101,13 +101,18 @@ class HandTracker:
     fit: tracker->base transform (``RigidFit.identity()`` for a source that
     already reports in the base frame, such as the simulated hand).
     filter: the OneEuroFilter to use (default parameters if None).
+    guard: the SampleGuard (default: one whose max_age is the source's, when
+    the source declares one, e.g. a CHP3 UDP source's freshness policy).
     """
 
     def __init__(self, source: PoseSource, fit: RigidFit | None = None, guard: SampleGuard | None = None,
                  filter: OneEuroFilter | None = None) -> None:
         self.source = source
         self.fit = fit if fit is not None else RigidFit.identity()
-        self.guard = guard if guard is not None else SampleGuard()
+        if guard is None:
+            max_age = getattr(source, "max_age", None)
+            guard = SampleGuard() if max_age is None else SampleGuard(max_age=max_age)
+        self.guard = guard
         self.filter = filter if filter is not None else OneEuroFilter()
         self.verdict: Verdict | None = None
 

@@ -66,8 +66,10 @@ import numpy as np
 
 from cohaptics.mocap.csvtable import number, read_table
 
+from cohaptics.freshness import EchoClock, FreshnessPolicy
+
 from ._errors import PoseSourceError
-from .pose_auth import PoseAuthError, TrackerKey, decode_signed
+from .pose_auth import PoseAuthError, TrackerKey, decode_signed, decode_signed3, encode_challenge, wall_us
 
 __all__ = [
     "PACKET_MAGIC",
@@ -97,6 +99,7 @@ PACKET_SIZE_WITH_ID = _PACKET_ID.size  # 45
 
 # What UdpPoseSource.take_fault() may report; the guard stops the robot on each.
 SOURCE_FAULT_CODES = ("malformed", "bad_mac", "other_sender", "second_sender", "seq_jump", "replay", "flood",
+                      "no_echo", "slow_echo",  # CHP3: the age bound is lost (cohaptics.freshness)
                       # vendor sources (cohaptics.mocap.bodies):
                       "frame_drop", "restart", "disconnected", "body_lost")
 
@@ -227,7 +230,24 @@ class UdpStats:
     jumps: int = 0  # counter ahead of the stream by more than the window
     stale_counter: int = 0  # CHP2 counter too far from this host's wall clock
     floods: int = 0  # reads that hit MAX_PACKETS_PER_READ
+    challenges: int = 0  # CHP3: CHC3 challenges sent
+    echoes: int = 0  # CHP3: challenges answered in time
+    no_echo: int = 0  # CHP3: reads while a challenge went unanswered (latched until a good echo)
+    slow_echo: int = 0  # CHP3: reads while the last echo came back too late (latched likewise)
+    unbounded: int = 0  # CHP3: valid packets before the first echo: age unknown, not used
     last_error: str | None = field(default=None)
+
+
+DEFAULT_FRESHNESS = FreshnessPolicy()
+
+
+def _nonzero_id() -> bytes:
+    import secrets
+
+    while True:
+        rid = secrets.token_bytes(4)
+        if any(rid):
+            return rid
 
 
 def _is_loopback(host: str) -> bool:
@@ -240,7 +260,7 @@ def _is_loopback(host: str) -> bool:
 
 
 class UdpPoseSource(PoseSource):
-    """Receives ``CHP2`` (with ``key``) or ``CHP1`` datagrams on a UDP port.
+    """Receives ``CHP3`` (with ``key``) or ``CHP1`` datagrams on a UDP port.
 
     host: address to bind, loopback by default. Any other address accepts
     poses from the network and needs ``key`` (a TrackerKey): it is refused
@@ -248,9 +268,21 @@ class UdpPoseSource(PoseSource):
     ``--insecure-unauthenticated-poses``). With a key only valid CHP2 packets
     of that key count; without one, only CHP1. port 0 picks a free port.
 
-    timestamps: "receive" (default) stamps each sample with ``clock()`` when
-    read() takes it off the socket; "source" uses the sender's timestamp as
-    is (only valid when the sender stamps with this host's monotonic clock).
+    freshness (with ``key``): the age bound (cohaptics.freshness). The
+    source challenges its sender every ``interval`` with a signed CHC3 nonce
+    and stamps every sample with the earliest time it can have been made
+    (``EchoClock.earliest`` of the sender's timestamp, at most ``clock()``),
+    so the guard's age check (``max_age``, the policy's) bounds the true
+    age. A missing or slow echo is a fault (``no_echo``, ``slow_echo``);
+    packets before the first echo are not used (age unknown). Only CHP3 is
+    taken. ``freshness=None`` takes the older CHP2 instead, receive-stamped:
+    a relay can then delay every pose unseen, so it is refused unless the
+    source binds loopback.
+
+    timestamps (without freshness): "receive" (default) stamps each sample
+    with ``clock()`` when read() takes it off the socket; "source" uses the
+    sender's timestamp as is (only valid when the sender stamps with this
+    host's monotonic clock).
 
     tracker_id: if set, packets of other ids are ignored (not a fault).
 
@@ -282,7 +314,7 @@ class UdpPoseSource(PoseSource):
     def __init__(self, port: int, host: str = "127.0.0.1", *, timestamps: str = "receive",
                  tracker_id: int | None = None, clock: Clock = time.monotonic, key: TrackerKey | None = None,
                  insecure_unauthenticated: bool = False, max_skew: float = 2.0,
-                 wall: Clock = time.time) -> None:
+                 wall: Clock = time.time, freshness: FreshnessPolicy | None = DEFAULT_FRESHNESS) -> None:
         if timestamps not in ("receive", "source"):
             raise PoseSourceError("timestamps must be 'receive' or 'source', got %r" % (timestamps,))
         if not 0 <= int(port) <= 65535:
@@ -294,7 +326,15 @@ class UdpPoseSource(PoseSource):
                 "refusing unauthenticated hand poses from the network on %s:%s: create a tracker key with "
                 "'cohaptics keys tracker new NAME' and pass --tracker NAME, or bind 127.0.0.1 "
                 "(--insecure-unauthenticated-poses accepts spoofable poses)" % (host, port))
+        if key is not None and freshness is None and not _is_loopback(host):
+            raise PoseSourceError(
+                "refusing CHP2 hand poses from the network on %s:%s: their age cannot be bounded (a relay could "
+                "delay every pose unseen); keep the default freshness and run a CHP3 bridge" % (host, port))
         self._clock, self._wall = clock, wall
+        self.freshness = freshness if key is not None else None
+        self._receiver_id = _nonzero_id()
+        self._challenge_ctr = 0
+        self._echo = EchoClock(self.freshness) if self.freshness is not None else None
         self._timestamps = timestamps
         self._tracker_id = tracker_id
         self._key = key
@@ -332,6 +372,16 @@ class UdpPoseSource(PoseSource):
         return self._sock.getsockname()[:2]
 
     @property
+    def max_age(self) -> float | None:
+        """The oldest a sample may be (the freshness policy's), None without one."""
+        return None if self.freshness is None else self.freshness.max_age
+
+    @property
+    def echo(self) -> EchoClock | None:
+        """The round-trip state of the CHP3 sender (None without freshness)."""
+        return self._echo
+
+    @property
     def authenticated(self) -> bool:
         """Whether only CHP2 packets under a tracker key are accepted."""
         return self._key is not None
@@ -347,11 +397,15 @@ class UdpPoseSource(PoseSource):
             self._fault = SourceFault(code, reason)
 
     def _decode(self, data: bytes):
-        """(counter, ts, pos, quat, tid) or None after reporting the fault."""
+        """(counter, ts, pos, quat, tid, echo) or None after reporting the fault;
+        echo is the CHP3 (receiver id, nonce), else None."""
         try:
+            if self._echo is not None:
+                p = decode_signed3(data, self._key)
+                return p.counter, p.t, p.position, p.orientation, p.tracker_id, (p.receiver, p.nonce)
             if self._key is not None:
-                return decode_signed(data, self._key)
-            return decode_packet(data)
+                return decode_signed(data, self._key) + (None,)
+            return decode_packet(data) + (None,)
         except PoseAuthError as e:
             counter = {"bad_mac": "bad_mac", "other_sender": "other_sender"}.get(e.code, "malformed")
             self._report(counter, e.code, "%s: %s" % (e.code, e))
@@ -361,6 +415,8 @@ class UdpPoseSource(PoseSource):
 
     def _peer_ok(self, addr: tuple, now: float) -> bool:
         if self._peer is None or addr == self._peer or now - self._peer_t > self.PEER_RELEASE_S:
+            if addr != self._peer and self._echo is not None:  # a new path: nothing known of its delay
+                self._echo = EchoClock(self.freshness)
             self._peer, self._peer_t = addr, now
             return True
         self._report("second_sender", "second_sender", "second_sender: pose packet from %s:%s while %s:%s is "
@@ -416,16 +472,40 @@ class UdpPoseSource(PoseSource):
         fields = self._decode(data)
         if fields is None or not self._peer_ok(addr, now):
             return
-        ctr, ts, pos, quat, tid = fields
+        ctr, ts, pos, quat, tid, echo = fields
         if not self._in_line(ctr, now):
             return
         self._last_seq = ctr
+        t = ts if self._timestamps == "source" else now
+        if self._echo is not None:
+            if echo[0] == self._receiver_id and self._echo.echo(echo[1], ts, now):
+                self.stats.echoes += 1
+            made = self._echo.earliest(ts)
+            if made is None:
+                self.stats.unbounded += 1
+                return
+            t = min(made, now)
         if self._tracker_id is not None and tid != self._tracker_id:
             self.stats.other_id += 1
             return
         self.stats.accepted += 1
-        t = ts if self._timestamps == "source" else now
         self._latest = PoseSample(t, pos, quat, tid, ts, ctr)
+
+    def _challenge(self, now: float) -> None:
+        """CHP3: challenge the sender when due, and report a lost age bound."""
+        if self._peer is not None:
+            nonce = self._echo.challenge(now)  # issued before it is sent: the round trip can only be longer
+            if nonce is not None:
+                self._challenge_ctr = max(self._challenge_ctr + 1, wall_us(self._wall))
+                try:
+                    self._sock.sendto(encode_challenge(self._key, self._receiver_id, self._challenge_ctr, nonce),
+                                      self._peer)
+                    self.stats.challenges += 1
+                except OSError as e:  # no route, full buffer: the echo will be missing, which is a fault
+                    self.stats.last_error = str(e)
+        fault = self._echo.fault(now)
+        if fault is not None:
+            self._report(fault.code, fault.code, fault.reason)
 
     def read(self) -> PoseSample | None:
         if self._sock is None:
@@ -443,6 +523,8 @@ class UdpPoseSource(PoseSource):
         else:  # more may be waiting: the newest sample is not known
             self._report("floods", "flood", "flood: more than %d datagrams waited on the pose port in one cycle"
                          % self.MAX_PACKETS_PER_READ)
+        if self._echo is not None:
+            self._challenge(now)
         return self._latest
 
     def close(self) -> None:
