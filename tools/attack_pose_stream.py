@@ -19,7 +19,7 @@ if no hand were near) and the TCP path length; for every attack, deadline
 misses and the worst control period of the whole run.
 
     python tools/attack_pose_stream.py                    # all three, CHP1 (no key)
-    python tools/attack_pose_stream.py --auth             # the bridge signs (CHP2)
+    python tools/attack_pose_stream.py --auth             # the bridge signs (CHP3)
     python tools/attack_pose_stream.py --attack flood --seconds 5
 
 Nothing leaves the machine: every socket is on 127.0.0.1.
@@ -62,34 +62,34 @@ def honest_bridge(port, hand, key_bytes, shared_ctr, src_port, stop_at):
     from cohaptics.mocap.sources import encode_packet
 
     api = _auth_api()
-    signer = api.PoseSigner(api.TrackerKey.from_bytes(key_bytes)) if key_bytes else None
     s = _sender_socket()
     src_port.value = s.getsockname()[1]
+    bridge = api.PoseSender(api.TrackerKey.from_bytes(key_bytes), [("127.0.0.1", port)], sock=s) if key_bytes \
+        else None
     seq, next_t = 0, time.monotonic()
     while time.monotonic() < stop_at:
         now = time.monotonic()
-        if signer is not None:
-            pkt = signer.packet(now, hand)
-            shared_ctr.value = signer.counter
+        if bridge is not None:  # signs, and answers the receiver's challenges (CHP3)
+            bridge.send(now, hand)
+            shared_ctr.value = bridge.signer.counter
         else:
-            pkt = encode_packet(seq, now, hand)
+            s.sendto(encode_packet(seq, now, hand), ("127.0.0.1", port))
             shared_ctr.value = seq
-        s.sendto(pkt, ("127.0.0.1", port))
         seq += 1
         next_t += 1.0 / RATE_HZ
         time.sleep(max(0.0, next_t - time.monotonic()))
 
 
 def _forged(sender_id: bytes, ctr: int, far) -> bytes:
-    """A far-away hand without the key: CHP1, or CHP2 (the real sender id, seen
+    """A far-away hand without the key: CHP1, or CHP3 (the real sender id, seen
     on the wire) with a random tag."""
     from cohaptics.mocap.sources import encode_packet
 
     if not sender_id:
         return encode_packet(ctr & 0xFFFFFFFF, time.monotonic(), far)
     api = _auth_api()
-    body = api.encode_body(sender_id, ctr, time.monotonic(), far)
-    return body + os.urandom(api.TAG_LEN)
+    guess = api.TrackerKey(sender_id, os.urandom(32))  # not the key: the tag will not verify
+    return api.encode_signed3(guess, ctr, time.monotonic(), far)
 
 
 def attacker(kind, port, far, sender_id, shared_ctr, src_port, start_at, stop_at, sent):
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--attack", choices=ATTACKS + ("all",), default="all")
     p.add_argument("--seconds", type=float, default=4.0, help="attack duration (default %(default)s)")
-    p.add_argument("--auth", action="store_true", help="the honest bridge signs its packets (CHP2)")
+    p.add_argument("--auth", action="store_true", help="the honest bridge signs its packets (CHP3)")
     args = p.parse_args(argv)
     if args.auth and _auth_api() is None:
         p.error("--auth needs cohaptics.mocap.pose_auth (this code predates it)")
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         r = run_attack(kind, args.seconds, args.auth)
         print("%-5s %s: %d hostile datagrams (%.0f/s); normal-motion cycles %d/%d, TCP moved %.3f m; "
               "deadline misses %d, worst period %.1f ms; protective-stop cycles %d (last: %s)"
-              % (r["attack"], "CHP2" if args.auth else "CHP1", r["sent"], r["sent"] / args.seconds,
+              % (r["attack"], "CHP3" if args.auth else "CHP1", r["sent"], r["sent"] / args.seconds,
                  r["normal"], r["cycles"], r["path_m"], r["misses"], r["worst_ms"], r["stops"], r["reason"]))
     return 0
 

@@ -198,7 +198,10 @@ def tracker_node(layout: CellLayout, bus: BusConfig, keys: Keys, ck: CellKeys, p
     from .tracker import TrackerNode
 
     clock = ControllerClock()
-    trackers = {w.name: HandTracker(UdpPoseSource(int(ports[w.name]), key=bridge_keys[w.name], clock=clock))
+    # freshness=None: the simulated bridges send CHP2 over loopback in this
+    # machine (no path to sit on); a real bridge's --hand udp: source is CHP3.
+    trackers = {w.name: HandTracker(UdpPoseSource(int(ports[w.name]), key=bridge_keys[w.name], clock=clock,
+                                                  freshness=None))
                 for w in layout.workers}
     return TrackerNode(bus, keys, trackers, ck.tracker, clock=clock)
 
