@@ -80,6 +80,8 @@ class NatNetServer:
             self.set_body(name, pos, body_id=i + 1)
         self.frame = 0
         self.drop = 0  # frames to skip (counter advances, nothing is sent)
+        self.hold = 0.0  # seconds each frame waits before it leaves (a relay on the path)
+        self._held: list = []  # (due, packet), in order
         self.models_changed = False
         self.connects = 0
         self._clients: dict = {}  # address -> last keep-alive time
@@ -130,13 +132,15 @@ class NatNetServer:
         if self.drop:
             self.drop -= 1
             return
-        pkt = frame_of_data(self.frame, self.bodies, now, self.models_changed)
+        self._held.append((now + self.hold, frame_of_data(self.frame, self.bodies, now, self.models_changed)))
         self.models_changed = False
-        for addr, seen in list(self._clients.items()):
-            if now - seen > CLIENT_TIMEOUT_S:
-                del self._clients[addr]
-            else:
-                self.sock.sendto(pkt, addr)
+        while self._held and self._held[0][0] <= now:
+            pkt = self._held.pop(0)[1]
+            for addr, seen in list(self._clients.items()):
+                if now - seen > CLIENT_TIMEOUT_S:
+                    del self._clients[addr]
+                else:
+                    self.sock.sendto(pkt, addr)
 
     def _run(self) -> None:
         period = 1.0 / self.rate_hz

@@ -99,6 +99,8 @@ class QtmServer:
         self.bodies = {n: {"pos": tuple(p), "tracked": True} for n, p in (bodies or {"wrist": (0.6, 0, 0.2)}).items()}
         self.frame = 0
         self.drop = 0
+        self.hold = 0.0  # seconds each frame waits before it leaves (a relay on the path)
+        self._held: list = []  # (due, client, packet), in order
         self.commands: list[str] = []
         self._clients: list[_Client] = []
         self._lock = threading.Lock()
@@ -193,16 +195,21 @@ class QtmServer:
             self.drop -= 1
             return
         bodies = list(self.bodies.values())
+        now = time.monotonic()
         for c in self._clients:
-            if c.components is not None:
-                pkt = data_packet(self.frame, int(time.monotonic() * 1e6), bodies, c.components)
-                try:
-                    if c.udp is not None:
-                        self.udp.sendto(pkt, c.udp)
-                    else:
-                        c.conn.sendall(pkt)
-                except OSError:  # a client that stopped reading: QTM drops it too
-                    c.components = None
+            if c.components is not None:  # stamped now, sent ``hold`` s later (a relay on the path)
+                self._held.append((now + self.hold, c, data_packet(self.frame, int(now * 1e6), bodies, c.components)))
+        while self._held and self._held[0][0] <= now:
+            _, c, pkt = self._held.pop(0)
+            if c.components is None or c not in self._clients:
+                continue
+            try:
+                if c.udp is not None:
+                    self.udp.sendto(pkt, c.udp)
+                else:
+                    c.conn.sendall(pkt)
+            except OSError:  # a client that stopped reading: QTM drops it too
+                c.components = None
 
     def _accept(self) -> None:
         try:

@@ -39,6 +39,10 @@ class NatNetRig:
     def drop(self, n: int) -> None:
         self.srv.drop = n
 
+    def hold(self, seconds: float) -> None:
+        """From now on every frame reaches the client ``seconds`` after it was stamped."""
+        self.srv.hold = seconds
+
     def malformed(self) -> None:
         from natnet_server import NAT_FRAMEOFDATA, message
 

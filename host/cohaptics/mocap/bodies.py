@@ -3,9 +3,25 @@
 A vendor client (NatNet, QTM RT, libmotioncapture) runs in a worker thread
 and hands every frame it decodes to :meth:`BodySource.deposit`; the control
 loop takes the newest frame with :meth:`BodySource.read_bodies` without
-blocking. The frame's bodies are stamped with the consumer's clock when
-read() takes them (as the UDP source does), so the guard's age check
-measures how long the pose has waited here.
+blocking. A frame's bodies are stamped with the consumer's clock when
+read() takes them, so the guard's age check measures how long the pose has
+waited here, and, where the tracker stamps its frames itself (NatNet's and
+QTM's frame timestamps), how much longer its path has become:
+
+growing delay  these streams carry no MAC, so nothing proves when a frame
+              was made; but the tracker's own timestamp ``t`` does show a
+              delay that grows. Each frame's lag (arrival minus ``t``) is
+              the tracker's clock offset plus its path's delay; the least
+              lag of the session (:class:`DelayWatch`, raised by 100 ppm of
+              the elapsed time so clock drift never reads as delay) is the
+              offset plus the least delay. The frame is stamped
+              ``t + least lag`` (never later than its read), so any delay
+              added since shows as age and the guard's stale check stops
+              the robot: a relay that starts holding frames mid-stream is
+              caught within the guard's max_age, across reconnections while
+              the tracker's clock runs on. A delay present from the first
+              frame cannot be told from a clock offset, and whoever is on
+              the path can forge frames outright (docs/mocap.md).
 
 What is a fault, and reaches the guard of every body (protective stop):
 
@@ -40,7 +56,7 @@ import numpy as np
 from ._errors import PoseSourceError
 from .sources import PoseSample, PoseSource, SourceFault
 
-__all__ = ["BodyFrame", "BodySource", "BodyStats", "host_port", "parse_spec", "quat_xyzw_to_wxyz"]
+__all__ = ["BodyFrame", "BodySource", "BodyStats", "DelayWatch", "host_port", "parse_spec", "quat_xyzw_to_wxyz"]
 
 Clock = Callable[[], float]
 Pose = tuple  # (position (3,) metres, quaternion (4,) w, x, y, z or None)
@@ -50,10 +66,50 @@ Pose = tuple  # (position (3,) metres, quaternion (4,) w, x, y, z or None)
 class BodyFrame:
     """One decoded frame: ``number`` is the server's frame counter (None if
     the client library exposes none); ``poses`` maps body name -> (position
-    in metres, quaternion w, x, y, z or None), valid poses only."""
+    in metres, quaternion w, x, y, z or None), valid poses only; ``t`` the
+    tracker's own timestamp of the frame, seconds on its clock (None if the
+    protocol carries none)."""
 
     number: int | None
     poses: Mapping[str, Pose]
+    t: float | None = None
+
+
+class DelayWatch:
+    """The least lag (arrival minus the tracker's timestamp) of a stream;
+    see the module docstring, "growing delay". Pure: times passed in.
+
+    A reconnection keeps the least lag while the tracker's timestamps go on
+    forward (the same tracker clock: a relay that holds frames long enough
+    to force a reconnect gains nothing); timestamps that go back mean the
+    tracker restarted its clock, and the least lag starts afresh."""
+
+    def __init__(self, drift: float = 1e-4) -> None:
+        self.drift = float(drift)
+        self.floor: float | None = None
+        self._at = 0.0
+        self._last_t = -math.inf
+        self._new_session = False
+
+    def new_session(self) -> None:
+        """The client reconnected: the next timestamp tells whether the clock restarted."""
+        self._new_session = True
+
+    def arrived(self, t: float, received: float) -> float:
+        """Note a frame stamped ``t`` that arrived at ``received``; the
+        earliest consumer time it can have been made, as far as the
+        stream's least delayed frame tells."""
+        if self._new_session and t < self._last_t:
+            self.floor = None
+        self._new_session = False
+        self._last_t = t
+        lag = received - t
+        if self.floor is None:
+            self.floor = lag
+        else:
+            self.floor = min(self.floor + self.drift * max(0.0, received - self._at), lag)
+        self._at = received
+        return t + self.floor
 
 
 @dataclass
@@ -102,6 +158,8 @@ class BodySource(PoseSource):
         self._connected = False
         self._new_session = False
         self._latest: list[PoseSample | None] = [None] * len(self.bodies)
+        self.delay = DelayWatch()
+        self._made: float | None = None  # the pending frame's earliest making time (consumer clock)
         self._lost: list[SourceFault | None] = [self._never(b) for b in self.bodies]
         self._stop = threading.Event()
 
@@ -134,6 +192,7 @@ class BodySource(PoseSource):
             self._last_number = None
             self._connected = True
             self._pending = None
+            self.delay.new_session()
             self._new_session = True  # the consumer forgets every pose of the old session
 
     def deposit(self, frame: BodyFrame) -> None:
@@ -151,6 +210,10 @@ class BodySource(PoseSource):
             if n is not None:
                 self._last_number = n
             self._pending = frame
+            if frame.t is not None and math.isfinite(frame.t):
+                self._made = self.delay.arrived(frame.t, self._clock())
+            else:
+                self._made = None
 
     @property
     def stopping(self) -> bool:
@@ -162,11 +225,13 @@ class BodySource(PoseSource):
         with self._lock:
             frame, self._pending = self._pending, None
             new_session, self._new_session = self._new_session, False
+            made = self._made
         if new_session:
             self._latest = [None] * len(self.bodies)
             self._lost = [self._never(b) for b in self.bodies]
         if frame is None:
             return
+        stamp = now if made is None else min(made, now)
         for i, name in enumerate(self.bodies):
             pose = frame.poses.get(name)
             if pose is None or not _finite_pose(*pose):
@@ -175,7 +240,7 @@ class BodySource(PoseSource):
                 self._lost[i] = SourceFault("body_lost", "body_lost: rigid body %r is not tracked in %s frame %s "
                                             "(occluded, untracked or gone)" % (name, self.kind, frame.number))
             else:
-                self._latest[i] = PoseSample(now, pose[0], pose[1], i, None, frame.number)
+                self._latest[i] = PoseSample(stamp, pose[0], pose[1], i, frame.t, frame.number)
                 self._lost[i] = None
 
     def take_source_fault(self) -> SourceFault | None:

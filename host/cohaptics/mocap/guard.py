@@ -19,7 +19,12 @@ future        ``t`` lies more than ``max_future`` ahead of ``now``: the sample
               clock and the controller clock differ, so age cannot be known.
 stale         ``now - t > max_age``. Default 0.05 s = 25 tracker periods of
               2 ms (5 control ticks at 100 Hz); at 2 m/s a hand moves 10 cm
-              in that time, which the separation margin has to absorb.
+              in that time, which the separation margin has to absorb. A
+              CHP3 UDP source stamps ``t`` with the earliest time the pose
+              can have been made (its echo, cohaptics.freshness), so this
+              bounds the pose's true age, not its time since arrival; its
+              HandTracker then uses the source's ``max_age`` (the freshness
+              policy's, 40 ms).
 out_of_order  ``t`` is not newer than the last accepted sample. Re-reading
               the very same sample (same t, same position) is not a fault by
               default: sources return their newest sample again when nothing

@@ -12,8 +12,10 @@ the GIL while connecting, block without a timeout while waiting for a frame,
 and parse network input in C++. A child that stops sending frames for
 ``silence_s`` is killed and started again; its exit, hang or crash is a
 disconnected tracker, and the new session a restart. libmotioncapture gives
-no frame counter, so frame drops show only as age (the guard's stale check);
-it leaves untracked bodies out of the frame, which makes them lost.
+no frame counter and no frame timestamp through these bindings, so frame
+drops show only as age since arrival (the guard's stale check) and a delay
+added on the path is not seen at all (docs/mocap.md); it leaves untracked
+bodies out of the frame, which makes them lost.
 """
 
 from __future__ import annotations

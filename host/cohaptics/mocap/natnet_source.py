@@ -6,7 +6,9 @@ local address that reaches HOST (127.0.0.1 for a loopback server) and never
 joins the multicast group. Rigid bodies are selected by their Motive names,
 which the model definitions (NAT_MODELDEF) map to streaming ids; a body the
 server flags untracked (rigid-body params bit 0 clear), sends as NaN, or
-stops listing, is lost (see :mod:`cohaptics.mocap.bodies`).
+stops listing, is lost (see :mod:`cohaptics.mocap.bodies`). Each frame's
+own timestamp (the suffix's seconds) shows a delay that grows mid-session
+(bodies.py, "growing delay").
 
 The worker thread polls the client with ``update_sync`` (which also sends
 the unicast keep-alives) and reconnects when no frame has arrived for
@@ -102,7 +104,7 @@ class NatNetSource(BodySource):
             name = self._ids.get(rb.id_num)
             if name is not None and rb.tracking_valid is not False:
                 poses[name] = (rb.pos, quat_xyzw_to_wxyz(rb.rot))
-        self.deposit(BodyFrame(frame.prefix.frame_number, poses))
+        self.deposit(BodyFrame(frame.prefix.frame_number, poses, frame.suffix.timestamp))  # Motive's seconds
 
     def _connect(self) -> Any:
         client = _client_class()(server_ip_address=self.host, local_ip_address=self._local,

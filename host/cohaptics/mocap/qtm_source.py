@@ -9,6 +9,9 @@ body. When a frame's body count no longer matches the parameters (bodies
 added or removed in QTM), every body is lost until the names have been
 fetched again: a body is never paired with another body's pose.
 
+Each frame's own timestamp (microseconds, QTM's clock) shows a delay that
+grows mid-session (bodies.py, "growing delay").
+
 A dropped connection (QTM restarted, or a packet the client could not parse,
 which ends the session) is reported, and the worker reconnects; the new
 session is a restart fault.
@@ -85,7 +88,7 @@ class QtmSource(BodySource):
                 p = np.array((pos.x, pos.y, pos.z), dtype=np.float64) / 1000.0  # mm -> m
                 if np.all(np.isfinite(p)) and np.all(np.isfinite(R)):
                     poses[name] = (p, _matrix_to_quat(R))
-        self.deposit(BodyFrame(packet.framenumber, poses))
+        self.deposit(BodyFrame(packet.framenumber, poses, packet.timestamp / 1e6))  # QTM's microseconds
 
     async def _watch(self, conn: Any, lost: asyncio.Event) -> None:
         """Until the session ends: refetch names when needed, watch for silence."""

@@ -12,25 +12,19 @@ Timestamps (``PoseSample.t``) are seconds on the consumer's clock (by default
 
 UDP packet formats
 ------------------
-``CHP2`` (authenticated; code in :mod:`cohaptics.mocap.pose_auth`) is
-required whenever the source binds anything but loopback, and whenever a
-tracker key is given. One pose per datagram, little-endian, exactly 69 bytes::
+protocol/PROTOCOL.md, "Pose stream", specifies them all for implementers
+(byte order, floats, quaternion order, units, the timestamp, the order of
+checks, the echo); protocol/pose_vectors.json has golden vectors.
 
-    offset size type      field
-    0      4    bytes     magic b"CHP2"
-    4      4    bytes     sender id: the tracker key's id
-    8      8    u64       counter: strictly increasing per key; the sender's
-                          wall clock in microseconds since the Unix epoch,
-                          bumped by 1 when two packets share a microsecond
-    16     8    f64       timestamp, seconds, sender's monotonic clock
-    24     12   3 x f32   position x, y, z in metres, tracker frame
-    36     16   4 x f32   orientation quaternion w, x, y, z
-    52     1    u8        tracker id
-    53     16   bytes     tag = HMAC-SHA256(key, b"CHP2-pose" . bytes 0..52)[0:16]
-
+``CHP3`` (authenticated, 81 bytes; code in :mod:`cohaptics.mocap.pose_auth`)
+is what a source with a tracker key takes, and a key is required whenever
+the source binds anything but loopback. It is ``CHP2``'s fields (magic,
+sender id, counter, timestamp, pose, tracker id) plus the echo of the
+receiver's newest signed ``CHC3`` challenge, under an HMAC-SHA256 tag; the
+echo bounds every pose's true age (:mod:`cohaptics.freshness`). ``CHP2``
+(69 bytes, no echo) is taken only with ``freshness=None``, on loopback.
 The key is the tracker bridge's 32-byte secret from the key store
-(``cohaptics keys tracker new NAME``). Threat model: protocol/PROTOCOL.md,
-Security, "Pose stream".
+(``cohaptics keys tracker new NAME``).
 
 ``CHP1`` (unauthenticated, loopback only unless the user opts out loudly):
 one pose per datagram, little-endian, no padding::
