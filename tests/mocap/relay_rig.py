@@ -21,6 +21,9 @@ Measured per cycle, against the TRUE hand:
                  older than the maximum age to the first protective stop;
   too_old_used   cycles that acted (no protective stop) on a pose truly
                  older than the maximum age.
+
+``python tests/mocap/relay_rig.py`` prints the table of issue 22 §2 for the
+CHP3 path and for the unbounded CHP2 path (receive-stamped, as before).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from cohaptics.control.apf import Branch
 from cohaptics.control.config import APFConfig
 from cohaptics.live import GoalCycler, default_goals, run_live
 from cohaptics.mocap import HandTracker
+from cohaptics.mocap.pose_auth import PoseSender, PoseSigner, TrackerKey
 from cohaptics.mocap.sources import UdpPoseSource
 from cohaptics.robot.sim import SimRobot
 
@@ -236,3 +240,69 @@ def run(make_source: Callable, make_sender: Callable, delay: Callable[[float], f
             close()
     fig.received, fig.refused = source.stats.received, source.stats.received - source.stats.accepted
     return fig
+
+
+KEY = TrackerKey(bytes.fromhex("52454c41"), bytes(range(32, 64)), "relay")
+
+
+class Chp3Bridge:
+    """The real bridge end (PoseSender): signs, answers challenges."""
+
+    def __init__(self, dest, clock, wall):
+        self.sender = PoseSender(KEY, [dest], clock=clock, wall=wall)
+
+    def send(self, ts, pos):
+        self.sender.send(ts, pos)
+
+    def close(self):
+        self.sender.close()
+
+
+class Chp2Bridge:
+    """A CHP2 bridge as before CHP3: signed, one-way."""
+
+    def __init__(self, dest, clock, wall):
+        self.dest, self.signer = dest, PoseSigner(KEY, wall=wall)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send(self, ts, pos):
+        self.sock.sendto(self.signer.packet(ts, pos), self.dest)
+
+    def close(self):
+        self.sock.close()
+
+
+def chp3_source(clock, wall):
+    return UdpPoseSource(0, key=KEY, clock=clock, wall=wall)
+
+
+def chp2_source(clock, wall):
+    return UdpPoseSource(0, key=KEY, clock=clock, wall=wall, freshness=None)
+
+
+ATTACKS = {"ramp to 1.5 s": ramp_to(1.5), "1.9 s at once": step_to(1.9)}
+
+
+def table() -> str:
+    """The issue's table, one block per path (markdown)."""
+    cols = {"no delay": no_delay, **{"delay " + k: v for k, v in ATTACKS.items()}}
+    out = []
+    for name, src, bridge in (("CHP2, receive-stamped (before)", chp2_source, Chp2Bridge),
+                              ("CHP3, echo-bounded (after)", chp3_source, Chp3Bridge)):
+        figs = {c: run(src, bridge, d) for c, d in cols.items()}
+        out.append("%s | %s |\n|---|%s" % (name, " | ".join(cols), "---|" * len(cols)))
+        rows = [("cycles moving >= 0.1 m/s with the true hand < 0.1 m away", lambda f: "%d" % f.near_moving),
+                ("closest true distance while moving", lambda f: "%.1f cm" % (f.closest * 100)),
+                ("position-branch cycles, true distance < d_AT - 2 cm", lambda f: "%d" % f.blind_position),
+                ("cycles acting on a pose truly older than 40 ms", lambda f: "%d" % f.too_old_used),
+                ("protective-stop cycles (of %d)" % figs["no delay"].cycles, lambda f: "%d" % f.stops),
+                ("packets not used (of those received)", lambda f: "%d of %d" % (f.refused, f.received)),
+                ("detected after the true age first passed 40 ms",
+                 lambda f: "-" if f.detect_s is None else "%.0f ms" % (f.detect_s * 1e3))]
+        out += ["%s | %s |" % (label, " | ".join(get(figs[c]) for c in cols)) for label, get in rows]
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":
+    print(table())

@@ -14,47 +14,12 @@ import pytest
 import relay_rig as R
 
 from cohaptics.freshness import FreshnessPolicy
-from cohaptics.mocap.pose_auth import PoseSender, PoseSigner, TrackerKey
-from cohaptics.mocap.sources import UdpPoseSource
 
-KEY = TrackerKey(bytes.fromhex("52454c41"), bytes(range(32, 64)), "relay")
 POLICY = FreshnessPolicy()  # the defaults: what `cohaptics run --tracker NAME` uses
+chp3_source, chp2_source, Chp3Bridge, Chp2Bridge = R.chp3_source, R.chp2_source, R.Chp3Bridge, R.Chp2Bridge
 
 
-class Chp3Bridge:
-    def __init__(self, dest, clock, wall):
-        self.sender = PoseSender(KEY, [dest], clock=clock, wall=wall)
-
-    def send(self, ts, pos):
-        self.sender.send(ts, pos)
-
-    def close(self):
-        self.sender.close()
-
-
-class Chp2Bridge:
-    def __init__(self, dest, clock, wall):
-        import socket
-
-        self.dest, self.signer = dest, PoseSigner(KEY, wall=wall)
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-
-    def send(self, ts, pos):
-        self.sock.sendto(self.signer.packet(ts, pos), self.dest)
-
-    def close(self):
-        self.sock.close()
-
-
-def chp3_source(clock, wall):
-    return UdpPoseSource(0, key=KEY, clock=clock, wall=wall)
-
-
-def chp2_source(clock, wall):
-    return UdpPoseSource(0, key=KEY, clock=clock, wall=wall, freshness=None)
-
-
-ATTACKS = {"ramp to 1.5 s": R.ramp_to(1.5), "1.9 s at once": R.step_to(1.9)}
+ATTACKS = R.ATTACKS
 
 
 @pytest.fixture(scope="module")
