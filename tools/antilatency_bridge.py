@@ -125,10 +125,11 @@ def main(argv: list[str] | None = None) -> int:
         print("antilatency_bridge: error: %s" % e, file=sys.stderr)
         return 2
     bridge = Bridge(sender, native=args.frame == "native", tracker_id=args.tracker_id)
+    code = 0
     try:
         bridge.run(_lines(args))
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:  # Ctrl-C: the summary, then 130
+        code = 130
     except OSError as e:  # --exec CMD missing or not executable, or the network is unreachable
         print("antilatency_bridge: error: %s; check --exec and --host" % e, file=sys.stderr)
         return 2
@@ -136,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         bridge.close()
     print("antilatency_bridge: %d poses sent, %d tracker-lost, %d unreadable" % (bridge.sent, bridge.lost, bridge.bad),
           file=sys.stderr)
-    return 0
+    return code
 
 
 if __name__ == "__main__":

@@ -68,48 +68,54 @@ def main(argv: list[str] | None = None) -> int:
             p.error("--also takes HOST:PORT, got %s" % " ".join(args.also))
         except CohapticsError as e:
             p.error(str(e))
-    period = 1.0 / args.rate
-    cx, cy, cz = args.center
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    t0 = time.monotonic()
-    next_t = t0
-    seq = 0
+    sent, code = [0], 0
     try:
-        while True:
-            now = time.monotonic()
-            if now - t0 >= args.duration:
-                break
-            a = 2.0 * math.pi * (now - t0) / args.circle_period
-            pos = (cx + args.radius * math.cos(a), cy + args.radius * math.sin(a), cz)
-            if args.nan_every and seq % args.nan_every == args.nan_every - 1:
-                pos = (math.nan, math.nan, math.nan)
-            # Yaw follows the tangent so the orientation field is exercised too.
-            yaw = a + math.pi / 2
-            quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
-            if signer is not None:
-                signer.send(now, pos, quat, args.tracker_id or 0)
-            else:
-                sock.sendto(encode_packet(seq, now, pos, quat, args.tracker_id), (args.host, args.port))
-            seq += 1
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -0.1:  # fell behind (suspended?): do not burst to catch up
-                next_t = time.monotonic()
-    except KeyboardInterrupt:
-        pass
+        _send_circle(args, signer, sock, sent)
+    except KeyboardInterrupt:  # Ctrl-C: the summary, then 130
+        code = 130
     finally:
         sock.close()
         if signer is not None:
             signer.close()
     if signer is not None:
-        print("sent %d CHP3 poses (%d datagrams), answered %d challenges" % (seq, signer.sent, signer.challenges),
+        print("sent %d CHP3 poses (%d datagrams), answered %d challenges" % (sent[0], signer.sent, signer.challenges),
               file=sys.stderr)
     else:
-        print("sent %d CHP1 packets to %s:%d" % (seq, args.host, args.port), file=sys.stderr)
-    return 0
+        print("sent %d CHP1 packets to %s:%d" % (sent[0], args.host, args.port), file=sys.stderr)
+    return code
 
+
+def _send_circle(args, signer, sock, sent: list) -> None:
+    """The hand on its circle at --rate until --duration; sent[0] counts the poses."""
+    period = 1.0 / args.rate
+    cx, cy, cz = args.center
+    t0 = time.monotonic()
+    next_t = t0
+    seq = 0
+    while True:
+        now = time.monotonic()
+        if now - t0 >= args.duration:
+            break
+        a = 2.0 * math.pi * (now - t0) / args.circle_period
+        pos = (cx + args.radius * math.cos(a), cy + args.radius * math.sin(a), cz)
+        if args.nan_every and seq % args.nan_every == args.nan_every - 1:
+            pos = (math.nan, math.nan, math.nan)
+        # Yaw follows the tangent so the orientation field is exercised too.
+        yaw = a + math.pi / 2
+        quat = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        if signer is not None:  # answers the receivers' challenges, then signs for each
+            signer.send(now, pos, quat, args.tracker_id or 0)
+        else:
+            sock.sendto(encode_packet(seq, now, pos, quat, args.tracker_id), (args.host, args.port))
+        seq += 1
+        sent[0] = seq
+        next_t += period
+        delay = next_t - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -0.1:  # fell behind (suspended?): do not burst to catch up
+            next_t = time.monotonic()
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -415,3 +415,17 @@ def test_udp_pose_sender_tool_signs_and_answers_challenges(tmp_path):
         # Every packet authenticates; the echoes came back and the poses were used.
         assert src.stats.echoes > 0 and src.stats.accepted > 0, src.stats
         assert src.stats.bad_mac == src.stats.malformed == src.stats.other_sender == 0
+
+
+def test_udp_pose_sender_ctrl_c_exits_130_with_its_summary():
+    import signal
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[2] / "tools" / "udp_pose_sender.py"
+    with UdpPoseSource(0) as src:
+        proc = subprocess.Popen([sys.executable, str(tool), "--port", str(src.address[1]), "--duration", "60"],
+                                stderr=subprocess.PIPE, text=True)
+        drain(src, 5, tries=5000)  # it is sending
+        proc.send_signal(signal.SIGINT)
+        err = proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130 and "sent" in err and "Traceback" not in err, err
