@@ -246,3 +246,22 @@ def test_the_sender_clock_may_be_anywhere(link):
         sample, fault = _step(src, bridge, clock)
     assert fault is None and sample is not None and 0 <= clock.t - sample.t <= 0.004 + 1e-9
     assert np.allclose(sample.position, (0.1, 0.2, 0.3))
+
+
+def test_stamps_never_go_back_when_a_new_echo_loosens_the_bound(link):
+    """A later echo over a slower up-link widens the offset bound; the next
+    pose was still made after the last one, so its stamp does not go back
+    (the guard would call it out of order)."""
+    src, bridge, clock = link
+    for _ in range(3):
+        _step(src, bridge, clock)
+    clock.t += src.freshness.interval  # the next read challenges
+    bridge.send(None, (0.1, 0.2, 0.3))
+    _settle()
+    first = src.read()  # stamped exactly (the last echo was immediate); the challenge goes out
+    clock.t += 0.012  # it reaches the bridge 12 ms later (an up-link that slowed)
+    bridge.send(None, (0.1, 0.2, 0.3))  # the echo: offset_hi is 12 ms looser
+    _settle()
+    second = src.read()
+    assert src.take_fault() is None and src.stats.echoes == 2
+    assert second.t > first.t and second.t == pytest.approx(first.t + 0.012, abs=1e-5)

@@ -259,7 +259,7 @@ class UdpPoseSource(PoseSource):
     host: address to bind, loopback by default. Any other address accepts
     poses from the network and needs ``key`` (a TrackerKey): it is refused
     unless ``insecure_unauthenticated=True`` (the CLI's loudly named
-    ``--insecure-unauthenticated-poses``). With a key only valid CHP2 packets
+    ``--insecure-unauthenticated-poses``). With a key only valid CHP3 packets
     of that key count; without one, only CHP1. port 0 picks a free port.
 
     freshness (with ``key``): the age bound (cohaptics.freshness). The
@@ -329,6 +329,7 @@ class UdpPoseSource(PoseSource):
         self._receiver_id = _nonzero_id()
         self._challenge_ctr = 0
         self._echo = EchoClock(self.freshness) if self.freshness is not None else None
+        self._stamp_ref: tuple[float, float] | None = None  # (sender ts, stamp) of the last stamped pose
         self._timestamps = timestamps
         self._tracker_id = tracker_id
         self._key = key
@@ -377,7 +378,7 @@ class UdpPoseSource(PoseSource):
 
     @property
     def authenticated(self) -> bool:
-        """Whether only CHP2 packets under a tracker key are accepted."""
+        """Whether only packets signed with a tracker key are accepted (CHP3; CHP2 without freshness)."""
         return self._key is not None
 
     def take_fault(self) -> SourceFault | None:
@@ -410,7 +411,7 @@ class UdpPoseSource(PoseSource):
     def _peer_ok(self, addr: tuple, now: float) -> bool:
         if self._peer is None or addr == self._peer or now - self._peer_t > self.PEER_RELEASE_S:
             if addr != self._peer and self._echo is not None:  # a new path: nothing known of its delay
-                self._echo = EchoClock(self.freshness)
+                self._echo, self._stamp_ref = EchoClock(self.freshness), None
             self._peer, self._peer_t = addr, now
             return True
         self._report("second_sender", "second_sender", "second_sender: pose packet from %s:%s while %s:%s is "
@@ -474,16 +475,32 @@ class UdpPoseSource(PoseSource):
         if self._echo is not None:
             if echo[0] == self._receiver_id and self._echo.echo(echo[1], ts, now):
                 self.stats.echoes += 1
-            made = self._echo.earliest(ts)
-            if made is None:
+            t = self._stamp(ts, now)
+            if t is None:
                 self.stats.unbounded += 1
                 return
-            t = min(made, now)
         if self._tracker_id is not None and tid != self._tracker_id:
             self.stats.other_id += 1
             return
         self.stats.accepted += 1
         self._latest = PoseSample(t, pos, quat, tid, ts, ctr)
+
+    def _stamp(self, ts: float, now: float) -> float | None:
+        """CHP3: the earliest time a pose stamped ``ts`` can have been made, or None.
+
+        The echo's bound, raised to the last stamp plus the sender time since
+        (less drift): this pose came later (the counter says so), so that is
+        a lower bound too, and the stamps never go back when a new echo
+        loosens the offset bound (the guard would call it out of order)."""
+        made = self._echo.earliest(ts)
+        if made is None:
+            return None
+        ref = self._stamp_ref
+        if ref is not None and ts > ref[0]:
+            made = max(made, ref[1] + (ts - ref[0]) * (1.0 - self.freshness.drift))
+        t = min(made, now)
+        self._stamp_ref = (ts, t)
+        return t
 
     def _challenge(self, now: float) -> None:
         """CHP3: challenge the sender when due, and report a lost age bound."""
