@@ -265,3 +265,11 @@ def test_stamps_never_go_back_when_a_new_echo_loosens_the_bound(link):
     second = src.read()
     assert src.take_fault() is None and src.stats.echoes == 2
     assert second.t > first.t and second.t == pytest.approx(first.t + 0.012, abs=1e-5)
+
+
+def test_the_run_summary_shows_the_echo(link):
+    src, bridge, clock = link
+    for _ in range(3):
+        _step(src, bridge, clock)
+    line = src.summary()
+    assert "faults: none" in line and "CHP3 echoes 1 of 1 challenges" in line and "1 poses before the first echo" in line

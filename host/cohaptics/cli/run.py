@@ -81,18 +81,10 @@ def _tracker_key(name):
 
 
 def _print_pose_stream(tracker) -> None:
-    """What the UDP pose source saw: faults stopped the robot, so show them."""
-    summary = getattr(tracker.source, "summary", None)  # vendor sources (natnet:, qtm:, motioncapture:)
+    """What the pose source saw (UDP and vendor sources have a summary): faults stopped the robot, so show them."""
+    summary = getattr(tracker.source, "summary", None)
     if summary is not None:
         print(summary())
-        return
-    st = getattr(tracker.source, "stats", None)
-    if st is None:
-        return
-    faults = ", ".join("%s %d" % (k, getattr(st, k)) for k in (
-        "bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed", "floods")
-        if getattr(st, k))
-    print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
 
 
 

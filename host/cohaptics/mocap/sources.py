@@ -538,6 +538,20 @@ class UdpPoseSource(PoseSource):
             self._challenge(now)
         return self._latest
 
+    _FAULT_STATS = ("bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed",
+                    "floods", "no_echo", "slow_echo")
+
+    def summary(self) -> str:
+        """One line for the run summary: what the source saw; faults stopped the robot."""
+        st = self.stats
+        faults = ", ".join("%s %d" % (k, getattr(st, k)) for k in self._FAULT_STATS if getattr(st, k))
+        line = "pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none")
+        if self._echo is None:
+            return line
+        rtt = "-" if self._echo.rtt is None else "%.1f ms" % (self._echo.rtt * 1e3)
+        return "%s; CHP3 echoes %d of %d challenges (last round trip %s), %d poses before the first echo" % (
+            line, st.echoes, st.challenges, rtt, st.unbounded)
+
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
