@@ -273,3 +273,14 @@ def test_the_run_summary_shows_the_echo(link):
         _step(src, bridge, clock)
     line = src.summary()
     assert "faults: none" in line and "CHP3 echoes 1 of 1 challenges" in line and "1 poses before the first echo" in line
+
+
+def test_the_bounds_follow_the_loops_period():
+    from cohaptics.mocap import open_tracker
+
+    slow = open_tracker("udp:127.0.0.1:0", tracker_key=KEY, period=0.02)
+    try:
+        assert slow.source.freshness == FreshnessPolicy.for_period(0.02)
+        assert slow.guard.max_age == pytest.approx(0.06) and slow.source.freshness.max_rtt == pytest.approx(0.04)
+    finally:
+        slow.close()

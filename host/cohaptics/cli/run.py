@@ -157,7 +157,8 @@ async def _run(args: argparse.Namespace, recorder=None) -> int:
         clock = ControllerClock()  # in-process hand sources share the loop's clock
         tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1],
                                tracker_key=_tracker_key(args.tracker),
-                               insecure_unauthenticated=args.insecure_unauthenticated_poses, clock=clock)
+                               insecure_unauthenticated=args.insecure_unauthenticated_poses, clock=clock,
+                               period=1.0 / args.rate)
         if args.device != "none":
             quiet_bumble()
             device = await connect(args.device, **identity_kwargs(args))

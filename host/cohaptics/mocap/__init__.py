@@ -178,7 +178,8 @@ class MultiHandTracker:
 def open_tracker(spec: str, calibration: Optional[str] = None,
                  sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
                  insecure_unauthenticated: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> "HandTracker | MultiHandTracker":
+                 clock: Callable[[], float] = time.monotonic,
+                 period: Optional[float] = None) -> "HandTracker | MultiHandTracker":
     """Open a pose source behind the guard, calibration and 1€ filter. A
     simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
     ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
@@ -186,7 +187,9 @@ def open_tracker(spec: str, calibration: Optional[str] = None,
     Every source reads ``clock`` (sim and replay sample at it, UDP and the
     vendor sources stamp a sample when the loop takes it): pass the loop's
     :class:`cohaptics.live.ControllerClock` so they share the controller's time;
-    those return a :class:`MultiHandTracker`, one point per named body."""
+    those return a :class:`MultiHandTracker`, one point per named body.
+    ``period``: the loop's control period, from which a signed UDP source
+    derives its age bounds (FreshnessPolicy.for_period; default 100 Hz)."""
     kind = spec.partition(":")[0].strip().lower()
     fit = RigidFit.load(calibration) if calibration else RigidFit.identity()  # first: a bad file opens nothing
     if kind == "sim" and sim_center is not None and tracker_key is None:
@@ -198,7 +201,8 @@ def open_tracker(spec: str, calibration: Optional[str] = None,
         source = open_source(spec, clock=clock, key=tracker_key)
     else:
         # A UDP source stamps a sample when read() takes it: at the loop's clock too.
-        source = open_source(spec, clock=clock, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
+        source = open_source(spec, clock=clock, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated,
+                             period=period)
     if isinstance(source, BodySource):
         return MultiHandTracker(source, fit)
     return HandTracker(source, fit)

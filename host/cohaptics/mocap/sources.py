@@ -61,6 +61,7 @@ import numpy as np
 from cohaptics.mocap.csvtable import number, read_table
 
 from cohaptics.freshness import EchoClock, FreshnessPolicy
+from cohaptics.timing import RATE_HZ
 
 from ._errors import PoseSourceError
 from .pose_auth import PoseAuthError, TrackerKey, decode_signed, decode_signed3, encode_challenge, wall_us
@@ -232,7 +233,7 @@ class UdpStats:
     last_error: str | None = field(default=None)
 
 
-DEFAULT_FRESHNESS = FreshnessPolicy()
+DEFAULT_FRESHNESS = FreshnessPolicy.for_period(1.0 / RATE_HZ)  # the bounds at the paper's 100 Hz
 
 
 def _nonzero_id() -> bytes:
@@ -754,14 +755,15 @@ class SimulatedHandSource(PoseSource):
 
 
 def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | None = None,
-                insecure_unauthenticated: bool = False) -> PoseSource:
+                insecure_unauthenticated: bool = False, period: float | None = None) -> PoseSource:
     """Open a pose source from a string.
 
     ``udp:PORT`` (binds 127.0.0.1), ``udp:HOST:PORT`` (binds HOST, e.g.
     0.0.0.0 for a bridge on another machine: needs ``key``, see
     UdpPoseSource), ``replay:FILE`` (CSV, see ReplaySource), ``sim`` or
     ``sim:MODE`` with MODE circle, walk or static. ``key`` makes a UDP source
-    accept only CHP2 packets signed with it. ``natnet:``, ``qtm:`` and
+    accept only CHP3 packets signed with it, their age bounded for a loop of
+    control ``period`` seconds (FreshnessPolicy.for_period; default 100 Hz). ``natnet:``, ``qtm:`` and
     ``motioncapture:`` open a vendor's client (see cohaptics.mocap.vendors);
     they follow named rigid bodies and need their ``mocap-*`` extra.
     """
@@ -778,8 +780,9 @@ def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | N
             port_n = int(port)
         except ValueError:
             raise PoseSourceError("bad mocap source %r: UDP port must be a number; %s" % (spec, usage)) from None
+        freshness = DEFAULT_FRESHNESS if period is None else FreshnessPolicy.for_period(period)
         return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock, key=key,
-                             insecure_unauthenticated=insecure_unauthenticated)
+                             insecure_unauthenticated=insecure_unauthenticated, freshness=freshness)
     if kind == "replay":
         if not rest:
             raise PoseSourceError("bad mocap source %r: missing file name; %s" % (spec, usage))
