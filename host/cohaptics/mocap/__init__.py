@@ -11,7 +11,7 @@ Typical use, once per control tick::
 
 HandTracker keeps the safety-relevant order in one place: every sample, and
 every fault the source saw on its input (bad MAC, second sender, counter
-jump, flood), goes through the SampleGuard first (tracker clock, tracker frame), is then
+jump, flood, a missing or slow echo), goes through the SampleGuard first (tracker clock, tracker frame), is then
 transformed to the base frame and filtered; any fault resets the filter so
 it never smooths across a gap or glitch. ``position`` is None whenever ok is
 False: there is no stale "last known" position to mistake for the hand.
@@ -34,7 +34,7 @@ from .calibration import CalibrationError, CalibrationWarning, RigidFit, fit_rig
 from .guard import SampleGuard, Verdict
 from .bodies import BodySource
 from .one_euro import OneEuroFilter
-from .pose_auth import PoseSigner, TrackerKey
+from .pose_auth import PoseSender, PoseSigner, TrackerKey
 from .vendors import VENDOR_KINDS
 from .sources import (
     PoseSample,
@@ -56,6 +56,7 @@ __all__ = [
     "MultiHandTracker",
     "OneEuroFilter",
     "PoseSample",
+    "PoseSender",
     "PoseSigner",
     "PoseSource",
     "PoseSourceError",

@@ -8,7 +8,7 @@ per tracker bridge, kept in the key store's ``trackers`` namespace; see
 Security, "Pose stream".
 
 The formats are specified for implementers in protocol/PROTOCOL.md, "Pose
-stream" (golden vectors: ``pose`` in golden_vectors.json); this module is
+stream" (golden vectors: protocol/pose_vectors.json); this module is
 their code. ``CHP3`` adds the echo: the receiver challenges the bridge with
 a signed nonce (``CHC3``), the bridge copies it into its next poses, and the
 round trip bounds the true age of every pose (:mod:`cohaptics.freshness`).
