@@ -38,7 +38,7 @@ import numpy as np
 
 from cohaptics.control.apf import Branch
 from cohaptics.control.config import APFConfig
-from cohaptics.live import GoalCycler, default_goals, run_live
+from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, default_goals, run_live
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.pose_auth import PoseSender, PoseSigner, TrackerKey
 from cohaptics.mocap.sources import UdpPoseSource
@@ -230,8 +230,9 @@ def run(make_source: Callable, make_sender: Callable, delay: Callable[[float], f
 
     tracker = HandTracker(source)
     try:
-        asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(default_goals(robot)), config=cfg,
-                             duration=seconds, clock=vt, on_cycle=on_cycle))
+        asyncio.run(run_live(robot, tracker, None, goals=GoalCycler(default_goals(robot)),
+                             spec=LiveSpec(config=cfg, duration=seconds), clock=vt,
+                             hooks=LiveHooks(on_cycle=on_cycle)))
     finally:
         tracker.close()
         relay.close()
