@@ -128,3 +128,12 @@ def test_seeded_random_moves_micropython_same_as_cpython():
     row = eval(out.strip())  # a tuple of numbers the port printed
     _within(*row[:4])
     assert row == pytest.approx(_cpython_run(MP_SEED), abs=1e-6)
+
+
+def test_soak_tool_runs_and_reports():
+    import subprocess
+
+    out = subprocess.run([sys.executable, str(ROOT / "tools" / "soak_contact_path.py"), "--moves", "40", "--per-run",
+                          "40"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1].startswith("PASS: ")
