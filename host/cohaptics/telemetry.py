@@ -31,6 +31,8 @@ from typing import Any, Dict, Iterable, List, Optional, Protocol, Tuple, runtime
 
 import numpy as np
 
+from cohaptics.control.apf import BRANCH_CODES  # the controller's branches as the numbers rows carry
+
 __all__ = ["Cycle", "Event", "EVENT_KINDS", "Sink", "Telemetry", "BRANCH_CODES", "ROW", "ROW_INDEX", "width",
            "offsets", "cycle_row"]
 
@@ -44,8 +46,6 @@ EVENT_KINDS = (
     "run_end",          # fields: the run's summary
 )
 
-# The controller's branches as the numbers plots and recordings carry.
-BRANCH_CODES = {"position": 0, "collision_I": 1, "collision_II": 2, "fdcm": 3, "protective_stop": 4}
 
 # (field, width, unit / meaning). A row is one flat tuple of floats: these
 # fields' values in order, each field its width of columns (offsets()).

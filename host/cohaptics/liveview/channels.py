@@ -120,17 +120,17 @@ def _json_channel(topic: str, schema: dict, ctx: Any) -> Any:
 class LiveChannels:
     """The live view's channels in ``ctx``; :meth:`log_rows` and
     :meth:`log_event` turn rows and events into their messages.
-    ``kinematics``: the robot's model (links are drawn from it); ``d_at`` /
-    ``d_act``: the controller's thresholds (drawn as spheres); ``scene_hz``:
+    ``kinematics``: the robot's model (links are drawn from it); ``zones``:
+    the controller's thresholds (d_AT, d_ACT), drawn as spheres; ``scene_hz``:
     the scene's rate (0: every row)."""
 
-    def __init__(self, ctx: Any, kinematics: Kinematics, *, d_at: float, d_act: float, scene_hz: float) -> None:
+    def __init__(self, ctx: Any, kinematics: Kinematics, *, zones: "tuple[float, float]", scene_hz: float) -> None:
         self.scene = SceneUpdateChannel(topics.SCENE, context=ctx)
         self.tf = FrameTransformsChannel(topics.TRANSFORMS, context=ctx)
         self.control = _json_channel(topics.CONTROL, topics.CONTROL_SCHEMA, ctx).base  # raw bytes: no wrapper
         self.device = _json_channel(topics.DEVICE, topics.DEVICE_SCHEMA, ctx).base
         self.events = _json_channel(topics.EVENTS, topics.EVENT_SCHEMA, ctx).base
-        self._builder = SceneBuilder(kinematics, d_at, d_act)
+        self._builder = SceneBuilder(kinematics, *zones)
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
         self._next_scene = -math.inf
         self._prev: Optional[tuple] = None  # (t, tcp) of the last row, for the TCP speed

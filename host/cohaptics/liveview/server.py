@@ -38,8 +38,8 @@ SUBPROTOCOL = "foxglove.sdk.v1"  # the only WebSocket subprotocol foxglove-sdk's
 class LiveView:
     """A :class:`cohaptics.telemetry.Sink` serving the loop live to Foxglove.
 
-    ``kinematics``: the robot's model (links are drawn from it); ``d_at`` /
-    ``d_act``: the controller's thresholds (drawn as spheres). ``port`` 0
+    ``kinematics``: the robot's model (links are drawn from it); ``zones``:
+    the controller's thresholds (d_AT, d_ACT), drawn as spheres. ``port`` 0
     picks a free one (read it back from :attr:`port`).
 
     ``cycle()`` / ``event()`` only copy the record into a bounded queue; a
@@ -47,11 +47,11 @@ class LiveView:
     ``publish_period`` s (a lone log call wakes the SDK's runtime: up to
     ms measured here; back to back they cost ~1 us)."""
 
-    def __init__(self, kinematics: Kinematics, *, d_at: float, d_act: float, host: str = LOOPBACK,
+    def __init__(self, kinematics: Kinematics, *, zones: "tuple[float, float]", host: str = LOOPBACK,
                  port: int = DEFAULT_PORT, scene_hz: float = 30.0, name: str = "cohaptics",
                  publish_period: float = 0.02, queue_len: int = 1000) -> None:
         self._ctx = foxglove.Context()  # our own: a recording's channels stay apart
-        self.channels = LiveChannels(self._ctx, kinematics, d_at=d_at, d_act=d_act, scene_hz=scene_hz)
+        self.channels = LiveChannels(self._ctx, kinematics, zones=zones, scene_hz=scene_hz)
         self.server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx)
         self.host = host
         self.cycles = 0

@@ -12,25 +12,19 @@ Timestamps (``PoseSample.t``) are seconds on the consumer's clock (by default
 
 UDP packet formats
 ------------------
-``CHP2`` (authenticated; code in :mod:`cohaptics.mocap.pose_auth`) is
-required whenever the source binds anything but loopback, and whenever a
-tracker key is given. One pose per datagram, little-endian, exactly 69 bytes::
+protocol/PROTOCOL.md, "Pose stream", specifies them all for implementers
+(byte order, floats, quaternion order, units, the timestamp, the order of
+checks, the echo); protocol/pose_vectors.json has golden vectors.
 
-    offset size type      field
-    0      4    bytes     magic b"CHP2"
-    4      4    bytes     sender id: the tracker key's id
-    8      8    u64       counter: strictly increasing per key; the sender's
-                          wall clock in microseconds since the Unix epoch,
-                          bumped by 1 when two packets share a microsecond
-    16     8    f64       timestamp, seconds, sender's monotonic clock
-    24     12   3 x f32   position x, y, z in metres, tracker frame
-    36     16   4 x f32   orientation quaternion w, x, y, z
-    52     1    u8        tracker id
-    53     16   bytes     tag = HMAC-SHA256(key, b"CHP2-pose" . bytes 0..52)[0:16]
-
+``CHP3`` (authenticated, 81 bytes; code in :mod:`cohaptics.mocap.pose_auth`)
+is what a source with a tracker key takes, and a key is required whenever
+the source binds anything but loopback. It is ``CHP2``'s fields (magic,
+sender id, counter, timestamp, pose, tracker id) plus the echo of the
+receiver's newest signed ``CHC3`` challenge, under an HMAC-SHA256 tag; the
+echo bounds every pose's true age (:mod:`cohaptics.freshness`). ``CHP2``
+(69 bytes, no echo) is taken only with ``freshness=None``, on loopback.
 The key is the tracker bridge's 32-byte secret from the key store
-(``cohaptics keys tracker new NAME``). Threat model: protocol/PROTOCOL.md,
-Security, "Pose stream".
+(``cohaptics keys tracker new NAME``).
 
 ``CHP1`` (unauthenticated, loopback only unless the user opts out loudly):
 one pose per datagram, little-endian, no padding::
@@ -66,8 +60,11 @@ import numpy as np
 
 from cohaptics.mocap.csvtable import number, read_table
 
+from cohaptics.freshness import EchoClock, FreshnessPolicy
+from cohaptics.timing import RATE_HZ
+
 from ._errors import PoseSourceError
-from .pose_auth import PoseAuthError, TrackerKey, decode_signed
+from .pose_auth import PoseAuthError, TrackerKey, decode_signed, decode_signed3, encode_challenge, wall_us
 
 __all__ = [
     "PACKET_MAGIC",
@@ -97,6 +94,7 @@ PACKET_SIZE_WITH_ID = _PACKET_ID.size  # 45
 
 # What UdpPoseSource.take_fault() may report; the guard stops the robot on each.
 SOURCE_FAULT_CODES = ("malformed", "bad_mac", "other_sender", "second_sender", "seq_jump", "replay", "flood",
+                      "no_echo", "slow_echo",  # CHP3: the age bound is lost (cohaptics.freshness)
                       # vendor sources (cohaptics.mocap.bodies):
                       "frame_drop", "restart", "disconnected", "body_lost")
 
@@ -227,7 +225,24 @@ class UdpStats:
     jumps: int = 0  # counter ahead of the stream by more than the window
     stale_counter: int = 0  # CHP2 counter too far from this host's wall clock
     floods: int = 0  # reads that hit MAX_PACKETS_PER_READ
+    challenges: int = 0  # CHP3: CHC3 challenges sent
+    echoes: int = 0  # CHP3: challenges answered in time
+    no_echo: int = 0  # CHP3: reads while a challenge went unanswered (latched until a good echo)
+    slow_echo: int = 0  # CHP3: reads while the last echo came back too late (latched likewise)
+    unbounded: int = 0  # CHP3: valid packets before the first echo: age unknown, not used
     last_error: str | None = field(default=None)
+
+
+DEFAULT_FRESHNESS = FreshnessPolicy.for_period(1.0 / RATE_HZ)  # the bounds at the paper's 100 Hz
+
+
+def _nonzero_id() -> bytes:
+    import secrets
+
+    while True:
+        rid = secrets.token_bytes(4)
+        if any(rid):
+            return rid
 
 
 def _is_loopback(host: str) -> bool:
@@ -240,17 +255,29 @@ def _is_loopback(host: str) -> bool:
 
 
 class UdpPoseSource(PoseSource):
-    """Receives ``CHP2`` (with ``key``) or ``CHP1`` datagrams on a UDP port.
+    """Receives ``CHP3`` (with ``key``) or ``CHP1`` datagrams on a UDP port.
 
     host: address to bind, loopback by default. Any other address accepts
     poses from the network and needs ``key`` (a TrackerKey): it is refused
     unless ``insecure_unauthenticated=True`` (the CLI's loudly named
-    ``--insecure-unauthenticated-poses``). With a key only valid CHP2 packets
+    ``--insecure-unauthenticated-poses``). With a key only valid CHP3 packets
     of that key count; without one, only CHP1. port 0 picks a free port.
 
-    timestamps: "receive" (default) stamps each sample with ``clock()`` when
-    read() takes it off the socket; "source" uses the sender's timestamp as
-    is (only valid when the sender stamps with this host's monotonic clock).
+    freshness (with ``key``): the age bound (cohaptics.freshness). The
+    source challenges its sender every ``interval`` with a signed CHC3 nonce
+    and stamps every sample with the earliest time it can have been made
+    (``EchoClock.earliest`` of the sender's timestamp, at most ``clock()``),
+    so the guard's age check (``max_age``, the policy's) bounds the true
+    age. A missing or slow echo is a fault (``no_echo``, ``slow_echo``);
+    packets before the first echo are not used (age unknown). Only CHP3 is
+    taken. ``freshness=None`` takes the older CHP2 instead, receive-stamped:
+    a relay can then delay every pose unseen, so it is refused unless the
+    source binds loopback.
+
+    timestamps (without freshness): "receive" (default) stamps each sample
+    with ``clock()`` when read() takes it off the socket; "source" uses the
+    sender's timestamp as is (only valid when the sender stamps with this
+    host's monotonic clock).
 
     tracker_id: if set, packets of other ids are ignored (not a fault).
 
@@ -282,7 +309,7 @@ class UdpPoseSource(PoseSource):
     def __init__(self, port: int, host: str = "127.0.0.1", *, timestamps: str = "receive",
                  tracker_id: int | None = None, clock: Clock = time.monotonic, key: TrackerKey | None = None,
                  insecure_unauthenticated: bool = False, max_skew: float = 2.0,
-                 wall: Clock = time.time) -> None:
+                 wall: Clock = time.time, freshness: FreshnessPolicy | None = DEFAULT_FRESHNESS) -> None:
         if timestamps not in ("receive", "source"):
             raise PoseSourceError("timestamps must be 'receive' or 'source', got %r" % (timestamps,))
         if not 0 <= int(port) <= 65535:
@@ -294,7 +321,16 @@ class UdpPoseSource(PoseSource):
                 "refusing unauthenticated hand poses from the network on %s:%s: create a tracker key with "
                 "'cohaptics keys tracker new NAME' and pass --tracker NAME, or bind 127.0.0.1 "
                 "(--insecure-unauthenticated-poses accepts spoofable poses)" % (host, port))
+        if key is not None and freshness is None and not _is_loopback(host):
+            raise PoseSourceError(
+                "refusing CHP2 hand poses from the network on %s:%s: their age cannot be bounded (a relay could "
+                "delay every pose unseen); keep the default freshness and run a CHP3 bridge" % (host, port))
         self._clock, self._wall = clock, wall
+        self.freshness = freshness if key is not None else None
+        self._receiver_id = _nonzero_id()
+        self._challenge_ctr = 0
+        self._echo = EchoClock(self.freshness) if self.freshness is not None else None
+        self._stamp_ref: tuple[float, float] | None = None  # (sender ts, stamp) of the last stamped pose
         self._timestamps = timestamps
         self._tracker_id = tracker_id
         self._key = key
@@ -332,8 +368,18 @@ class UdpPoseSource(PoseSource):
         return self._sock.getsockname()[:2]
 
     @property
+    def max_age(self) -> float | None:
+        """The oldest a sample may be (the freshness policy's), None without one."""
+        return None if self.freshness is None else self.freshness.max_age
+
+    @property
+    def echo(self) -> EchoClock | None:
+        """The round-trip state of the CHP3 sender (None without freshness)."""
+        return self._echo
+
+    @property
     def authenticated(self) -> bool:
-        """Whether only CHP2 packets under a tracker key are accepted."""
+        """Whether only packets signed with a tracker key are accepted (CHP3; CHP2 without freshness)."""
         return self._key is not None
 
     def take_fault(self) -> SourceFault | None:
@@ -347,11 +393,15 @@ class UdpPoseSource(PoseSource):
             self._fault = SourceFault(code, reason)
 
     def _decode(self, data: bytes):
-        """(counter, ts, pos, quat, tid) or None after reporting the fault."""
+        """(counter, ts, pos, quat, tid, echo) or None after reporting the fault;
+        echo is the CHP3 (receiver id, nonce), else None."""
         try:
+            if self._echo is not None:
+                p = decode_signed3(data, self._key)
+                return p.counter, p.t, p.position, p.orientation, p.tracker_id, (p.receiver, p.nonce)
             if self._key is not None:
-                return decode_signed(data, self._key)
-            return decode_packet(data)
+                return decode_signed(data, self._key) + (None,)
+            return decode_packet(data) + (None,)
         except PoseAuthError as e:
             counter = {"bad_mac": "bad_mac", "other_sender": "other_sender"}.get(e.code, "malformed")
             self._report(counter, e.code, "%s: %s" % (e.code, e))
@@ -361,6 +411,8 @@ class UdpPoseSource(PoseSource):
 
     def _peer_ok(self, addr: tuple, now: float) -> bool:
         if self._peer is None or addr == self._peer or now - self._peer_t > self.PEER_RELEASE_S:
+            if addr != self._peer and self._echo is not None:  # a new path: nothing known of its delay
+                self._echo, self._stamp_ref = EchoClock(self.freshness), None
             self._peer, self._peer_t = addr, now
             return True
         self._report("second_sender", "second_sender", "second_sender: pose packet from %s:%s while %s:%s is "
@@ -416,16 +468,56 @@ class UdpPoseSource(PoseSource):
         fields = self._decode(data)
         if fields is None or not self._peer_ok(addr, now):
             return
-        ctr, ts, pos, quat, tid = fields
+        ctr, ts, pos, quat, tid, echo = fields
         if not self._in_line(ctr, now):
             return
         self._last_seq = ctr
+        t = ts if self._timestamps == "source" else now
+        if self._echo is not None:
+            if echo[0] == self._receiver_id and self._echo.echo(echo[1], ts, now):
+                self.stats.echoes += 1
+            t = self._stamp(ts, now)
+            if t is None:
+                self.stats.unbounded += 1
+                return
         if self._tracker_id is not None and tid != self._tracker_id:
             self.stats.other_id += 1
             return
         self.stats.accepted += 1
-        t = ts if self._timestamps == "source" else now
         self._latest = PoseSample(t, pos, quat, tid, ts, ctr)
+
+    def _stamp(self, ts: float, now: float) -> float | None:
+        """CHP3: the earliest time a pose stamped ``ts`` can have been made, or None.
+
+        The echo's bound, raised to the last stamp plus the sender time since
+        (less drift): this pose came later (the counter says so), so that is
+        a lower bound too, and the stamps never go back when a new echo
+        loosens the offset bound (the guard would call it out of order)."""
+        made = self._echo.earliest(ts)
+        if made is None:
+            return None
+        ref = self._stamp_ref
+        if ref is not None and ts > ref[0]:
+            made = max(made, ref[1] + (ts - ref[0]) * (1.0 - self.freshness.drift))
+        t = min(made, now)
+        self._stamp_ref = (ts, t)
+        return t
+
+    def _challenge(self, now: float) -> None:
+        """CHP3: challenge the sender when due, and report a lost age bound."""
+        if self._peer is not None:
+            nonce = self._echo.challenge(now)  # issued before it is sent: the round trip can only be longer
+            if nonce is not None:
+                self._challenge_ctr = max(self._challenge_ctr + 1, wall_us(self._wall))
+                try:
+                    self._sock.sendto(encode_challenge(self._key, self._receiver_id, self._challenge_ctr, nonce),
+                                      self._peer)
+                    self.stats.challenges += 1
+                except OSError as e:  # no route, full buffer: the echo will be missing, which is a fault
+                    self.stats.last_error = str(e)
+        fault = self._echo.fault(now)
+        if fault is not None:
+            self._report(fault.code, fault.code, fault.reason)
 
     def read(self) -> PoseSample | None:
         if self._sock is None:
@@ -443,7 +535,23 @@ class UdpPoseSource(PoseSource):
         else:  # more may be waiting: the newest sample is not known
             self._report("floods", "flood", "flood: more than %d datagrams waited on the pose port in one cycle"
                          % self.MAX_PACKETS_PER_READ)
+        if self._echo is not None:
+            self._challenge(now)
         return self._latest
+
+    _FAULT_STATS = ("bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed",
+                    "floods", "no_echo", "slow_echo")
+
+    def summary(self) -> str:
+        """One line for the run summary: what the source saw; faults stopped the robot."""
+        st = self.stats
+        faults = ", ".join("%s %d" % (k, getattr(st, k)) for k in self._FAULT_STATS if getattr(st, k))
+        line = "pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none")
+        if self._echo is None:
+            return line
+        rtt = "-" if self._echo.rtt is None else "%.1f ms" % (self._echo.rtt * 1e3)
+        return "%s; CHP3 echoes %d of %d challenges (last round trip %s), %d poses before the first echo" % (
+            line, st.echoes, st.challenges, rtt, st.unbounded)
 
     def close(self) -> None:
         if self._sock is not None:
@@ -647,14 +755,15 @@ class SimulatedHandSource(PoseSource):
 
 
 def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | None = None,
-                insecure_unauthenticated: bool = False) -> PoseSource:
+                insecure_unauthenticated: bool = False, period: float | None = None) -> PoseSource:
     """Open a pose source from a string.
 
     ``udp:PORT`` (binds 127.0.0.1), ``udp:HOST:PORT`` (binds HOST, e.g.
     0.0.0.0 for a bridge on another machine: needs ``key``, see
     UdpPoseSource), ``replay:FILE`` (CSV, see ReplaySource), ``sim`` or
     ``sim:MODE`` with MODE circle, walk or static. ``key`` makes a UDP source
-    accept only CHP2 packets signed with it. ``natnet:``, ``qtm:`` and
+    accept only CHP3 packets signed with it, their age bounded for a loop of
+    control ``period`` seconds (FreshnessPolicy.for_period; default 100 Hz). ``natnet:``, ``qtm:`` and
     ``motioncapture:`` open a vendor's client (see cohaptics.mocap.vendors);
     they follow named rigid bodies and need their ``mocap-*`` extra.
     """
@@ -671,8 +780,9 @@ def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | N
             port_n = int(port)
         except ValueError:
             raise PoseSourceError("bad mocap source %r: UDP port must be a number; %s" % (spec, usage)) from None
+        freshness = DEFAULT_FRESHNESS if period is None else FreshnessPolicy.for_period(period)
         return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock, key=key,
-                             insecure_unauthenticated=insecure_unauthenticated)
+                             insecure_unauthenticated=insecure_unauthenticated, freshness=freshness)
     if kind == "replay":
         if not rest:
             raise PoseSourceError("bad mocap source %r: missing file name; %s" % (spec, usage))

@@ -36,6 +36,10 @@ from . import schemas as S
 
 __all__ = ["RunLog", "Recording", "read_recording", "RecordingError", "restore", "CHUNK_LIMIT"]
 
+# A run whose run_start has no period_s was written before runs stated
+# their period, when every loop ran at 100 Hz: a fact about those files,
+# not the host's rate (cohaptics.timing), which every new run records.
+LEGACY_PERIOD_S = 0.01
 CHUNK_LIMIT = 64 << 20  # bytes of one decompressed chunk (the recorder writes 256 kB ones)
 _MAX_POINTS = 4096
 
@@ -113,7 +117,7 @@ def _positive(meta: dict, key: str, default: float) -> float:
 
 
 def _stride(meta: dict, hz: Optional[float]) -> int:
-    period = _positive(meta, "period_s", 0.01)
+    period = _positive(meta, "period_s", LEGACY_PERIOD_S)
     if hz is None:
         return 1
     return max(1, min(1 << 20, int(round(1.0 / (hz * period)))))

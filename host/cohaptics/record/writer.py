@@ -112,8 +112,8 @@ class McapRecorder:
 
         apf = APFConfig()
         self._rows_too = views  # without: the events still go through the live view's channel
-        return LiveChannels(self._ctx, kinematics if kinematics is not None else Kinematics(), d_at=apf.d_at,
-                            d_act=apf.d_act, scene_hz=scene_hz)
+        return LiveChannels(self._ctx, kinematics if kinematics is not None else Kinematics(),
+                            zones=(apf.d_at, apf.d_act), scene_hz=scene_hz)
 
     # --- the loop's side: quick, never waits for the disk -------------------------
 

@@ -28,7 +28,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from cohaptics.telemetry import BRANCH_CODES
+from cohaptics.control.apf import BRANCH_CODES, BRANCH_NAMES  # beside Branch; re-exported for the metrics' readers
 
 from .effects import PAPER_EXP3, P_VALUE_NOTE, exp1_per_seed_claims, exp3_effects, exp3_per_seed_claims
 
@@ -52,7 +52,6 @@ __all__ = [
     "exp1_metrics",
 ]
 
-BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
 AVOID_CODES = (1, 2)
 
 
