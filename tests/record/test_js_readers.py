@@ -58,4 +58,7 @@ def test_typescript_reader_decodes_every_message_of_a_real_run(tmp_path):
                  "--record", str(path)]) == 0
     out = _check(path)
     device = out["samples"][topics.DEVICE]
-    assert device["link"] == "up" and out["channels"][topics.CONTROL]["messages"] > 100
+    cycles = out["channels"][topics.CONTROL]["messages"]
+    assert device["link"] == "up" and cycles > 100
+    # STATUS events between the cycles do not split the analysis batches: one message per 100 rows
+    assert out["channels"][S.ANALYSIS_TOPIC]["messages"] <= cycles // S.BATCH + 2

@@ -149,8 +149,8 @@ def _cycle(t):
 def test_a_full_queue_drops_batches_and_never_blocks_the_loop(tmp_path, monkeypatch):
     rec = McapRecorder(tmp_path / "slow.mcap", batch=2, max_pending=3)
     gate = threading.Event()
-    real = rec._write_rows
-    monkeypatch.setattr(rec, "_write_rows", lambda *a: (gate.wait(30), real(*a)))  # a disk that stalls
+    real = rec._write_batch
+    monkeypatch.setattr(rec, "_write_batch", lambda *a: (gate.wait(30), real(*a)))  # a disk that stalls
     rec.event(Event(0.0, time.time(), "run_start", {"n_points": 1}))
     for k in range(40):
         rec.cycle(_cycle(k * 0.01))  # returns at once although nothing is written
@@ -162,7 +162,7 @@ def test_a_full_queue_drops_batches_and_never_blocks_the_loop(tmp_path, monkeypa
 
 def test_a_failing_recorder_is_dropped_by_the_telemetry_with_a_warning(tmp_path, monkeypatch, capsys):
     rec = McapRecorder(tmp_path / "full.mcap", batch=1)
-    monkeypatch.setattr(rec, "_write_rows", lambda *a: (_ for _ in ()).throw(OSError(28, "No space left on device")))
+    monkeypatch.setattr(rec, "_write_batch", lambda *a: (_ for _ in ()).throw(OSError(28, "No space left on device")))
     tel = Telemetry([rec])
     tel.event(Event(0.0, time.time(), "run_start", {"n_points": 1}))
     for k in range(2000):  # until the writer thread has failed and the next call reports it

@@ -218,17 +218,23 @@ class McapRecorder:
         self.batches += 1
 
     def _write_batch(self, b: _Batch) -> None:
+        """The views row by row, events in their place between the rows (a
+        STATUS shows in the device messages after it); then the batch's rows
+        as one analysis message."""
         rows: List[tuple] = []
         texts: List[Any] = []
-        ch, off, ns_of = self.channels, b.offset, _ns
+        start = 0  # first row not yet logged on the views
+        ch, off = self.channels, b.offset
+        width = sum(w for _, w in S.offsets(b.n_points).values())
         for x in b.items:
+            if not isinstance(x, Event) and len(x[0] if isinstance(x[0], tuple) else x) != width:
+                raise RecorderError("a row does not fit the %d-point layout of %d values" % (b.n_points, width))
             if isinstance(x, Event):
-                if rows:
-                    self._write_rows(rows, texts, b)
-                    rows, texts = [], []
+                self._log_views(rows[start:], texts[start:], b)
+                start = len(rows)
                 if x.kind == "run_start":
                     ch.set_thresholds(x.fields)
-                ch.log_event(x, ns_of(off + x.t))
+                ch.log_event(x, _ns(off + x.t))
                 if x.kind == "run_end":
                     self._w.flush()  # the run's end is on disk
             elif isinstance(x[0], tuple):  # a cycle's (row, texts)
@@ -237,17 +243,17 @@ class McapRecorder:
             else:
                 rows.append(x)
                 texts.append(None)
+        self._log_views(rows[start:], texts[start:], b)
         if rows:
-            self._write_rows(rows, texts, b)
+            self._write_analysis(rows, b)
 
-    def _write_rows(self, rows: List[tuple], texts: List[Any], b: _Batch) -> None:
+    def _log_views(self, rows: List[tuple], texts: List[Any], b: _Batch) -> None:
+        if rows and self._rows_too:
+            self.channels.log_rows(rows, b.n_points, [_ns(b.offset + r[0]) for r in rows], texts)
+
+    def _write_analysis(self, rows: List[tuple], b: _Batch) -> None:
         at = S.offsets(b.n_points)
         n, width = len(rows), sum(w for _, w in at.values())
-        if any(len(r) != width for r in rows):
-            raise RecorderError("a row does not fit the %d-point layout of %d values" % (b.n_points, width))
-        off = b.offset
-        if self._rows_too:
-            self.channels.log_rows(rows, b.n_points, [_ns(off + r[0]) for r in rows], texts)
         # Column-major: each field's (width, n) block is one contiguous run of
         # bytes, encoded straight from a memoryview with no copy per field.
         cols = np.fromiter(chain.from_iterable(rows), "<f8", n * width).reshape(n, width).T.copy()
@@ -255,7 +261,7 @@ class McapRecorder:
         step = 8 * n
         body = ", ".join('"%s": "%s"' % (f, base64.b64encode(mv[first * step:(first + w) * step]).decode("ascii"))
                          for f, (first, w) in at.items())
-        self._analysis.log(('{"n": %d, %s}' % (n, body)).encode("ascii"), _ns(off + rows[0][0]))
+        self._analysis.log(('{"n": %d, %s}' % (n, body)).encode("ascii"), _ns(b.offset + rows[0][0]))
 
     def close(self) -> None:
         """Write what is queued, the summary and the footer; close the file.
