@@ -15,26 +15,36 @@ from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
-from cohaptics.cell.bus import encode_points, open_session
-from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
+from cohaptics.cell.bus import KIND_POINTS, Sealer, echo_subscriber, encode_points, open_session
+from cohaptics.cell.echo import EchoBook
+from cohaptics.mocap.pose_auth import TrackerKey
 
 from cell_helpers import client_bus
 
 
 class RawTracker:
-    """Publishes a worker's points exactly as told: ``position`` (NaN allowed),
-    ``burst`` messages per step (a flood), signed with ``key``."""
+    """Publishes tracker ``name``'s points for ``worker`` exactly as told:
+    ``position`` (NaN allowed), ``burst`` messages per step (a flood), signed
+    with ``key``, echoing the robots' challenges as a tracker node does."""
 
-    def __init__(self, port: int, keys: Any, worker: str, key: TrackerKey, position) -> None:
+    def __init__(self, port: int, keys: Any, worker: str, key: TrackerKey, position, name: str = "tracker") -> None:
         self.session = open_session(client_bus(port))
-        self.pub = self.session.declare_publisher(keys.points(worker))
-        self.signer = PoseSigner(key)
+        self.key_expr = keys.points(name)
+        self.pub = self.session.declare_publisher(self.key_expr)
+        self.sealer = Sealer(key)
+        self.echoes = EchoBook(self.sealer.now)
+        self._sub = echo_subscriber(self.session, keys, "robot", self.echoes, None)
+        self.worker = worker
         self.position = np.asarray(position, dtype=float)
         self.burst = 1
 
+    def message(self) -> bytes:
+        body = encode_points(time.monotonic(), {self.worker: self.position}, 1)
+        return self.sealer.seal(KIND_POINTS, self.key_expr, body, self.echoes.take(self.sealer.now()))
+
     def step(self) -> None:
         for _ in range(self.burst):
-            self.pub.put(encode_points(self.signer, time.monotonic(), self.position))
+            self.pub.put(self.message())
 
     def close(self) -> None:
         self.session.close()
@@ -122,7 +132,7 @@ class Observer:
     """Watches the cell from its own session: verified robot states and cue reports."""
 
     def __init__(self, port: int, keys: Any, cell_keys: Any) -> None:
-        from cohaptics.cell.bus import KIND_HEALTH, KIND_STATE, open_sealed
+        from cohaptics.cell.bus import KIND_HEALTH, KIND_STATE, decode_health, decode_state, open_frame
 
         self.session = open_session(client_bus(port))
         self._lock = threading.Lock()
@@ -131,13 +141,15 @@ class Observer:
 
         def on_state(s: Any) -> None:
             r = keys.name_of(s.key_expr)
-            _, body = open_sealed(s.payload.to_bytes(), cell_keys.robot[r], KIND_STATE)
+            f = open_frame(s.payload.to_bytes(), cell_keys.robot[r], KIND_STATE, keys.state(r))
+            body = decode_state(f.body, r)
             with self._lock:
                 self.states.setdefault(r, []).append(body)
 
         def on_report(s: Any) -> None:
             w = keys.name_of(s.key_expr)
-            _, body = open_sealed(s.payload.to_bytes(), cell_keys.haptics[w], KIND_HEALTH)
+            f = open_frame(s.payload.to_bytes(), cell_keys.haptics[w], KIND_HEALTH, keys.health(w))
+            body = decode_health(f.body, w)
             with self._lock:
                 self.reports[w] = body
 

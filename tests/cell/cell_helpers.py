@@ -85,7 +85,7 @@ class Cell:
     def make_tracker(self, hands=None) -> TrackerNode:
         hands = hands or self.hands
         return TrackerNode(client_bus(self.port), self.kx, {w: HandTracker(h) for w, h in hands.items()},
-                           {w: self.keys.tracker[w] for w in hands})
+                           self.keys.tracker, robots=self.roster.robots)
 
     def make_robot(self, r: str, port: int | None = None) -> RobotNode:
         cfg = RobotNodeConfig(r, self.roster, **self.robot_kw)

@@ -71,7 +71,7 @@ def raw_cell():
 
     def make(**kw):
         c = Cell(workers=("w1",), robots=("r1",), tracker=False, hands={"w1": FixedHand(NEAR)}, **kw).start()
-        raw = RawTracker(c.port, c.kx, "w1", c.keys.tracker["w1"], NEAR)
+        raw = RawTracker(c.port, c.kx, "w1", c.keys.tracker["tracker"], NEAR)
         made.append((c, raw))
         return c, raw, Watch(c, [raw])
     yield make

@@ -1,37 +1,32 @@
-"""The cell bus on eclipse-zenoh: key expressions, payload encodings, sessions.
+"""The cell bus on eclipse-zenoh: key expressions, the CHB2 frame, payloads, sessions.
 
-Bus layout version 1 (docs/bus.md is the reference; this module is its code).
-Every key starts with ``cohaptics/v1/<cell>/``; ``<cell>``, ``<worker>`` and
-``<robot>`` are names of 1-64 letters, digits, ``_`` or ``-``::
+Bus layout version 2 (docs/bus.md is the reference; this module is its code).
+Every key starts with ``cohaptics/v2/<cell>/``; ``<cell>`` and every node
+name are 1-64 letters, digits, ``_`` or ``-``::
 
-    worker/<worker>/points     tracker -> robots   CHP2 packets (POINTS)
-    robot/<robot>/state        robot -> haptics    CHB1 sealed JSON (STATE)
-    worker/<worker>/haptics    haptics -> robots   CHB1 sealed JSON (HEALTH)
-    device/<worker>/cmd        client -> device    queryable, CHB1 COMMAND / REPLY
-    alive/<kind>/<name>        liveliness token of every node (kind: tracker,
-                               robot, haptics, device)
+    tracker/<tracker>/points   tracker -> robots   POINTS: every worker it tracks, one message per step
+    robot/<robot>/state        robot -> haptics    STATE, struct-packed
+    worker/<worker>/haptics    haptics -> robots   HEALTH (the cue report)
+    echo/<kind>/<name>         receiver -> senders CHALLENGE: a nonce, unsigned (kind: robot, haptics)
+    device/<worker>/cmd        client -> device    queryable, COMMAND / REPLY (JSON bodies)
+    alive/<kind>/<name>        liveliness token of every node
 
-POINTS: one message is K concatenated CHP2 packets (69 bytes each, the
-format of :mod:`cohaptics.mocap.pose_auth`), point i with tracker id i,
-signed with the worker's tracker key. "Position unknown" (the tracker's guard
-refused its sample) is published as NaN positions, signed like any other.
-Counters (wall-clock microseconds) rise strictly over the whole stream.
-
-CHB1 (every other message): ``b"CHB1" | kind u8 | sender id 4 | counter u64
-| JSON body (UTF-8) | tag 16``, tag = HMAC-SHA256(secret, b"CHB1-bus" |
-everything before the tag)[:16]; the label keeps it apart from CHP2 tags.
+CHB2 frame (little-endian): ``b"CHB2" | kind u8 | sender id 4 | counter u64
+(the sender's clock, µs, strictly rising) | n u8 | n echoes (nonce 8, hold
+µs u32) | body | tag 16``, tag = HMAC-SHA256(secret, b"CHB2-bus" | len u8 |
+key expression | frame before the tag)[:16]. The key expression names the
+cell and the stream, so a message signed for cell A or for another key is
+refused by cell B (bad_mac). The echoes are the age measurement of
+:mod:`cohaptics.cell.echo`: a receiver's age for a message comes from its own
+challenge, never from the sender's clock. A CHB1 message (layout v1) is
+refused with one line.
 
 Receivers take only the newest message per key between two control steps
-(the callback stores raw bytes and a count; the step verifies): more than
-:data:`MAX_MESSAGES_PER_STEP` is a flood fault. :class:`CounterCheck` refuses
-a counter that does not rise or lies more than ``max_skew`` off the wall
-clock (replay). A sample's age on the receiver's monotonic clock is its
-receive time less the wall-clock transit ``wall() - counter``, so a message
-delayed anywhere counts as old (nodes on different hosts need clocks synced
-well within the guard's max_age, e.g. PTP; a worse sync errs towards stops).
+(the callback stores raw bytes, a count and the arrival time; the step
+verifies): more than :data:`MAX_MESSAGES_PER_STEP` is a flood fault.
 
 Keys: node keys are TrackerKeys kept in the key store's ``trackers``
-namespace, named ``<kind>.<name>`` (``tracker.w1``, ``robot.r1``,
+namespace, named ``<kind>.<name>`` (``tracker.tracker``, ``robot.r1``,
 ``haptics.w1``); see :func:`node_key`. Device commands are sealed with the
 device's own secret (the ``devices`` namespace), the key its link accepts.
 
@@ -48,39 +43,52 @@ from __future__ import annotations
 import functools
 import ipaddress
 import json
+import math
 import re
 import struct
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from cryptography.hazmat.primitives import constant_time, hashes, hmac
 
+from cohaptics.control.apf import Branch
 from cohaptics.errors import CohapticsError
 from cohaptics.extras import CELL, require
-from cohaptics.mocap.pose_auth import PACKET_SIZE, PoseAuthError, PoseSigner, TrackerKey, decode_signed, wall_us
+from cohaptics.mocap.pose_auth import TrackerKey, wall_us
+
+from .echo import NONCE_LEN
 
 __all__ = [
     "BUS_VERSION", "ROOT", "CELL_EXTRA", "MAX_POINTS", "MAX_MESSAGES_PER_STEP", "BusError", "BusConfig",
-    "Keys", "session_config", "open_session", "encode_points", "decode_points", "Sealer", "open_sealed",
-    "CounterCheck", "Inbox", "node_key", "KIND_STATE", "KIND_HEALTH", "KIND_COMMAND", "KIND_REPLY",
-    "check_name", "MODES", "zenoh_put",
+    "Keys", "session_config", "open_session", "encode_points", "decode_points", "Sealer", "open_frame",
+    "seal_json", "open_json", "encode_state", "decode_state", "encode_health", "decode_health",
+    "encode_challenge", "decode_challenge", "Frame", "CounterCheck", "Inbox", "node_key", "KIND_STATE",
+    "KIND_HEALTH", "KIND_COMMAND", "KIND_REPLY", "KIND_POINTS", "KIND_CHALLENGE", "check_name", "MODES",
+    "zenoh_put", "BRANCHES", "echo_subscriber",
 ]
 
-BUS_VERSION = 1
+BUS_VERSION = 2
 ROOT = "cohaptics/v%d" % BUS_VERSION
 CELL_EXTRA = CELL
-MAX_POINTS = 16  # tracked points of one worker in one POINTS message
+MAX_POINTS = 16  # tracked points of one worker
+MAX_WORKERS = 255  # workers in one POINTS or STATE message
 MAX_MESSAGES_PER_STEP = 32  # per key and control step; a 1 kHz tracker sends 10
-KIND_STATE, KIND_HEALTH, KIND_COMMAND, KIND_REPLY = 1, 2, 3, 4
-CHB_MAGIC = b"CHB1"
-_LABEL = b"CHB1-bus"
-_HEAD = struct.Struct("<4sB4sQ")
+MAX_ECHOES = 64  # echoes in one frame (receivers of one sender)
+KIND_POINTS, KIND_STATE, KIND_HEALTH, KIND_COMMAND, KIND_REPLY, KIND_CHALLENGE = 1, 2, 3, 4, 5, 6
+CHB_MAGIC = b"CHB2"
+V1_MAGICS = (b"CHB1", b"CHP2")
+_LABEL = b"CHB2-bus"
+_HEAD = struct.Struct("<4sB4sQB")
+_ECHO = struct.Struct("<8sI")
 TAG_LEN = 16
 MAX_BODY = 16384
+MAX_TEXT = 512  # bytes of a reason string in STATE or HEALTH
 MODES = ("client", "router", "peer")
+BRANCHES = tuple(b.value for b in Branch)  # STATE's branch and mode codes: the index here
+_NONE = 255  # "null" for a code or an index
 _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}\Z")
 _ENDPOINT = re.compile(r"tcp/(\[[0-9a-fA-F:]+\]|[^:/\[\]]+):(\d{1,5})\Z")
 
@@ -113,14 +121,17 @@ class Keys:
     def base(self) -> str:
         return "%s/%s" % (ROOT, self.cell)
 
-    def points(self, worker: str) -> str:
-        return "%s/worker/%s/points" % (self.base, check_name(worker, "worker name"))
+    def points(self, tracker: str) -> str:
+        return "%s/tracker/%s/points" % (self.base, check_name(tracker, "tracker name"))
 
     def state(self, robot: str) -> str:
         return "%s/robot/%s/state" % (self.base, check_name(robot, "robot name"))
 
     def health(self, worker: str) -> str:
         return "%s/worker/%s/haptics" % (self.base, check_name(worker, "worker name"))
+
+    def challenge(self, kind: str, name: str = "*") -> str:
+        return "%s/echo/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
 
     def device(self, worker: str) -> str:
         return "%s/device/%s/cmd" % (self.base, check_name(worker, "worker name"))
@@ -129,9 +140,9 @@ class Keys:
         return "%s/alive/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
 
     def name_of(self, key: str) -> str:
-        """The last-but-one (points/state/haptics) or last (alive) element of a key."""
+        """The last-but-one (points/state/haptics/cmd) or last (alive, echo) element of a key."""
         parts = str(key).split("/")
-        return parts[-1] if len(parts) > 3 and parts[-3] == "alive" else parts[-2]
+        return parts[-1] if len(parts) > 3 and parts[-3] in ("alive", "echo") else parts[-2]
 
 
 def _loopback(host: str) -> bool:
@@ -201,161 +212,375 @@ def open_session(bus: BusConfig) -> Any:
         raise BusError("cannot join the bus on %s: %s" % (", ".join(bus.listen + bus.connect), e)) from None
 
 
-# ----------------------------------------------------------------- POINTS
 
 
-def encode_points(signer: PoseSigner, t: float, points: Any) -> bytes:
-    """One POINTS message: (K,3) base-frame points (m), NaN = position unknown."""
-    pts = np.asarray(points, dtype=float).reshape(-1, 3)
-    if not 1 <= len(pts) <= MAX_POINTS:
-        raise BusError("a POINTS message holds 1..%d points, got %d" % (MAX_POINTS, len(pts)))
-    return b"".join(signer.packet(t, p, tracker_id=i) for i, p in enumerate(pts))
+# ----------------------------------------------------------------- CHB2 frame
 
 
-def decode_points(data: bytes, key: TrackerKey, n_points: int) -> Tuple[List[int], float, np.ndarray]:
-    """Verify a POINTS message of ``n_points`` points: (counters, t, (K,3)).
-    BusError with the guard's code (malformed, other_sender, bad_mac)."""
-    if len(data) != n_points * PACKET_SIZE:
-        raise BusError("POINTS message of %d bytes, expected %d points of %d" % (len(data), n_points, PACKET_SIZE))
-    counters, pts, t = [], np.empty((n_points, 3)), 0.0
-    for i in range(n_points):
-        try:
-            ctr, t, pos, _q, tid = decode_signed(data[i * PACKET_SIZE:(i + 1) * PACKET_SIZE], key)
-        except PoseAuthError as e:
-            raise BusError(str(e), e.code) from None
-        if tid != i:
-            raise BusError("POINTS packet %d carries point index %d" % (i, tid))
-        counters.append(ctr)
-        pts[i] = pos
-    return counters, t, pts
-
-
-# ----------------------------------------------------------------- CHB1
-
-
-@functools.lru_cache(maxsize=256)
-def _keyed(secret: bytes) -> hmac.HMAC:
-    """HMAC-SHA256 keyed with ``secret`` and fed the label, never finalized:
-    each tag copies it, so the key schedule runs once per key, not per message."""
+@functools.lru_cache(maxsize=1024)
+def _keyed(secret: bytes, key_expr: str) -> hmac.HMAC:
+    """HMAC-SHA256 keyed with ``secret`` and fed the label and the key
+    expression, never finalized: each tag copies it, so the key schedule
+    and the binding run once per (key, stream), not per message."""
     h = hmac.HMAC(secret, hashes.SHA256())
-    h.update(_LABEL)
+    kx = key_expr.encode("utf-8")
+    h.update(_LABEL + bytes((len(kx),)) + kx)
     return h
 
 
 _KEYED_LOCK = threading.Lock()  # copy() reads a context other threads copy too: one at a time
 
 
-def _tag(secret: bytes, head_body: bytes) -> bytes:
+def _tag(secret: bytes, key_expr: str, frame: bytes) -> bytes:
     with _KEYED_LOCK:
-        h = _keyed(secret).copy()
-    h.update(head_body)
+        h = _keyed(secret, key_expr).copy()
+    h.update(frame)
     return h.finalize()[:TAG_LEN]
 
 
+def _refuse_v1(data: bytes) -> None:
+    if data[:4] in V1_MAGICS:
+        raise BusError("a bus layout v1 message (%s) refused: this node speaks layout v2 (docs/bus.md); "
+                       "update the sending node" % data[:4].decode(), "malformed")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A verified CHB2 frame: the sender's counter (µs), its echoes
+    ``(nonce, hold s)`` and the body bytes."""
+
+    counter: int
+    echoes: Tuple[Tuple[bytes, float], ...]
+    body: bytes
+
+    @property
+    def stamp(self) -> float:
+        """The sender's clock at sending, s."""
+        return self.counter / 1e6
+
+
 class Sealer:
-    """Seals CHB1 messages under one key with a strictly rising wall-clock counter."""
+    """Seals CHB2 frames under one key with a strictly rising counter on
+    ``wall`` (µs). :meth:`now` is that clock in s, for an EchoBook's holds."""
 
     def __init__(self, key: TrackerKey, *, wall: Callable[[], float] = time.time) -> None:
-        self.key, self._wall, self.counter = key, wall, 0
+        self.key, self.wall, self.counter = key, wall, 0
 
-    def seal(self, kind: int, body: Dict[str, Any]) -> bytes:
-        self.counter = max(self.counter + 1, wall_us(self._wall))
-        try:
-            raw = json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
-        except ValueError:
-            raise BusError("a bus message body must be finite JSON (use null for unknown)") from None
-        msg = _HEAD.pack(CHB_MAGIC, kind, self.key.id, self.counter) + raw
-        return msg + _tag(self.key.secret, msg)
+    def now(self) -> float:
+        return self.wall()
+
+    def seal(self, kind: int, key_expr: str, body: bytes, echoes: Sequence[Tuple[bytes, float]] = ()) -> bytes:
+        if len(body) > MAX_BODY or len(echoes) > MAX_ECHOES:
+            raise BusError("a bus message holds at most %d body bytes and %d echoes" % (MAX_BODY, MAX_ECHOES))
+        self.counter = max(self.counter + 1, wall_us(self.wall))
+        parts = [_HEAD.pack(CHB_MAGIC, kind, self.key.id, self.counter, len(echoes))]
+        parts += [_ECHO.pack(n, min(0xFFFFFFFF, int(hold * 1e6))) for n, hold in echoes]
+        parts.append(body)
+        msg = b"".join(parts)
+        return msg + _tag(self.key.secret, key_expr, msg)
 
 
-def open_sealed(data: bytes, key: TrackerKey, kind: int) -> Tuple[int, Dict[str, Any]]:
-    """Verify a CHB1 message of ``kind`` under ``key``: (counter, body).
-    BusError (malformed, other_sender, bad_mac); nothing parsed before the tag."""
-    if not _HEAD.size + TAG_LEN <= len(data) <= _HEAD.size + MAX_BODY + TAG_LEN or data[:4] != CHB_MAGIC:
-        raise BusError("not a CHB1 message (%d bytes)" % len(data))
-    magic, k, sender, ctr = _HEAD.unpack_from(data)
+def open_frame(data: bytes, key: TrackerKey, kind: int, key_expr: str) -> Frame:
+    """Verify a CHB2 frame of ``kind`` on ``key_expr`` under ``key``.
+    BusError (v1, malformed, other_sender, bad_mac); nothing parsed before the tag."""
+    _refuse_v1(data)
+    if not _HEAD.size + TAG_LEN <= len(data) <= _HEAD.size + MAX_ECHOES * _ECHO.size + MAX_BODY + TAG_LEN \
+            or data[:4] != CHB_MAGIC:
+        raise BusError("not a CHB2 message (%d bytes)" % len(data))
+    _magic, k, sender, ctr, n = _HEAD.unpack_from(data)
     if sender != key.id:
-        raise BusError("CHB1 message from sender id %s, expected %s" % (sender.hex(), key.id.hex()), "other_sender")
-    if not constant_time.bytes_eq(_tag(key.secret, data[:-TAG_LEN]), data[-TAG_LEN:]):
-        raise BusError("CHB1 message with a bad MAC (forged, corrupted or another key)", "bad_mac")
+        raise BusError("CHB2 message from sender id %s, expected %s" % (sender.hex(), key.id.hex()), "other_sender")
+    if not constant_time.bytes_eq(_tag(key.secret, key_expr, data[:-TAG_LEN]), data[-TAG_LEN:]):
+        raise BusError("CHB2 message with a bad MAC (forged, corrupted, another key, or signed for another "
+                       "cell or key)", "bad_mac")
     if k != kind:
-        raise BusError("CHB1 message of kind %d where kind %d was expected" % (k, kind))
+        raise BusError("CHB2 message of kind %d where kind %d was expected" % (k, kind))
+    body_at = _HEAD.size + n * _ECHO.size
+    if n > MAX_ECHOES or body_at > len(data) - TAG_LEN:
+        raise BusError("CHB2 message with %d echoes does not fit its %d bytes" % (n, len(data)))
+    echoes = tuple((nonce, hold / 1e6) for nonce, hold in _ECHO.iter_unpack(data[_HEAD.size:body_at]))
+    return Frame(ctr, echoes, data[body_at:-TAG_LEN])
+
+
+def seal_json(sealer: Sealer, kind: int, key_expr: str, body: Dict[str, Any]) -> bytes:
+    """A frame with a JSON object body (COMMAND, REPLY: not on the control path)."""
     try:
-        body = json.loads(data[_HEAD.size:-TAG_LEN].decode("utf-8"))
+        raw = json.dumps(body, separators=(",", ":"), allow_nan=False).encode("utf-8")
+    except ValueError:
+        raise BusError("a bus message body must be finite JSON (use null for unknown)") from None
+    return sealer.seal(kind, key_expr, raw)
+
+
+def open_json(data: bytes, key: TrackerKey, kind: int, key_expr: str) -> Tuple[int, Dict[str, Any]]:
+    """(counter, body) of a JSON-bodied frame (see :func:`open_frame`)."""
+    f = open_frame(data, key, kind, key_expr)
+    try:
+        body = json.loads(f.body.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
-        raise BusError("CHB1 body is not JSON") from None
+        raise BusError("CHB2 body is not JSON") from None
     if not isinstance(body, dict):
-        raise BusError("CHB1 body is not a JSON object")
-    return ctr, body
+        raise BusError("CHB2 body is not a JSON object")
+    return f.counter, body
+
+
+def encode_challenge(nonce: bytes) -> bytes:
+    """A CHALLENGE: ``b"CHB2" | 6 | nonce 8``, unsigned (echo.py says why)."""
+    return CHB_MAGIC + bytes((KIND_CHALLENGE,)) + bytes(nonce)
+
+
+def decode_challenge(data: bytes) -> Optional[bytes]:
+    """The nonce of a CHALLENGE, or None for anything else."""
+    if len(data) == 5 + NONCE_LEN and data[:4] == CHB_MAGIC and data[4] == KIND_CHALLENGE:
+        return bytes(data[5:])
+    return None
+
+
+# ----------------------------------------------------------------- bodies
+
+_STR = struct.Struct("<B")
+_TEXT = struct.Struct("<H")
+
+
+def _pack_name(name: str) -> bytes:
+    b = name.encode("utf-8")
+    return _STR.pack(len(b)) + b
+
+
+def _pack_text(text: Optional[str]) -> bytes:
+    b = (text or "").encode("utf-8")[:MAX_TEXT]
+    return _TEXT.pack(len(b)) + b
+
+
+class _Reader:
+    """Reads a body front to back; any overrun is ``malformed``."""
+
+    def __init__(self, data: bytes, what: str) -> None:
+        self.data, self.at, self.what = data, 0, what
+
+    def take(self, st: struct.Struct) -> tuple:
+        try:
+            v = st.unpack_from(self.data, self.at)
+        except struct.error:
+            raise BusError("%s body cut short at byte %d" % (self.what, self.at)) from None
+        self.at += st.size
+        return v
+
+    def raw(self, n: int) -> bytes:
+        if self.at + n > len(self.data):
+            raise BusError("%s body cut short at byte %d" % (self.what, self.at))
+        b = self.data[self.at:self.at + n]
+        self.at += n
+        return b
+
+    def name(self) -> str:
+        (n,) = self.take(_STR)
+        return self.text(n)
+
+    def text(self, n: int) -> str:
+        try:
+            return self.raw(n).decode("utf-8")
+        except UnicodeDecodeError:
+            raise BusError("%s body holds a name that is not UTF-8" % self.what) from None
+
+    def end(self) -> None:
+        if self.at != len(self.data):
+            raise BusError("%s body has %d bytes left over" % (self.what, len(self.data) - self.at))
+
+
+_POINTS_HEAD = struct.Struct("<dBB")
+
+
+def encode_points(t: float, workers: Mapping[str, Any], n_points: int) -> bytes:
+    """A POINTS body: ``t f64 | W u8 | K u8 | W names (u8 len, UTF-8) | W*K*3
+    f64`` (positions in the robot base frame, m; NaN = position unknown)."""
+    if not 1 <= n_points <= MAX_POINTS or not 1 <= len(workers) <= MAX_WORKERS:
+        raise BusError("a POINTS message holds 1..%d workers of 1..%d points" % (MAX_WORKERS, MAX_POINTS))
+    pts = np.empty((len(workers), n_points, 3))
+    for i, p in enumerate(workers.values()):
+        pts[i] = np.asarray(p, dtype=float).reshape(n_points, 3)
+    names = b"".join(_pack_name(w) for w in workers)
+    return _POINTS_HEAD.pack(float(t), len(workers), n_points) + names + pts.astype("<f8").tobytes()
+
+
+def decode_points(body: bytes, n_points: int) -> Tuple[float, Dict[str, np.ndarray]]:
+    """(t, worker -> (K,3)) of a POINTS body; another K is malformed."""
+    r = _Reader(body, "POINTS")
+    t, n, k = r.take(_POINTS_HEAD)
+    if k != n_points:
+        raise BusError("POINTS message of %d points per worker, expected %d" % (k, n_points))
+    names = [r.name() for _ in range(n)]
+    pts = np.frombuffer(r.raw(n * k * 24), dtype="<f8").reshape(n, k, 3)
+    r.end()
+    return t, dict(zip(names, pts))
+
+
+_STATE_HEAD = struct.Struct("<28dBBBB")  # t, tcp 3, links 7x3, v_tcp 3, branch, flags, nearest, W
+_STATE_WORKER = struct.Struct("<dBB")  # d (NaN: null), mode (255: null), haptics lost 0/1
+
+
+def _code(value: Optional[str]) -> int:
+    return _NONE if value is None else BRANCHES.index(value)
+
+
+def _value(code: int) -> Optional[str]:
+    if code == _NONE:
+        return None
+    if code >= len(BRANCHES):
+        raise BusError("STATE holds branch code %d (0..%d)" % (code, len(BRANCHES) - 1))
+    return BRANCHES[code]
+
+
+def encode_state(body: Mapping[str, Any]) -> bytes:
+    """A STATE body from the state dict (robot.py's docstring), struct-packed:
+    head ``<28dBBBB`` (t, tcp, links, v_tcp, branch, flags bit0 = stop,
+    nearest worker's index | 255, W), reason (u16 len, UTF-8), then per
+    worker: name (u8 len, UTF-8), ``<dBB`` (d, NaN = null; mode | 255;
+    haptics lost)."""
+    workers = body["workers"]
+    names = list(workers)
+    nearest = body.get("nearest")
+    lost = set(body.get("haptics_lost") or ())
+    geo = [*body["tcp"], *(x for p in body["links"] for x in p), *body["v_tcp"]]
+    head = _STATE_HEAD.pack(float(body["t"]), *geo, _code(body["branch"]), 1 if body["stop"] else 0,
+                            names.index(nearest) if nearest in workers else _NONE, len(names))
+    parts = [head, _pack_text(body.get("reason"))]
+    for w in names:
+        e = workers[w]
+        d = e.get("d")
+        parts += [_pack_name(w), _STATE_WORKER.pack(math.nan if d is None else float(d), _code(e.get("mode")),
+                                                    w in lost)]
+    return b"".join(parts)
+
+
+def decode_state(data: bytes, robot: str) -> Dict[str, Any]:
+    """The state dict of a STATE body (the shape :func:`encode_state` takes)."""
+    r = _Reader(data, "STATE")
+    h = r.take(_STATE_HEAD)
+    (n_reason,) = r.take(_TEXT)
+    reason = r.text(n_reason) or None
+    workers: Dict[str, Dict[str, Any]] = {}
+    lost = []
+    for _ in range(h[31]):
+        w = r.name()
+        d, mode, gone = r.take(_STATE_WORKER)
+        workers[w] = {"d": None if math.isnan(d) else d, "mode": _value(mode)}
+        if gone:
+            lost.append(w)
+    r.end()
+    names = list(workers)
+    return {"v": BUS_VERSION, "robot": robot, "t": h[0], "tcp": list(h[1:4]),
+            "links": [list(h[4 + 3 * i:7 + 3 * i]) for i in range(7)], "v_tcp": list(h[25:28]),
+            "branch": _value(h[28]), "stop": bool(h[29] & 1),
+            "nearest": names[h[30]] if h[30] < len(names) else None, "reason": reason, "haptics_lost": lost,
+            "workers": workers}
+
+
+_HEALTH_HEAD = struct.Struct("<Bd")
+
+
+def encode_health(cued: bool, reason: str, robot: Optional[str], d: Optional[float]) -> bytes:
+    """A HEALTH body: ``<Bd`` (cued, d of the rendered robot | NaN), robot
+    (u8 len, UTF-8; 0: none), reason (u16 len, UTF-8)."""
+    return (_HEALTH_HEAD.pack(1 if cued else 0, math.nan if d is None else float(d)) + _pack_name(robot or "")
+            + _pack_text(reason))
+
+
+def decode_health(data: bytes, worker: str) -> Dict[str, Any]:
+    r = _Reader(data, "HEALTH")
+    cued, d = r.take(_HEALTH_HEAD)
+    robot = r.name() or None
+    (n,) = r.take(_TEXT)
+    reason = r.text(n)
+    r.end()
+    return {"v": BUS_VERSION, "worker": worker, "cued": cued == 1, "reason": reason, "robot": robot,
+            "d": None if math.isnan(d) else d}
 
 
 class CounterCheck:
-    """Replay protection of one stream: counters rise, within ``max_skew`` s of the wall clock.
+    """Replay protection of one stream: counters rise; with ``max_skew``
+    (streams without an echo: device commands) also within that many s of
+    the wall clock. Age is the echo's business (cohaptics.cell.echo)."""
 
-    :meth:`transit` is the wall-clock delay of the message (s, >= 0)."""
+    def __init__(self, max_skew: Optional[float] = None, *, wall: Callable[[], float] = time.time) -> None:
+        self.max_skew, self._wall, self.last = max_skew, wall, 0
 
-    def __init__(self, max_skew: float = 2.0, *, wall: Callable[[], float] = time.time) -> None:
-        self.max_skew, self._wall, self.last = float(max_skew), wall, 0
-
-    def check(self, counter: int) -> float:
-        """The transit time of ``counter``; BusError ``replay`` if it is out of line."""
-        now_us = self._wall() * 1e6
-        if abs(counter - now_us) > self.max_skew * 1e6:
-            raise BusError("counter %.1f s off this host's clock (replayed, or clocks differ)"
-                           % ((counter - now_us) / 1e6), "replay")
+    def check(self, counter: int) -> None:
+        """BusError ``replay`` if ``counter`` is out of line."""
+        if self.max_skew is not None:
+            now_us = self._wall() * 1e6
+            if abs(counter - now_us) > self.max_skew * 1e6:
+                raise BusError("counter %.1f s off this host's clock (replayed, or clocks differ)"
+                               % ((counter - now_us) / 1e6), "replay")
         if counter <= self.last:
             raise BusError("counter %d is not newer than %d (replayed or reordered)" % (counter, self.last), "replay")
         self.last = counter
-        return max(0.0, (now_us - counter) / 1e6)
 
 
 @dataclass
 class _Slot:
     raw: Optional[bytes] = None
     count: int = 0
+    arrived: float = 0.0
 
 
 class Inbox:
     """Newest raw payload per name, filled from Zenoh's threads, taken by the step.
 
-    The callback only stores bytes (verification happens in the step, so a
-    flood costs a copy, not an HMAC each); :meth:`take` returns (raw, count).
-    ``observer`` (instrumentation, e.g. the latency benchmark): called with
-    the name after each store, on Zenoh's thread, so timing a message's
-    arrival needs no second subscriber (a second GIL hand-off per message)."""
+    The callback only stores bytes and the arrival time on ``clock`` (the
+    receiver's clock: an echo's round trip ends there); verification happens
+    in the step, so a flood costs a copy, not an HMAC each. :meth:`take`
+    returns (raw, count, arrived). ``observer`` (instrumentation, e.g. the
+    latency benchmark): called with the name after each store, on Zenoh's
+    thread, so timing a message's arrival needs no second subscriber."""
 
-    def __init__(self, names: Optional[Sequence[str]] = None) -> None:
+    def __init__(self, names: Optional[Sequence[str]] = None, clock: Callable[[], float] = time.monotonic) -> None:
         self._lock = threading.Lock()
         # Only rostered names get a slot: a peer publishing under ever new
         # names cannot grow this node's memory.
         self._slots: Dict[str, _Slot] = {n: _Slot() for n in (names or ())}
         self._open = names is None
+        self.clock = clock
         self.observer: Optional[Callable[[str], None]] = None
 
     def put(self, name: str, raw: bytes) -> None:
+        t = self.clock()
         with self._lock:
             s = self._slots.get(name)
             if s is None:
                 if not self._open:
                     return
                 s = self._slots[name] = _Slot()
-            s.raw, s.count = raw, s.count + 1
+            s.raw, s.count, s.arrived = raw, s.count + 1, t
         if self.observer is not None:
             self.observer(name)
 
-    def take(self, name: str) -> Tuple[Optional[bytes], int]:
+    def take(self, name: str) -> Tuple[Optional[bytes], int, float]:
         with self._lock:
             s = self._slots.get(name)
             if s is None or s.raw is None:
-                return None, 0
+                return None, 0, 0.0
             raw, n = s.raw, s.count
             s.raw, s.count = None, 0
-            return raw, n
+            return raw, n, s.arrived
 
     def subscriber(self, session: Any, key_expr: str, keys: Keys) -> Any:
         """Declare a subscriber on ``key_expr`` feeding this inbox by name."""
         return session.declare_subscriber(key_expr, lambda s: self.put(keys.name_of(s.key_expr),
                                                                        s.payload.to_bytes()))
+
+
+def echo_subscriber(session: Any, keys: Keys, kind: str, book: Any, names: Optional[Sequence[str]]) -> Any:
+    """Feed ``book`` (an :class:`cohaptics.cell.echo.EchoBook`) the challenges
+    of the rostered ``names`` of ``kind`` (robot, haptics; None: any name,
+    the book's limit bounds them)."""
+    allowed = None if names is None else frozenset(names)
+
+    def on(sample: Any) -> None:
+        name = keys.name_of(sample.key_expr)
+        nonce = decode_challenge(sample.payload.to_bytes()) if allowed is None or name in allowed else None
+        if nonce is not None:
+            book.heard(name, nonce)
+    return session.declare_subscriber(keys.challenge(kind), on)
 
 
 def node_key(kind: str, name: str, *, store: Any = None, create: bool = False) -> TrackerKey:

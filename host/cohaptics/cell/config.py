@@ -11,32 +11,54 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Dict, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 from cohaptics.live import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
 from cohaptics.mocap.pose_auth import TrackerKey
 
 from .bus import MAX_POINTS, BusError, check_name, node_key
+from .echo import DEFAULT_MAX_RTT, max_age_for
 
 __all__ = ["Roster", "RobotNodeConfig", "HapticsNodeConfig", "CellKeys"]
 
 
 @dataclass(frozen=True)
 class Roster:
-    """The cell's workers and robots (names), and tracked points per worker."""
+    """The cell's workers and robots (names), tracked points per worker, and
+    which tracker node publishes which workers (``trackers``: name ->
+    workers; default one tracker named ``tracker`` for all). A robot takes
+    a worker's points only from that worker's tracker, under its key."""
 
     workers: Tuple[str, ...] = ()
     robots: Tuple[str, ...] = ()
     points: int = 1
+    trackers: Union[Mapping[str, Any], Tuple[Tuple[str, Tuple[str, ...]], ...], None] = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "workers", tuple(check_name(w, "worker name") for w in self.workers))
         object.__setattr__(self, "robots", tuple(check_name(r, "robot name") for r in self.robots))
+        self._set_trackers()
         for what, names in (("worker", self.workers), ("robot", self.robots)):
             if len(set(names)) != len(names):
                 raise BusError("the roster names a %s twice: %s" % (what, ", ".join(names)))
         if not 1 <= int(self.points) <= MAX_POINTS:
             raise BusError("points per worker must be 1..%d, got %r" % (MAX_POINTS, self.points))
+
+    def _set_trackers(self) -> None:
+        given = self.trackers if self.trackers is not None else {"tracker": self.workers}
+        items = tuple((check_name(t, "tracker name"), tuple(ws)) for t, ws in dict(given).items())
+        served = [w for _, ws in items for w in ws]
+        if sorted(served) != sorted(self.workers):
+            raise BusError("the roster's trackers must publish every worker exactly once: trackers %s, workers %s"
+                           % (dict(items), ", ".join(self.workers)))
+        object.__setattr__(self, "trackers", items)
+
+    @property
+    def tracker_names(self) -> Tuple[str, ...]:
+        return tuple(t for t, _ in self.trackers)
+
+    def workers_of(self, tracker: str) -> Tuple[str, ...]:
+        return dict(self.trackers)[tracker]
 
 
 def _positive(name: str, value: float) -> float:
@@ -50,20 +72,29 @@ class RobotNodeConfig:
     """One robot node. max_age: the sample guard's limit on pose age (s);
     near_m: a worker within this distance of the TCP must be cued (its
     haptics node alive and reporting cues confirmed), else ``haptics_lost``
-    applies; health_max_age: a haptics report older than this is no report."""
+    applies; health_max_age: a haptics report older than this is no report.
+    Both ages are measured (cohaptics.cell.echo); max_rtt bounds an echo's
+    round trip, and an age left unset is ``max_age_for(period, max_rtt)``:
+    60 ms at 100 Hz."""
 
     name: str
     roster: Roster
     rate_hz: float = 100.0
-    max_age: float = 0.05
+    max_age: Optional[float] = None
     near_m: float = 1.0
     haptics_lost: str = HapticsLostPolicy.SLOW.value
     slow_fraction: float = SLOW_FRACTION
-    health_max_age: float = 0.1
+    health_max_age: Optional[float] = None
+    max_rtt: float = DEFAULT_MAX_RTT
 
     def __post_init__(self) -> None:
         check_name(self.name, "robot name")
-        for nm in ("rate_hz", "max_age", "near_m", "health_max_age"):
+        _positive("rate_hz", self.rate_hz)
+        _positive("max_rtt", self.max_rtt)
+        for nm in ("max_age", "health_max_age"):
+            if getattr(self, nm) is None:
+                object.__setattr__(self, nm, max_age_for(1.0 / self.rate_hz, self.max_rtt))
+        for nm in ("max_age", "near_m", "health_max_age"):
             _positive(nm, getattr(self, nm))
         HapticsLostPolicy.parse(self.haptics_lost)
         check_slow_fraction(self.slow_fraction)
@@ -76,22 +107,27 @@ class RobotNodeConfig:
 @dataclass(frozen=True)
 class HapticsNodeConfig:
     """One haptics node: its worker, the robots it renders, and how old a
-    robot state may be before that robot counts as unknown (s)."""
+    robot state may be before that robot counts as unknown (s; measured,
+    default ``max_age_for(period, max_rtt)``)."""
 
     worker: str
     roster: Roster
     rate_hz: float = 100.0
-    state_max_age: float = 0.1
+    state_max_age: Optional[float] = None
+    max_rtt: float = DEFAULT_MAX_RTT
 
     def __post_init__(self) -> None:
         check_name(self.worker, "worker name")
         _positive("rate_hz", self.rate_hz)
+        _positive("max_rtt", self.max_rtt)
+        if self.state_max_age is None:
+            object.__setattr__(self, "state_max_age", max_age_for(1.0 / self.rate_hz, self.max_rtt))
         _positive("state_max_age", self.state_max_age)
 
 
 @dataclass
 class CellKeys:
-    """The bus keys of a cell: tracker[w] signs w's points, robot[r] r's state,
+    """The bus keys of a cell: tracker[t] signs tracker node t's points, robot[r] r's state,
     haptics[w] w's cue reports (see :func:`cohaptics.cell.bus.node_key`)."""
 
     tracker: Dict[str, TrackerKey] = field(default_factory=dict)
@@ -103,12 +139,12 @@ class CellKeys:
         """Every key the roster needs, from the key store (``create``: make missing ones)."""
         def get(kind: str, name: str) -> TrackerKey:
             return node_key(kind, name, store=store, create=create)
-        return cls({w: get("tracker", w) for w in roster.workers}, {r: get("robot", r) for r in roster.robots},
+        return cls({t: get("tracker", t) for t in roster.tracker_names}, {r: get("robot", r) for r in roster.robots},
                    {w: get("haptics", w) for w in roster.workers})
 
     @classmethod
     def generate(cls, roster: Roster) -> "CellKeys":
         """Fresh keys in memory (tests, and a cell whose nodes share one process)."""
-        return cls({w: TrackerKey.generate("tracker." + w) for w in roster.workers},
+        return cls({t: TrackerKey.generate("tracker." + t) for t in roster.tracker_names},
                    {r: TrackerKey.generate("robot." + r) for r in roster.robots},
                    {w: TrackerKey.generate("haptics." + w) for w in roster.workers})

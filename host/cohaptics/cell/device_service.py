@@ -1,8 +1,8 @@
 """Device service: a worker's RecyGlide on the bus, for programs in any
 language with Zenoh bindings (Unity/C#, JavaScript, Python).
 
-A queryable on ``device/<worker>/cmd``. A request's payload is a CHB1
-COMMAND message (:mod:`cohaptics.cell.bus`) sealed with **the device's own
+A queryable on ``device/<worker>/cmd``. A request's payload is a CHB2
+COMMAND frame with a JSON body (:mod:`cohaptics.cell.bus`) sealed with **the device's own
 secret**: the key that ``cohaptics flash`` provisioned and the key store
 holds for this device id, the key its link authenticates sessions with. So a
 bus client is authorised exactly when it could have opened an authenticated
@@ -13,7 +13,7 @@ session with the device itself; the service adds no new grant. Commands::
     {"op": "stop"}
     {"op": "status"}
 
-Each is validated by the SDK exactly as on the link. The reply is a CHB1
+Each is validated by the SDK exactly as on the link. The reply is a CHB2
 REPLY sealed with the same key: ``{"re": request counter, "ok": true,
 "status": {state, position_mm, depth_mm, slot, flags, battery, uptime_ms}}`` or ``{"re": .., "ok": false, "error": "one line"}``. A
 request that fails authentication or replays a counter is answered with an
@@ -29,7 +29,7 @@ from typing import Any, Callable, Dict, Optional
 from cohaptics.errors import CohapticsError
 from cohaptics.mocap.pose_auth import TrackerKey
 
-from .bus import KIND_COMMAND, KIND_REPLY, BusConfig, BusError, CounterCheck, Keys, Sealer, open_sealed
+from .bus import KIND_COMMAND, KIND_REPLY, BusConfig, BusError, CounterCheck, Keys, Sealer, open_json, seal_json
 from .node import Node
 
 __all__ = ["DeviceService", "DeviceClient", "device_key"]
@@ -60,7 +60,7 @@ class DeviceService(Node):
         super().__init__(bus, keys, worker, clock=clock)
         keys.device(worker)
         self.device, self.key = device, key
-        self._counters = CounterCheck()
+        self._counters = CounterCheck(max_skew=2.0)  # no echo on a query: the counter bounds replay
         self._sealer = Sealer(key)
         self.served = 0
         self.refused = 0
@@ -71,13 +71,14 @@ class DeviceService(Node):
     def _on_query(self, query: Any) -> None:
         raw = query.payload.to_bytes() if query.payload is not None else b""
         try:
-            ctr, body = open_sealed(raw, self.key, KIND_COMMAND)
+            ctr, body = open_json(raw, self.key, KIND_COMMAND, self.keys.device(self.name))
             self._counters.check(ctr)
         except BusError as e:
             self.refused += 1
             query.reply(query.key_expr, ("refused: %s: %s" % (e.code, e)).encode("utf-8"))
             return
-        query.reply(query.key_expr, self._sealer.seal(KIND_REPLY, {"re": ctr, **self.handle(body)}))
+        reply = seal_json(self._sealer, KIND_REPLY, self.keys.device(self.name), {"re": ctr, **self.handle(body)})
+        query.reply(query.key_expr, reply)
 
     def handle(self, cmd: Dict[str, Any]) -> Dict[str, Any]:
         """Carry out one authenticated command: ``{"ok": ...}`` (module docstring)."""
@@ -114,14 +115,14 @@ class DeviceClient:
 
     def request(self, cmd: Dict[str, Any]) -> Dict[str, Any]:
         """Send one command; the verified reply body (BusError if none or refused)."""
-        msg = self._sealer.seal(KIND_COMMAND, cmd)
+        msg = seal_json(self._sealer, KIND_COMMAND, self.key_expr, cmd)
         sent = self._sealer.counter
         for reply in self.session.get(self.key_expr, payload=msg, timeout=self.timeout):
             if reply.ok is None:
                 continue
             raw = reply.ok.payload.to_bytes()
             try:
-                _ctr, body = open_sealed(raw, self.key, KIND_REPLY)
+                _ctr, body = open_json(raw, self.key, KIND_REPLY, self.key_expr)
             except BusError:
                 raise BusError("device service: %s" % raw[:200].decode("utf-8", "replace")) from None
             if body.get("re") == sent:

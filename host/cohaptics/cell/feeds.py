@@ -1,16 +1,23 @@
-"""Receiver side of the bus: one worker's points and one worker's cue reports.
+"""Receiver side of the bus: a tracker's points, a worker's cue reports, a robot's states.
 
-:class:`WorkerFeed` turns the newest POINTS message of a worker into guard
-verdicts (one :class:`cohaptics.mocap.SampleGuard` per point): a message that
-fails authentication, replays a counter or floods the key is a source fault;
-no message within ``max_age`` is stale; NaN is "position unknown"; a jump is
+:class:`PointsFeed` turns the newest POINTS message of one tracker node into
+each of its workers' samples, and :class:`WorkerFeed` judges one worker's
+with one :class:`cohaptics.mocap.SampleGuard` per point: a message that fails
+authentication (or was signed for another cell or key), replays a counter,
+floods the key, or whose age cannot be measured, is a source fault; a
+measured age over ``max_age`` is stale; NaN is "position unknown"; a jump is
 a jump. So every fault the pose stream knows applies to the bus too, by the
-same code. :class:`HealthFeed` does the same for a haptics node's reports.
+same code. :class:`HealthFeed` does the same for a haptics node's reports,
+and :class:`StateFeed` for a robot's states (the haptics node, the recorder).
+
+Ages are measured, never read off the sender's clock: each feed holds a
+:class:`cohaptics.cell.echo.Freshness` of its node's challenger, and a
+sample's time on this node's clock is ``now - age``.
 """
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -18,9 +25,11 @@ from cohaptics.mocap.guard import SampleGuard
 from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.mocap.sources import PoseSample, SourceFault
 
-from .bus import KIND_HEALTH, MAX_MESSAGES_PER_STEP, BusError, CounterCheck, decode_points, open_sealed
+from .bus import (KIND_HEALTH, KIND_POINTS, KIND_STATE, MAX_MESSAGES_PER_STEP, BusError, CounterCheck, Frame,
+                  decode_health, decode_points, decode_state, open_frame)
+from .echo import Freshness, FreshnessError
 
-__all__ = ["WorkerFeed", "HealthFeed", "flood_fault"]
+__all__ = ["WorkerFeed", "PointsFeed", "HealthFeed", "StateFeed", "MeasuredStream", "flood_fault"]
 
 
 def flood_fault(count: int) -> SourceFault:
@@ -28,36 +37,38 @@ def flood_fault(count: int) -> SourceFault:
                        % (count, MAX_MESSAGES_PER_STEP))
 
 
-class WorkerFeed:
-    """One worker's points as the robot node sees them."""
+class MeasuredStream:
+    """One sender's stream on one key: verify, refuse replays, measure the age.
 
-    def __init__(self, worker: str, key: TrackerKey, n_points: int = 1, *, max_age: float = 0.05,
-                 max_skew: float = 2.0) -> None:
-        self.worker, self.key, self.n = worker, key, int(n_points)
-        self.counters = CounterCheck(max_skew)
+    :meth:`open` returns (frame, age s) of the newest message, or raises
+    BusError / FreshnessError with the guard's code."""
+
+    def __init__(self, key: TrackerKey, key_expr: str, kind: int, fresh: Optional[Freshness]) -> None:
+        self.key, self.key_expr, self.kind, self.fresh = key, key_expr, kind, fresh
+        self.counters = CounterCheck()
+
+    def open(self, raw: bytes, count: int, arrived: float, now: float) -> Tuple[Frame, float]:
+        if count > MAX_MESSAGES_PER_STEP:
+            raise BusError(flood_fault(count).reason, "flood")
+        f = open_frame(raw, self.key, self.kind, self.key_expr)
+        self.counters.check(f.counter)
+        age = self.fresh.age(f.stamp, f.echoes, arrived, now) if self.fresh is not None else 0.0
+        return f, age
+
+
+class WorkerFeed:
+    """One worker's points as the robot node sees them: one guard per point."""
+
+    def __init__(self, worker: str, n_points: int = 1, *, max_age: float = 0.05) -> None:
+        self.worker, self.n = worker, int(n_points)
         self.guards = [SampleGuard(max_age=max_age) for _ in range(self.n)]
         self.latest: list = [None] * self.n
+        self.fault: Optional[SourceFault] = None
         self.faults = 0
 
-    def _take(self, raw: Optional[bytes], count: int, now: float) -> Optional[SourceFault]:
-        if count > MAX_MESSAGES_PER_STEP:
-            return flood_fault(count)
-        if raw is None:
-            return None
-        try:
-            counters, _t, pts = decode_points(raw, self.key, self.n)
-            transit = 0.0
-            for c in counters:
-                transit = self.counters.check(c)
-        except BusError as e:
-            return SourceFault(e.code, "%s: %s" % (e.code, e))
-        t_rx = now - transit  # age on this node's clock includes the wall-clock transit
-        self.latest = [PoseSample(t_rx, p) for p in pts]
-        return None
-
-    def judge(self, raw: Optional[bytes], count: int, now: float) -> Tuple[Optional[np.ndarray], Optional[str]]:
+    def judge(self, now: float) -> Tuple[Optional[np.ndarray], Optional[str]]:
         """(points (K,3), None) when every point is accepted, else (None, reason)."""
-        fault = self._take(raw, count, now)
+        fault, self.fault = self.fault, None
         reason = None
         for g, s in zip(self.guards, self.latest):
             v = g.check(s, now, fault)
@@ -69,42 +80,87 @@ class WorkerFeed:
         return np.array([s.position for s in self.latest]), None
 
 
-class HealthFeed:
+class PointsFeed:
+    """One tracker node's POINTS as a robot node sees them, split into its workers' feeds."""
+
+    def __init__(self, tracker: str, key: TrackerKey, key_expr: str, workers: Sequence[str], n_points: int,
+                 fresh: Freshness, *, max_age: float = 0.05) -> None:
+        self.tracker, self.n = tracker, int(n_points)
+        self.stream = MeasuredStream(key, key_expr, KIND_POINTS, fresh)
+        self.workers = {w: WorkerFeed(w, n_points, max_age=max_age) for w in workers}
+
+    def take(self, raw: Optional[bytes], count: int, arrived: float, now: float) -> None:
+        """Hand the newest message (if any) to the workers' feeds as samples or a fault."""
+        if raw is None and count <= MAX_MESSAGES_PER_STEP:
+            return
+        try:
+            frame, age = self.stream.open(raw or b"", count, arrived, now)
+            _t, pts = decode_points(frame.body, self.n)
+        except (BusError, FreshnessError) as e:
+            for feed in self.workers.values():
+                feed.fault = SourceFault(e.code, "%s: %s" % (e.code, e))
+            return
+        for w, feed in self.workers.items():
+            p = pts.get(w)
+            if p is None:
+                feed.fault = SourceFault("malformed", "malformed: tracker %s's points omit worker %s"
+                                         % (self.tracker, w))
+            else:
+                feed.latest = [PoseSample(now - age, row.copy()) for row in p]
+
+
+class _Judged:
+    """The newest accepted message of one measured stream: time on this
+    node's clock (None: none, or the last one refused) and why not."""
+
+    def __init__(self, stream: MeasuredStream, decode: Callable[[bytes], Dict[str, Any]], what: str) -> None:
+        self.stream, self.decode, self.what = stream, decode, what
+        self.t: Optional[float] = None
+        self.body: Dict[str, Any] = {}
+        self.refused = ""
+
+    def take(self, raw: Optional[bytes], count: int, arrived: float, now: float) -> None:
+        if raw is None and count <= MAX_MESSAGES_PER_STEP:
+            return
+        try:
+            frame, age = self.stream.open(raw or b"", count, arrived, now)
+            self.body = self.decode(frame.body)
+        except (BusError, FreshnessError) as e:
+            self.t, self.refused = None, "%s refused: %s: %s" % (self.what, e.code, e)
+            return
+        self.t, self.refused = now - age, ""
+
+
+class HealthFeed(_Judged):
     """A worker's haptics node as a robot node sees it: alive (liveliness
     token), and its last authenticated cue report no older than ``max_age``."""
 
-    def __init__(self, worker: str, key: TrackerKey, *, max_age: float = 0.1, max_skew: float = 2.0) -> None:
-        self.worker, self.key, self.max_age = worker, key, float(max_age)
-        self.counters = CounterCheck(max_skew)
+    def __init__(self, worker: str, key: TrackerKey, key_expr: str, fresh: Freshness, *,
+                 max_age: float = 0.05) -> None:
+        super().__init__(MeasuredStream(key, key_expr, KIND_HEALTH, fresh), lambda b: decode_health(b, worker),
+                         "haptics report")
+        self.worker, self.max_age = worker, float(max_age)
         self.alive = False
-        self._t: Optional[float] = None
-        self._cued = False
-        self._why = "no report from the haptics node yet"
-
-    def take(self, raw: Optional[bytes], count: int, now: float) -> None:
-        if count > MAX_MESSAGES_PER_STEP:
-            self._t, self._why = None, flood_fault(count).reason
-            return
-        if raw is None:
-            return
-        try:
-            ctr, body = open_sealed(raw, self.key, KIND_HEALTH)
-            transit = self.counters.check(ctr)
-        except BusError as e:
-            self._t, self._why = None, "haptics report refused: %s: %s" % (e.code, e)
-            return
-        self._t = now - transit
-        self._cued = body.get("cued") is True
-        self._why = str(body.get("reason") or "")
+        self.refused = "no report from the haptics node yet"
 
     def lost(self, now: float) -> Optional[str]:
         """Why the worker is not known to be cued, or None if cues are confirmed."""
         if not self.alive:
             return "haptics node of %s is not alive" % self.worker
-        if self._t is None:
-            return self._why
-        if now - self._t > self.max_age:
-            return "haptics report of %s is %.3f s old (limit %.3f s)" % (self.worker, now - self._t, self.max_age)
-        if not self._cued:
-            return "device of %s does not confirm cues: %s" % (self.worker, self._why)
+        if self.t is None:
+            return self.refused
+        if now - self.t > self.max_age:
+            return "haptics report of %s is %.3f s old (limit %.3f s)" % (self.worker, now - self.t, self.max_age)
+        if self.body.get("cued") is not True:
+            return "device of %s does not confirm cues: %s" % (self.worker, self.body.get("reason", ""))
         return None
+
+
+class StateFeed(_Judged):
+    """A robot's states as a haptics node (``fresh``: measured) or a recorder
+    (``fresh`` None: every message kept, age not judged) sees them."""
+
+    def __init__(self, robot: str, key: TrackerKey, key_expr: str, fresh: Optional[Freshness]) -> None:
+        super().__init__(MeasuredStream(key, key_expr, KIND_STATE, fresh), lambda b: decode_state(b, robot),
+                         "state")
+        self.robot = robot

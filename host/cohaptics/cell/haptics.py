@@ -1,7 +1,9 @@
 """Haptics node: one worker's RecyGlide renders the most critical robot.
 
 Each step reads every roster robot's newest state (sealed with that robot's
-key; a refused, replayed or flooded message counts as no message) and picks
+key; a refused, replayed, flooded, delayed or unmeasured message counts as no
+message; its age is measured with this node's challenge on
+``echo/haptics/<w>``, :mod:`cohaptics.cell.echo`) and picks
 the robot to render for this worker by one rule:
 
 1. A robot whose state is missing or older than ``state_max_age``, or that
@@ -14,8 +16,9 @@ the robot to render for this worker by one rule:
 
 The chosen (d, mode) goes through :class:`HapticRenderer` to the device
 (latest setpoint wins). The node declares its liveliness token and publishes
-a sealed cue report every step on ``worker/<w>/haptics``:
-``{"v": 1, "worker": w, "cued": bool, "reason": str, "robot": r|null, "d": m|null}``
+a sealed cue report every step on ``worker/<w>/haptics`` (struct-packed,
+:func:`cohaptics.cell.bus.encode_health`; the frame echoes the robots' challenges):
+``{"worker": w, "cued": bool, "reason": str, "robot": r|null, "d": m|null}``
 (``cued``: the device's :meth:`cue_health` confirms cues, read without
 blocking the step by :class:`cohaptics.cell.cue_probe.CueProbe`; a health
 older than :data:`HEALTH_MAX_AGE_PERIODS` control periods is "not cued"). Robot nodes apply
@@ -31,9 +34,12 @@ from typing import Any, Callable, Dict, Mapping, Optional, Tuple
 from cohaptics.control import Branch, HapticRenderer, RenderConfig, Setpoint
 from cohaptics.mocap.pose_auth import TrackerKey
 
-from .bus import KIND_HEALTH, KIND_STATE, MAX_MESSAGES_PER_STEP, BusConfig, BusError, CounterCheck, Inbox, Keys, Sealer, open_sealed
+from .bus import (KIND_HEALTH, BusConfig, BusError, Inbox, Keys, Sealer, echo_subscriber, encode_challenge,
+                  encode_health)
 from .config import HapticsNodeConfig
 from .cue_probe import CueProbe
+from .echo import Challenger, EchoBook
+from .feeds import StateFeed
 from .node import Node
 
 __all__ = ["HapticsNode", "Choice", "choose", "SEVERITY"]
@@ -64,23 +70,8 @@ def choose(views: Mapping[str, Choice]) -> Choice:
     return min(views.values(), key=rank)
 
 
-class _RobotView:
-    def __init__(self, robot: str, key: TrackerKey) -> None:
-        self.robot, self.key = robot, key
-        self.counters = CounterCheck()
-        self.t: Optional[float] = None
-        self.body: Dict[str, Any] = {}
-        self.refused = ""
-
-    def take(self, raw: Optional[bytes], count: int, now: float) -> None:
-        if count > MAX_MESSAGES_PER_STEP:
-            self.t, self.refused = None, "flood of %d state messages" % count
-        elif raw is not None:
-            try:
-                ctr, body = open_sealed(raw, self.key, KIND_STATE)
-                self.t, self.body, self.refused = now - self.counters.check(ctr), body, ""
-            except BusError as e:
-                self.t, self.refused = None, "state refused: %s: %s" % (e.code, e)
+class _RobotView(StateFeed):
+    """A robot's measured states as this worker's choice (rule 1-3)."""
 
     def view(self, worker: str, now: float, max_age: float) -> Choice:
         if self.t is None or now - self.t > max_age:
@@ -106,7 +97,7 @@ class HapticsNode(Node):
     def __init__(self, bus: BusConfig, keys: Keys, config: HapticsNodeConfig, device: Any,
                  robot_keys: Mapping[str, TrackerKey], haptics_key: TrackerKey, *,
                  render: Optional[RenderConfig] = None, clock: Callable[[], float] = time.monotonic,
-                 device_options: Optional[Dict[str, Any]] = None) -> None:
+                 device_options: Optional[Dict[str, Any]] = None, wall: Callable[[], float] = time.time) -> None:
         super().__init__(bus, keys, config.worker, rate_hz=config.rate_hz, clock=clock)
         missing = [r for r in config.roster.robots if r not in robot_keys]
         if missing:
@@ -117,10 +108,15 @@ class HapticsNode(Node):
         self.device: Any = None if isinstance(device, str) else device
         self._probe: Optional[CueProbe] = None
         self.renderer = HapticRenderer(render)
-        self.views = {r: _RobotView(r, robot_keys[r]) for r in config.roster.robots}
-        self._inbox = Inbox(config.roster.robots)
-        self._sealer = Sealer(haptics_key)
+        self.challenger = Challenger(clock, max_rtt=config.max_rtt)
+        self.views = {r: _RobotView(r, robot_keys[r], keys.state(r), self.challenger.stream())
+                      for r in config.roster.robots}
+        self._inbox = Inbox(config.roster.robots, clock)
+        self._sealer = Sealer(haptics_key, wall=wall)
+        self._echoes = EchoBook(self._sealer.now)
+        self._health_key = keys.health(config.worker)
         self._pub: Any = None
+        self._challenge: Any = None
         self.last: Optional[Tuple[Choice, Setpoint]] = None
 
     @property
@@ -134,7 +130,9 @@ class HapticsNode(Node):
 
             self.device = BlockingDevice(self._target, **self._options)
         self._keep(self._inbox.subscriber(session, "%s/robot/*/state" % self.keys.base, self.keys))
-        self._pub = self._keep(session.declare_publisher(self.keys.health(self.name)))
+        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.config.roster.robots))
+        self._pub = self._keep(session.declare_publisher(self._health_key))
+        self._challenge = self._keep(session.declare_publisher(self.keys.challenge("haptics", self.name)))
 
     def decide(self, now: float) -> Tuple[Choice, Setpoint]:
         """Pick the robot, render it, post the setpoint."""
@@ -149,20 +147,23 @@ class HapticsNode(Node):
         return c, sp
 
     def report(self, choice: Choice) -> Dict[str, Any]:
-        """The cue report body (module docstring)."""
+        """The cue report (module docstring)."""
         if self.device is not None and (self._probe is None or self._probe.device is not self.device):
             self._probe = CueProbe(self.device, self.clock, HEALTH_MAX_AGE_PERIODS / self.rate_hz)
         cued, why = self._probe.poll(self.clock()) if self._probe is not None else (False, "no device")
-        return {"v": 1, "worker": self.name, "cued": cued, "reason": why, "robot": choice.robot, "d": choice.d}
+        return {"worker": self.name, "cued": cued, "reason": why, "robot": choice.robot, "d": choice.d}
 
     def step(self) -> None:
         self._require_started()
         c, _ = self.decide(self.clock())
-        self._pub.put(self._sealer.seal(KIND_HEALTH, self.report(c)))
+        r = self.report(c)
+        body = encode_health(r["cued"], r["reason"], r["robot"], r["d"])
+        self._pub.put(self._sealer.seal(KIND_HEALTH, self._health_key, body, self._echoes.take(self._sealer.now())))
+        self._challenge.put(encode_challenge(self.challenger.issue()))
         self.steps += 1
 
     def _close_extra(self) -> None:
-        self._pub = None
+        self._pub = self._challenge = None
         if self._target is not None and self.device is not None:
             dev, self.device, self._probe = self.device, None, None
             dev.close()

@@ -2,7 +2,7 @@
 
 A :class:`cohaptics.cell.recorder.Sink`: each state message the recorder
 accepted (verified with its robot's key, in counter order) becomes one MCAP
-message on its bus key expression (``cohaptics/v1/<cell>/robot/<r>/state``),
+message on its bus key expression (``cohaptics/v2/<cell>/robot/<r>/state``),
 JSON-encoded with a JSON schema, log time = the cell clock (seconds since the
 launcher's go time, in ns). Foxglove and the ``mcap`` CLI read it beside the
 per-run recordings of :mod:`cohaptics.record`.

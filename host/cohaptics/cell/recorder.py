@@ -22,8 +22,9 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Seque
 
 from cohaptics.mocap.pose_auth import TrackerKey
 
-from .bus import KIND_STATE, BusConfig, BusError, CounterCheck, Keys, open_sealed
+from .bus import BusConfig, BusError, Keys
 from .cell_log import CellLog, RobotTrackBuilder
+from .feeds import StateFeed
 from .node import Node
 
 __all__ = ["Sink", "RecorderNode"]
@@ -49,7 +50,8 @@ class RecorderNode(Node):
         self.t0 = t0
         self.sinks: List[Sink] = list(sinks)
         self.builders = {r: RobotTrackBuilder(self.workers) for r in self.robot_keys}
-        self._counters = {r: CounterCheck() for r in self.robot_keys}
+        # Not judged for age (no challenge): the record keeps every verified state.
+        self._feeds = {r: StateFeed(r, k, keys.state(r), None) for r, k in self.robot_keys.items()}
         self._lock = threading.Lock()
         self._queue: List[tuple] = []
         self.refused: Dict[str, int] = {}
@@ -70,12 +72,12 @@ class RecorderNode(Node):
 
     def take(self, robot: str, raw: bytes) -> Optional[Dict[str, Any]]:
         """Verify one state message and keep it; None if refused (counted)."""
-        key = self.robot_keys.get(robot)
+        feed = self._feeds.get(robot)
         try:
-            if key is None:
+            if feed is None:
                 raise BusError("state of robot %s, which is not in the roster" % robot, "unknown_robot")
-            ctr, body = open_sealed(raw, key, KIND_STATE)
-            self._counters[robot].check(ctr)
+            frame, _age = feed.stream.open(raw, 1, 0.0, 0.0)
+            body = feed.decode(frame.body)
         except BusError as e:
             self.refused[e.code] = self.refused.get(e.code, 0) + 1
             return None

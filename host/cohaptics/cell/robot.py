@@ -1,16 +1,20 @@
 """Robot node: one robot, every worker in the roster, the APF against all of them.
 
-Each step: read every worker's newest points through its :class:`WorkerFeed`
-(guarded: stale, missing, NaN, jump, bad MAC, replay, flood). If any worker of
+Each step: read every tracker's newest POINTS (one message for all its
+workers, :class:`PointsFeed`) into each worker's :class:`WorkerFeed` (guarded:
+stale by measured age, missing, NaN, jump, bad MAC, replay, flood, delay,
+unmeasured age). If any worker of
 the roster is "position unknown", the step is a protective stop, in that
 same step (so within one control period). Otherwise the APF controller runs
 against all points of all workers. Then the haptics-lost policy: a worker
 within ``near_m`` of the TCP whose haptics node is not alive (liveliness
 token gone) or does not report cues confirmed holds the robot (``slow`` by
 default, as in :mod:`cohaptics.live`). The output goes to the RobotBackend,
-and the node publishes its state (sealed with the robot's key):
+and the node publishes its state (struct-packed, :func:`cohaptics.cell.bus.encode_state`,
+sealed with the robot's key; the frame echoes the haptics nodes' challenges)
+and its own challenge (``echo/robot/<r>``) for the next points and reports:
 
-``{"v": 1, "robot": r, "t": monotonic s, "tcp": [x,y,z], "links": [[x,y,z] x 7],
+``{"v": 2, "robot": r, "t": monotonic s, "tcp": [x,y,z], "links": [[x,y,z] x 7],
 "branch": str, "stop": bool, "v_tcp": [vx,vy,vz], "nearest": worker|null, "reason": str|null, "haptics_lost": [workers],
 "workers": {w: {"d": m|null, "mode": branch|null}}}``
 
@@ -34,9 +38,11 @@ from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.robot import RobotBackend
 from cohaptics.robot.kinematics import fk_frames
 
-from .bus import KIND_STATE, BusConfig, BusError, Inbox, Keys, Sealer, zenoh_put
+from .bus import (BUS_VERSION, KIND_STATE, BusConfig, BusError, Inbox, Keys, Sealer, echo_subscriber,
+                  encode_challenge, encode_state, zenoh_put)
 from .config import RobotNodeConfig
-from .feeds import HealthFeed, WorkerFeed
+from .echo import Challenger, EchoBook
+from .feeds import HealthFeed, PointsFeed
 from .node import Node
 
 __all__ = ["RobotNode", "RobotStep", "cell_links"]
@@ -81,43 +87,57 @@ class RobotNodeStats:
 class RobotNode(Node):
     """Drives ``robot`` (a RobotBackend) for the cell; see the module docstring.
 
-    point_keys: worker -> its tracker key; haptics_keys: worker -> its haptics
-    node's key; robot_key: seals this node's state."""
+    point_keys: tracker node -> its key (the roster says which workers it
+    publishes); haptics_keys: worker -> its haptics node's key; robot_key:
+    seals this node's state. ``wall``: the clock of this node's stamps (its
+    skew does not matter: receivers measure ages with their challenges)."""
 
     kind = "robot"
 
     def __init__(self, bus: BusConfig, keys: Keys, config: RobotNodeConfig, robot: RobotBackend,
                  point_keys: Mapping[str, TrackerKey], haptics_keys: Mapping[str, TrackerKey],
                  robot_key: TrackerKey, *, goals: Optional[GoalCycler] = None, apf: Optional[APFConfig] = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time) -> None:
         super().__init__(bus, keys, config.name, rate_hz=config.rate_hz, clock=clock)
-        missing = [w for w in config.roster.workers if w not in point_keys or w not in haptics_keys]
+        roster = config.roster
+        missing = [t for t in roster.tracker_names if t not in point_keys]
+        missing += [w for w in roster.workers if w not in haptics_keys]
         if missing:
             raise BusError("robot node %s has no tracker or haptics key for %s" % (config.name, ", ".join(missing)))
         self.config, self.robot = config, robot
         self.apf = apf if apf is not None else APFConfig(allow_empty=True)
         self.controller = APFController(self.apf, robot.kinematics)
         self.goals = goals if goals is not None else GoalCycler(default_goals(robot))
-        workers = config.roster.workers
-        self.feeds = {w: WorkerFeed(w, point_keys[w], config.roster.points, max_age=config.max_age) for w in workers}
-        self.health = {w: HealthFeed(w, haptics_keys[w], max_age=config.health_max_age) for w in workers}
-        self._points, self._reports = Inbox(workers), Inbox(workers)
-        self._sealer = Sealer(robot_key)
+        workers = roster.workers
+        self.challenger = Challenger(clock, max_rtt=config.max_rtt)
+        self.trackers = {t: PointsFeed(t, point_keys[t], keys.points(t), roster.workers_of(t), roster.points,
+                                       self.challenger.stream(), max_age=config.max_age) for t in roster.tracker_names}
+        self.feeds = {w: f for t in self.trackers.values() for w, f in t.workers.items()}
+        self.feeds = {w: self.feeds[w] for w in workers}  # roster order
+        self.health = {w: HealthFeed(w, haptics_keys[w], keys.health(w), self.challenger.stream(),
+                                     max_age=config.health_max_age) for w in workers}
+        self._points, self._reports = Inbox(roster.tracker_names, clock), Inbox(workers, clock)
+        self._sealer = Sealer(robot_key, wall=wall)
+        self._echoes = EchoBook(self._sealer.now)
+        self._state_key = keys.state(config.name)
         self._pub: Any = None
+        self._challenge: Any = None
         self.stats = RobotNodeStats()
         self.last: Optional[RobotStep] = None
 
     @property
     def inbox(self) -> Inbox:
-        """The newest POINTS message per worker (set ``inbox.observer`` to time arrivals)."""
+        """The newest POINTS message per tracker (set ``inbox.observer`` to time arrivals)."""
         return self._points
 
     def _declare(self, session: Any) -> None:
         k = self.keys
-        self._keep(self._points.subscriber(session, "%s/worker/*/points" % k.base, k))
+        self._keep(self._points.subscriber(session, "%s/tracker/*/points" % k.base, k))
         self._keep(self._reports.subscriber(session, "%s/worker/*/haptics" % k.base, k))
+        self._keep(echo_subscriber(session, k, "haptics", self._echoes, self.config.roster.workers))
         self._keep(session.liveliness().declare_subscriber(k.alive("haptics"), self._on_alive, history=True))
-        self._pub = self._keep(session.declare_publisher(k.state(self.name)))
+        self._pub = self._keep(session.declare_publisher(self._state_key))
+        self._challenge = self._keep(session.declare_publisher(k.challenge("robot", self.name)))
 
     def _on_alive(self, sample: Any) -> None:
         feed = self.health.get(self.keys.name_of(sample.key_expr))
@@ -128,8 +148,10 @@ class RobotNode(Node):
         """(HandSample, owners, per-worker points, unknown reasons)."""
         pts: Dict[str, np.ndarray] = {}
         unknown: Dict[str, str] = {}
+        for t, points in self.trackers.items():
+            points.take(*self._points.take(t), now)
         for w, feed in self.feeds.items():
-            p, why = feed.judge(*self._points.take(w), now)
+            p, why = feed.judge(now)
             if p is None:
                 unknown[w] = why or "position unknown"
             else:
@@ -207,7 +229,7 @@ class RobotNode(Node):
             mode = Branch.PROTECTIVE_STOP.value if d is None or out.protective_stop else (
                 out.branch.value if w == nearest else None)
             workers[w] = {"d": d, "mode": mode}
-        return {"v": 1, "robot": self.name, "t": self.clock(), "tcp": [float(x) for x in out.tcp_position],
+        return {"v": BUS_VERSION, "robot": self.name, "t": self.clock(), "tcp": [float(x) for x in out.tcp_position],
                 "links": [[float(x) for x in p] for p in links], "branch": out.branch.value, "stop": bool(step.halted),
                 "v_tcp": [float(x) for x in out.v_tcp], "nearest": nearest,
                 "reason": out.reason or None, "haptics_lost": sorted(step.haptics_lost), "workers": workers}
@@ -215,7 +237,9 @@ class RobotNode(Node):
     def step(self) -> None:
         self._require_started()
         step = self.decide(self.clock())
-        self._pub.put(self._sealer.seal(KIND_STATE, self.state_body(step)))
+        body = encode_state(self.state_body(step))
+        self._pub.put(self._sealer.seal(KIND_STATE, self._state_key, body, self._echoes.take(self._sealer.now())))
+        self._challenge.put(encode_challenge(self.challenger.issue()))
         self.steps += 1
 
     def _close_extra(self) -> None:
@@ -223,4 +247,4 @@ class RobotNode(Node):
         try:
             self.robot.stop()
         finally:
-            self._pub = None
+            self._pub = self._challenge = None

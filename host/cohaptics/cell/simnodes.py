@@ -200,7 +200,7 @@ def tracker_node(layout: CellLayout, bus: BusConfig, keys: Keys, ck: CellKeys, p
     clock = ControllerClock()
     trackers = {w.name: HandTracker(UdpPoseSource(int(ports[w.name]), key=bridge_keys[w.name], clock=clock))
                 for w in layout.workers}
-    return TrackerNode(bus, keys, trackers, ck.tracker, clock=clock)
+    return TrackerNode(bus, keys, trackers, ck.tracker, robots=[r.name for r in layout.robots], clock=clock)
 
 
 def paced(control: Control, rate_hz: float, step: Callable[[float], None]) -> Dict[str, int]:

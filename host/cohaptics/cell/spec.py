@@ -4,7 +4,8 @@ A spec is one JSON object (or ``@FILE``); keys common to all kinds::
 
     {"kind": "router" | "tracker" | "robot" | "haptics" | "device",
      "cell": "cell", "bus": {"listen": [...], "connect": [...], "mode": "client"},
-     "roster": {"workers": ["w1", ...], "robots": ["r1", ...], "points": 1},
+     "roster": {"workers": ["w1", ...], "robots": ["r1", ...], "points": 1,
+                "trackers": {"tracker": ["w1", ...]}},
      "rate_hz": 100, "create_keys": false}
 
 and per kind: tracker ``"hands": {"w1": {"source": "sim:walk", "center": [x,y,z],
@@ -32,7 +33,7 @@ from .node import Router
 
 __all__ = ["build", "load_spec", "main"]
 
-_ROBOT_KEYS = ("haptics_lost", "slow_fraction", "near_m", "max_age", "health_max_age", "rate_hz")
+_ROBOT_KEYS = ("haptics_lost", "slow_fraction", "near_m", "max_age", "health_max_age", "rate_hz", "max_rtt")
 
 
 def load_spec(text: str) -> Dict[str, Any]:
@@ -79,7 +80,8 @@ def build(spec: Mapping[str, Any]) -> Any:
         return Router(bus)
     keys = Keys(spec.get("cell", "cell"))
     r = dict(spec.get("roster") or {})
-    roster = Roster(tuple(r.get("workers", ())), tuple(r.get("robots", ())), int(r.get("points", 1)))
+    roster = Roster(tuple(r.get("workers", ())), tuple(r.get("robots", ())), int(r.get("points", 1)),
+                    r.get("trackers"))
     ck = CellKeys.from_store(roster, create=bool(spec.get("create_keys")))
     rate = float(spec.get("rate_hz", 100.0))
     if kind == "tracker":
@@ -87,8 +89,8 @@ def build(spec: Mapping[str, Any]) -> Any:
         from .tracker import TrackerNode
 
         clock = ControllerClock()  # one clock for the step and the sources (tracker.py)
-        return TrackerNode(bus, keys, _trackers(spec, clock), ck.tracker, name=spec.get("name", "tracker"),
-                           rate_hz=rate, clock=clock)
+        return TrackerNode(bus, keys, _trackers(spec, clock), ck.tracker, robots=roster.robots,
+                           name=spec.get("name", "tracker"), rate_hz=rate, clock=clock)
     if kind == "robot":
         return _robot(spec, bus, keys, roster, ck)
     if kind == "haptics":

@@ -2,9 +2,11 @@
 
 Per worker, one :class:`cohaptics.mocap.HandTracker` per tracked point (any
 mocap source: UDP CHP2 bridge, replay, simulated hand) does the guard,
-calibration and filter. Each step publishes one POINTS message per worker
-(signed with that worker's tracker key, see :mod:`cohaptics.cell.bus`). When
-any of a worker's points is refused by its guard, the whole message is NaN:
+calibration and filter. Each step publishes one POINTS message for all its
+workers on ``tracker/<name>/points`` (signed with this tracker node's key,
+see :mod:`cohaptics.cell.bus`), echoing every robot's newest challenge
+(``echo/robot/*``) so each robot measures the message's age. When any of a
+worker's points is refused by its guard, that worker's points are NaN:
 "position unknown", never a stale pose.
 
 One clock for the step and the sources: the node ticks a
@@ -18,47 +20,63 @@ last workers' samples as "from the future". Build the sources with
 from __future__ import annotations
 
 import time
-from typing import Any, Callable, Dict, Mapping, Sequence, Union
+from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
 from cohaptics.live import ControllerClock
 from cohaptics.mocap import HandTracker
-from cohaptics.mocap.pose_auth import PoseSigner, TrackerKey
+from cohaptics.mocap.pose_auth import TrackerKey
 
-from .bus import BusConfig, BusError, Keys, encode_points
+from .bus import KIND_POINTS, BusConfig, BusError, Keys, Sealer, echo_subscriber, encode_points
+from .echo import EchoBook
 from .node import Node
 
 __all__ = ["TrackerNode"]
 
 
 class TrackerNode(Node):
-    """Publishes ``worker/<w>/points`` for every worker in ``trackers``.
+    """Publishes ``tracker/<name>/points`` for every worker in ``trackers``.
 
-    trackers: worker -> HandTracker (one point) or a sequence of them;
-    tracker_keys: worker -> the key that signs its points; clock: the
-    ControllerClock the sources read (or a time source the node wraps in one)."""
+    trackers: worker -> HandTracker (one point) or a sequence of them (the
+    same count for every worker); tracker_key: this node's key, or a
+    mapping tracker name -> key (:class:`CellKeys.tracker`); robots: the
+    roster's robots, whose challenges it echoes (None: any, up to 64); clock: the ControllerClock
+    the sources read (or a time source the node wraps in one); wall: the
+    clock of its stamps."""
 
     kind = "tracker"
 
     def __init__(self, bus: BusConfig, keys: Keys, trackers: Mapping[str, Union[HandTracker, Sequence[HandTracker]]],
-                 tracker_keys: Mapping[str, TrackerKey], *, name: str = "tracker", rate_hz: float = 100.0,
-                 clock: Union[ControllerClock, Callable[[], float]] = time.monotonic) -> None:
+                 tracker_key: Union[TrackerKey, Mapping[str, TrackerKey]], *, robots: Optional[Sequence[str]] = None,
+                 name: str = "tracker", rate_hz: float = 100.0,
+                 clock: Union[ControllerClock, Callable[[], float]] = time.monotonic,
+                 wall: Callable[[], float] = time.time) -> None:
         self.source_clock = clock if isinstance(clock, ControllerClock) else ControllerClock(clock)
         super().__init__(bus, keys, name, rate_hz=rate_hz, clock=self.source_clock.tick)
         self.trackers: Dict[str, list] = {}
         for w, t in trackers.items():
-            keys.points(w)  # checks the name
+            keys.health(w)  # checks the name
             self.trackers[w] = [t] if isinstance(t, HandTracker) else list(t)
-            if w not in tracker_keys:
-                raise BusError("no tracker key for worker %s" % w)
-        self._signers = {w: PoseSigner(tracker_keys[w]) for w in self.trackers}
-        self._pubs: Dict[str, Any] = {}
+        counts = {len(t) for t in self.trackers.values()}
+        if len(counts) > 1:
+            raise BusError("tracker %s: every worker needs the same number of points, got %s" % (name, sorted(counts)))
+        self.n_points = counts.pop() if counts else 1
+        if not isinstance(tracker_key, TrackerKey):
+            if name not in tracker_key:
+                raise BusError("no bus key for tracker %s: create it with 'cohaptics keys tracker new tracker.%s'"
+                               % (name, name))
+            tracker_key = tracker_key[name]
+        self.robots = None if robots is None else tuple(robots)
+        self._sealer = Sealer(tracker_key, wall=wall)
+        self._echoes = EchoBook(self._sealer.now)
+        self._key = keys.points(name)
+        self._pub: Any = None
         self.unknown: Dict[str, str] = {}  # worker -> why its position was published as unknown
 
     def _declare(self, session: Any) -> None:
-        for w in self.trackers:
-            self._pubs[w] = self._keep(session.declare_publisher(self.keys.points(w)))
+        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.robots))
+        self._pub = self._keep(session.declare_publisher(self._key))
 
     def points(self, worker: str, now: float) -> np.ndarray:
         """The (K,3) points to publish for ``worker``: NaN rows if any guard refused."""
@@ -73,9 +91,9 @@ class TrackerNode(Node):
     def step(self) -> None:
         self._require_started()
         now = self.clock()
-        for w, pub in self._pubs.items():
-            pub.put(encode_points(self._signers[w], now, self.points(w, now)))
+        body = encode_points(now, {w: self.points(w, now) for w in self.trackers}, self.n_points)
+        self._pub.put(self._sealer.seal(KIND_POINTS, self._key, body, self._echoes.take(self._sealer.now())))
         self.steps += 1
 
     def _close_extra(self) -> None:
-        self._pubs.clear()
+        self._pub = None

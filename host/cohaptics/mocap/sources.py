@@ -97,6 +97,7 @@ PACKET_SIZE_WITH_ID = _PACKET_ID.size  # 45
 
 # What UdpPoseSource.take_fault() may report; the guard stops the robot on each.
 SOURCE_FAULT_CODES = ("malformed", "bad_mac", "other_sender", "second_sender", "seq_jump", "replay", "flood",
+                      "no_echo", "slow_echo",  # CHP3: the age bound is lost (cohaptics.freshness)
                       # vendor sources (cohaptics.mocap.bodies):
                       "frame_drop", "restart", "disconnected", "body_lost")
 
