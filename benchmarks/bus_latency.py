@@ -1,10 +1,14 @@
-"""Issue 18: tracker -> robot node -> haptics setpoint over the Zenoh bus.
+"""Issues 18 and 26 §3: tracker -> robot node -> haptics setpoint over the Zenoh bus (layout v2).
+
+    python -m benchmarks.bus_latency            # every size (1/4/8 robots x 1/10/30 workers)
+    python -m benchmarks.bus_latency --quick    # 1x1 and 4x10, fewer cycles
+    python -m benchmarks --only bus             # the same rows in the benchmark table and results.json
 
 The cell's real node classes (cohaptics.cell: TrackerNode, RobotNode,
 HapticsNode), each with its own Zenoh client session, connected through a
 router on 127.0.0.1 (scouting off), all in this process so one clock times
-the whole path. One cycle, lock-step: the tracker publishes every worker's
-points (CHP2-signed); as soon as every robot's session has received them,
+the whole path. One cycle, lock-step: the tracker publishes one POINTS
+message for every worker (CHB2, echoing the robots' challenges); as soon as every robot's session has received it,
 each robot node steps (guard, APF against all workers, SimRobot, sealed
 state); as soon as every haptics session has every robot's state, each
 haptics node steps (verify, choose the most critical robot, render the
@@ -29,7 +33,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -110,16 +114,18 @@ class BusCell:
         ck = CellKeys.generate(roster)
         hands = _hands(workers)
         self.tracker = TrackerNode(bus, keys, {w: HandTracker(_Held(hands[j])) for j, w in enumerate(roster.workers)},
-                                   ck.tracker)
-        self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0), SimRobot(),
-                                 ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
-        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(w, roster, state_max_age=1.0), None, ck.robot,
-                                    ck.haptics[w]) for w in roster.workers]
+                                   ck.tracker, robots=roster.robots)
+        # Lock-step cycles hold every node for the others: ages and round
+        # trips would be faults; generous limits keep the nominal path timed.
+        self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0, max_rtt=1.0),
+                                 SimRobot(), ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
+        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(w, roster, state_max_age=1.0, max_rtt=1.0), None,
+                                    ck.robot, ck.haptics[w]) for w in roster.workers]
         for n in [self.tracker, *self.robots, *self.haptics]:
             n.start()
         self.points_in = [_Counter(r.inbox) for r in self.robots]
         self.states_in = [_Counter(h.inbox) for h in self.haptics]
-        self.m, self.k = workers, 0
+        self.m, self.k = 1, 0  # POINTS messages per cycle: one per tracker (v1: one per worker)
         self.robot_cpu: List[float] = []
         self.haptics_cpu: List[float] = []
 
@@ -265,9 +271,18 @@ def _linearity_rows(res: Dict[tuple, Dict[str, float]]) -> list[Row]:
     return rows_
 
 
-if __name__ == "__main__":  # pragma: no cover
-    import sys
+def main(argv: Optional[List[str]] = None) -> int:
+    import argparse
 
     from .common import format_table
 
-    print(format_table(rows("--quick" in sys.argv)))
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bus_latency", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="1x1 and 4x10 only, 60 cycles each (figures mean little)")
+    args = p.parse_args(argv)
+    print(format_table(rows(args.quick)))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

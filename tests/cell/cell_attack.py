@@ -136,15 +136,16 @@ class Score:
     closest_moving: float = float("inf")  # closest true distance while moving >= FAST
     position_inside: int = 0  # position branch while the true distance < d_AT - hand travel in max age
     stops: int = 0  # steps the robot halted
-    accepted_late: int = 0  # steps the points were accepted after the attack's detection bound
+    accepted_late: int = 0  # steps the points were accepted after the detection bound (onset + max age + period)
     detected_after: Optional[float] = None  # s from the delay's onset (over max_age) to the first fault
-    haptics_err: List[float] = field(default_factory=list)  # rendered d - true d when rendered farther (m)
+    haptics_err: List[float] = field(default_factory=list)  # rendered d - true d when rendered 2 cm farther (m)
+    haptics_far_late: int = 0  # such steps after the detection bound
     reasons: collections.Counter = field(default_factory=collections.Counter)
 
 
 def run_attack(*, skew: float = 0.0, delay: Callable[[float], float] = lambda t: 0.0, seconds: float = 8.0,
                onset: float = 1.0, skew_sender: Optional[Callable[[Cell, float], None]] = None,
-               max_age: float = 0.05, d_at: float = 0.30) -> Score:
+               max_age: float = 0.06, d_at: float = 0.30) -> Score:
     """Warm the cell up (no attack), then run ``seconds`` with the hand reaching;
     the proxy's delay is ``delay(t - attack start)``, the skew is applied from
     the attack's start; ``onset``: when delay(t) first exceeds max_age."""
@@ -212,7 +213,8 @@ def _score_step(cell: Cell, hand: TrueHand, t: float, s: Score, onset: float, ma
         s.position_inside += 1
     if t >= onset and s.detected_after is None and st.unknown:
         s.detected_after = t - onset
-    if t >= onset + max_age + PERIOD and not st.unknown and _attacking(t, onset):
+    late = t >= onset + max_age + PERIOD
+    if late and not st.unknown:
         s.accepted_late += 1
     for h in cell.haptics.values():
         h.step()
@@ -220,7 +222,4 @@ def _score_step(cell: Cell, hand: TrueHand, t: float, s: Score, onset: float, ma
         rendered = 0.0 if c.d is None else c.d
         if rendered > true_d + 0.02:
             s.haptics_err.append(rendered - true_d)
-
-
-def _attacking(t: float, onset: float) -> bool:
-    return t >= onset
+            s.haptics_far_late += late

@@ -10,17 +10,19 @@ import pytest
 from cohaptics.cell import bus as B
 from cohaptics.cell.config import CellKeys, Roster
 from cohaptics.extras import MissingExtraError
-from cohaptics.mocap.pose_auth import PACKET_SIZE, PoseSigner, TrackerKey, decode_signed
+from cohaptics.mocap.pose_auth import TrackerKey
 
 
 def test_key_expressions_are_versioned_and_named():
     k = B.Keys("cellA")
-    assert k.points("w1") == "cohaptics/v1/cellA/worker/w1/points"
-    assert k.state("r2") == "cohaptics/v1/cellA/robot/r2/state"
-    assert k.health("w1") == "cohaptics/v1/cellA/worker/w1/haptics"
-    assert k.device("w1") == "cohaptics/v1/cellA/device/w1/cmd"
-    assert k.alive("haptics", "w1") == "cohaptics/v1/cellA/alive/haptics/w1"
-    assert k.name_of(k.points("w7")) == "w7" and k.name_of(k.alive("robot", "r3")) == "r3"
+    assert k.points("tracker") == "cohaptics/v2/cellA/tracker/tracker/points"
+    assert k.state("r2") == "cohaptics/v2/cellA/robot/r2/state"
+    assert k.health("w1") == "cohaptics/v2/cellA/worker/w1/haptics"
+    assert k.challenge("robot", "r2") == "cohaptics/v2/cellA/echo/robot/r2"
+    assert k.device("w1") == "cohaptics/v2/cellA/device/w1/cmd"
+    assert k.alive("haptics", "w1") == "cohaptics/v2/cellA/alive/haptics/w1"
+    assert k.name_of(k.points("t7")) == "t7" and k.name_of(k.alive("robot", "r3")) == "r3"
+    assert k.name_of(k.challenge("haptics", "w4")) == "w4" and k.name_of(k.health("w5")) == "w5"
 
 
 @pytest.mark.parametrize("name", ["", "a/b", "w*", "x" * 65, "$w"])
@@ -55,59 +57,86 @@ def test_missing_zenoh_names_the_cell_extra(monkeypatch):
         B.session_config(B.BusConfig(listen=("tcp/127.0.0.1:7999",)))
 
 
-def test_points_are_chp2_packets_one_per_point():
-    key = TrackerKey.generate()
-    msg = B.encode_points(PoseSigner(key), 12.5, [[0.1, 0.2, 0.3], [math.nan] * 3])
-    assert len(msg) == 2 * PACKET_SIZE
-    ctr0, t, pos, _q, tid = decode_signed(msg[:PACKET_SIZE], key)  # the pose stream's own decoder
-    assert (t, tid) == (12.5, 0) and np.allclose(pos, [0.1, 0.2, 0.3], atol=1e-6)
-    counters, t, pts = B.decode_points(msg, key, 2)
-    assert counters[0] == ctr0 < counters[1] and np.isnan(pts[1]).all()
+KX = B.Keys("cellA").state("r1")
 
 
-def test_points_refused_unless_signed_by_the_workers_key():
-    key, other = TrackerKey.generate(), TrackerKey.generate()
-    msg = bytearray(B.encode_points(PoseSigner(key), 1.0, [0.1, 0.2, 0.3]))
-    with pytest.raises(B.BusError) as e:
-        B.decode_points(bytes(msg), other, 1)
-    assert e.value.code == "other_sender"
-    msg[30] ^= 1
-    with pytest.raises(B.BusError) as e:
-        B.decode_points(bytes(msg), key, 1)
-    assert e.value.code == "bad_mac"
-    with pytest.raises(B.BusError) as e:
-        B.decode_points(bytes(msg), key, 2)
-    assert e.value.code == "malformed"
+def test_points_carry_every_worker_of_a_tracker_in_one_message():
+    body = B.encode_points(12.5, {"w1": [[0.1, 0.2, 0.3], [math.nan] * 3], "w2": [[1, 2, 3], [4, 5, 6]]}, 2)
+    t, pts = B.decode_points(body, 2)
+    assert t == 12.5 and list(pts) == ["w1", "w2"]
+    assert np.allclose(pts["w1"][0], [0.1, 0.2, 0.3]) and np.isnan(pts["w1"][1]).all()
+    assert np.array_equal(pts["w2"], [[1, 2, 3], [4, 5, 6]])
+    with pytest.raises(B.BusError, match="expected 1"):
+        B.decode_points(body, 1)
+    with pytest.raises(B.BusError, match="cut short"):
+        B.decode_points(body[:-1], 2)
+    with pytest.raises(B.BusError, match="left over"):
+        B.decode_points(body + b"x", 2)
 
 
-def test_sealed_messages_round_trip_and_refuse_tampering():
+def test_state_is_struct_packed_and_round_trips():
+    body = {"v": 2, "robot": "r1", "t": 3.25, "tcp": [0.1, 0.2, 0.3], "links": [[i, i + 0.5, -i] for i in range(7)],
+            "branch": "collision_I", "stop": False, "v_tcp": [0.01, 0.0, -0.02], "nearest": "w2",
+            "reason": "d_RO=0.2", "haptics_lost": ["w1"],
+            "workers": {"w1": {"d": None, "mode": "protective_stop"}, "w2": {"d": 0.25, "mode": "collision_I"}}}
+    raw = B.encode_state(body)
+    assert b"workers" not in raw and len(raw) == 224 + 4 + 2 + 8 + 2 * (3 + 10)  # binary, not JSON
+    assert B.decode_state(raw, "r1") == body
+    with pytest.raises(B.BusError, match="branch code"):
+        B.decode_state(raw[:224] + bytes([9]) + raw[225:], "r1")
+
+
+def test_health_round_trips():
+    raw = B.encode_health(True, "cues confirmed", "r3", 0.42)
+    assert B.decode_health(raw, "w1") == {"v": 2, "worker": "w1", "cued": True, "reason": "cues confirmed",
+                                          "robot": "r3", "d": 0.42}
+    assert B.decode_health(B.encode_health(False, "", None, None), "w1")["robot"] is None
+
+
+def test_a_frame_is_bound_to_its_key_its_kind_its_cell_and_its_stream():
     key = TrackerKey.generate()
     s = B.Sealer(key)
-    msg = s.seal(B.KIND_STATE, {"v": 1, "d": 0.5})
-    ctr, body = B.open_sealed(msg, key, B.KIND_STATE)
-    assert body == {"v": 1, "d": 0.5} and ctr == s.counter
-    with pytest.raises(B.BusError, match="kind"):
-        B.open_sealed(msg, key, B.KIND_HEALTH)
-    bad = msg[:-20] + bytes([msg[-20] ^ 1]) + msg[-19:]
+    msg = s.seal(B.KIND_STATE, KX, b"body", [(b"n" * 8, 0.0015)])
+    f = B.open_frame(msg, key, B.KIND_STATE, KX)
+    assert f.body == b"body" and f.counter == s.counter and f.echoes == ((b"n" * 8, 0.0015),)
+    with pytest.raises(B.BusError, match="kind 3"):
+        B.open_frame(msg, key, B.KIND_HEALTH, KX)
+    for other in (B.Keys("cellB").state("r1"), B.Keys("cellA").state("r2")):  # another cell, another stream
+        with pytest.raises(B.BusError) as e:
+            B.open_frame(msg, key, B.KIND_STATE, other)
+        assert e.value.code == "bad_mac"
+    bad = bytearray(msg)
+    bad[-20] ^= 1
     with pytest.raises(B.BusError) as e:
-        B.open_sealed(bad, key, B.KIND_STATE)
+        B.open_frame(bytes(bad), key, B.KIND_STATE, KX)
     assert e.value.code == "bad_mac"
     with pytest.raises(B.BusError) as e:
-        B.open_sealed(msg, TrackerKey.generate(), B.KIND_STATE)
+        B.open_frame(msg, TrackerKey.generate(), B.KIND_STATE, KX)
     assert e.value.code == "other_sender"
-    with pytest.raises(B.BusError, match="not a CHB1"):
-        B.open_sealed(b"CHP2" + bytes(40), key, B.KIND_STATE)
 
 
-def test_a_sealed_body_cannot_carry_nan():
+def test_a_v1_message_is_refused_with_one_line():
+    for v1 in (b"CHB1" + bytes(40), b"CHP2" + bytes(65)):
+        with pytest.raises(B.BusError, match="layout v1 message .* refused.*update the sending node") as e:
+            B.open_frame(v1, TrackerKey.generate(), B.KIND_STATE, KX)
+        assert "\n" not in str(e.value)
+
+
+def test_a_json_body_cannot_carry_nan():
     with pytest.raises(B.BusError, match="finite"):
-        B.Sealer(TrackerKey.generate()).seal(B.KIND_STATE, {"d": math.nan})
+        B.seal_json(B.Sealer(TrackerKey.generate()), B.KIND_COMMAND, KX, {"d": math.nan})
+
+
+def test_challenges_are_tiny_and_only_challenges_decode():
+    msg = B.encode_challenge(b"12345678")
+    assert len(msg) == 13 and B.decode_challenge(msg) == b"12345678"
+    assert B.decode_challenge(msg[:-1]) is None and B.decode_challenge(b"CHB1" + msg[4:]) is None
 
 
 def test_counter_check_refuses_replays_and_old_recordings():
     wall = [1000.0]
     cc = B.CounterCheck(max_skew=2.0, wall=lambda: wall[0])
-    assert cc.check(int(999.99 * 1e6)) == pytest.approx(0.01)
+    cc.check(int(999.99 * 1e6))
     with pytest.raises(B.BusError) as e:
         cc.check(int(999.99 * 1e6))
     assert e.value.code == "replay"
@@ -116,11 +145,11 @@ def test_counter_check_refuses_replays_and_old_recordings():
 
 
 def test_inbox_keeps_the_newest_and_counts():
-    box = B.Inbox()
+    box = B.Inbox(clock=iter(range(100)).__next__)
     for i in range(5):
         box.put("w1", b"%d" % i)
-    assert box.take("w1") == (b"4", 5)
-    assert box.take("w1") == (None, 0) and box.take("nobody") == (None, 0)
+    assert box.take("w1") == (b"4", 5, 4)  # arrival time of the newest
+    assert box.take("w1") == (None, 0, 0.0) and box.take("nobody") == (None, 0, 0.0)
 
 
 def test_a_rostered_inbox_ignores_other_names():
@@ -128,7 +157,7 @@ def test_a_rostered_inbox_ignores_other_names():
     for i in range(1000):
         box.put("intruder%d" % i, b"x")
     box.put("w1", b"p")
-    assert box.take("w1") == (b"p", 1) and box.take("intruder3") == (None, 0)
+    assert box.take("w1")[:2] == (b"p", 1) and box.take("intruder3")[:2] == (None, 0)
     assert len(box._slots) == 1
 
 
@@ -138,7 +167,7 @@ def test_node_keys_come_from_the_key_store():
     k = B.node_key("robot", "r1", create=True)
     assert B.node_key("robot", "r1") == k and k.name == "robot.r1"
     keys = CellKeys.from_store(Roster(("w1",), ("r1",)), create=True)
-    assert keys.robot["r1"] == k and keys.tracker["w1"] != keys.haptics["w1"]
+    assert keys.robot["r1"] == k and keys.tracker["tracker"].name == "tracker.tracker" != keys.haptics["w1"].name
 
 
 def test_roster_refuses_duplicates():
@@ -146,20 +175,11 @@ def test_roster_refuses_duplicates():
         Roster(("w1", "w1"))
 
 
-def test_a_message_held_on_the_way_arrives_stale():
-    """Age counts the wall-clock transit: a point signed 0.2 s ago is stale on arrival,
-    even though it was received just now (a partition's queued messages)."""
-    import time
-
-    from cohaptics.cell.feeds import WorkerFeed
-
-    key = TrackerKey.generate()
-    old = PoseSigner(key, wall=lambda: time.time() - 0.2)
-    feed = WorkerFeed("w1", key, max_age=0.05)
-    now = time.monotonic()
-    pts, why = feed.judge(B.encode_points(old, now, [0.1, 0.2, 0.3]), 1, now)
-    assert pts is None and why.startswith("stale")
-    fresh = PoseSigner(key)
-    for i in range(3):  # the guard's resume_after fresh samples
-        pts, why = feed.judge(B.encode_points(fresh, now, [0.1, 0.2, 0.3 + 0.001 * i]), 1, now + 0.001 * i)
-    assert why is None and np.allclose(pts, [[0.1, 0.2, 0.302]], atol=1e-6)
+def test_roster_trackers_publish_every_worker_once():
+    r = Roster(("w1", "w2", "w3"), ("r1",), trackers={"ta": ["w1", "w3"], "tb": ["w2"]})
+    assert r.tracker_names == ("ta", "tb") and r.workers_of("ta") == ("w1", "w3")
+    assert Roster(("w1",)).trackers == (("tracker", ("w1",)),)
+    with pytest.raises(B.BusError, match="exactly once"):
+        Roster(("w1", "w2"), trackers={"ta": ["w1"]})
+    with pytest.raises(B.BusError, match="exactly once"):
+        Roster(("w1",), trackers={"ta": ["w1"], "tb": ["w1"]})

@@ -58,7 +58,7 @@ def _every_state_in_the_mcap(path, samples):
     msgs = [(t, body) for t, _, body in rows]
     assert len(msgs) >= samples  # every state (100 Hz); the metrics' log keeps 10 Hz of them
     assert all(a[1] <= b[1] for a, b in zip(rows, rows[1:]))
-    assert {t for t, _ in msgs} == {"cohaptics/v1/cell/robot/r0/state"}
+    assert {t for t, _ in msgs} == {"cohaptics/v2/cell/robot/r0/state"}
     assert all({"tcp", "branch", "workers"} <= set(body) for _, body in msgs)
 
 

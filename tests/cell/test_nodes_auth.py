@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from cohaptics.cell.bus import KIND_HEALTH, KIND_STATE, Sealer, open_session
+from cohaptics.cell.bus import KIND_HEALTH, KIND_STATE, Sealer, encode_health, encode_state, open_session
 from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.robot import SimRobot
 
@@ -36,11 +36,12 @@ def test_a_forged_robot_state_is_refused_and_the_device_warns(forger):
     try:
         c.robots.pop("r1").close()  # only the forger speaks for r1
         pub, sealer = forger(c.port, c.kx.state("r1"))
-        far = {"v": 1, "robot": "r1", "workers": {"w1": {"d": 5.0, "mode": "position"}}}
+        far = encode_state({"t": 0.0, "tcp": [0.0] * 3, "links": [[0.0] * 3] * 7, "v_tcp": [0.0] * 3,
+                            "branch": "position", "stop": False, "workers": {"w1": {"d": 5.0, "mode": "position"}}})
 
         class Forge:
             def step(self):
-                pub.put(sealer.seal(KIND_STATE, far))
+                pub.put(sealer.seal(KIND_STATE, c.kx.state("r1"), far))
         h = c.haptics["w1"]
         pump([Forge(), h], 2.0, until=lambda: bool(h.last and "other_sender" in h.last[0].reason))
         choice, sp = h.last
@@ -56,7 +57,7 @@ def test_a_forged_cued_report_does_not_lift_the_haptics_lost_policy(forger):
 
         class Forge:
             def step(self):
-                pub.put(sealer.seal(KIND_HEALTH, {"v": 1, "worker": "w1", "cued": True, "reason": "cues confirmed"}))
+                pub.put(sealer.seal(KIND_HEALTH, c.kx.health("w1"), encode_health(True, "cues confirmed", None, None)))
         r = c.robots["r1"]
         pump([Forge(), *c.nodes], 2.0, until=lambda: bool(r.last and "other_sender" in r.last.haptics_lost.get("w1", "")))
         assert "haptics report refused: other_sender" in r.last.haptics_lost["w1"]

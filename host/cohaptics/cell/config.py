@@ -45,7 +45,7 @@ class Roster:
             raise BusError("points per worker must be 1..%d, got %r" % (MAX_POINTS, self.points))
 
     def _set_trackers(self) -> None:
-        given = self.trackers if self.trackers is not None else {"tracker": self.workers}
+        given = self.trackers if self.trackers is not None else ({"tracker": self.workers} if self.workers else {})
         items = tuple((check_name(t, "tracker name"), tuple(ws)) for t, ws in dict(given).items())
         served = [w for _, ws in items for w in ws]
         if sorted(served) != sorted(self.workers):

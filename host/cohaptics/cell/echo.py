@@ -108,14 +108,11 @@ class Freshness:
         self.challenger = challenger
         self._bounds: "deque[Tuple[float, float]]" = deque()  # (measured at, L), L: receiver time >= stamp + L
         self.rtt: Optional[float] = None  # the newest valid echo's round trip (s)
+        self.measured_at = float("-inf")  # when the newest valid echo arrived
 
     @property
     def offset(self) -> Optional[float]:
         return max(L for _, L in self._bounds) if self._bounds else None
-
-    @property
-    def measured_at(self) -> float:
-        return self._bounds[-1][0] if self._bounds else float("-inf")
 
     def _echo(self, stamp: float, echoes: Iterable[Tuple[bytes, float]], arrived: float) -> None:
         ch = self.challenger
@@ -129,7 +126,7 @@ class Freshness:
                 raise FreshnessError("the echo of this node's challenge took %.0f ms (limit %.0f ms): the link "
                                      "delays messages" % (1e3 * rtt, 1e3 * ch.max_rtt), "slow_echo")
             self._bounds.append((arrived, t_c + hold - stamp))
-            self.rtt = max(rtt, 0.0)
+            self.rtt, self.measured_at = max(rtt, 0.0), arrived
         while self._bounds and (arrived - self._bounds[0][0] > ch.echo_max_age or len(self._bounds) > KEEP_NONCES):
             self._bounds.popleft()
 
@@ -138,12 +135,12 @@ class Freshness:
         ``arrived``: when it reached this node. FreshnessError if unknown."""
         self._echo(stamp, echoes, arrived)
         offset = self.offset
+        if now - self.measured_at > self.challenger.echo_max_age and self.measured_at > float("-inf"):
+            raise FreshnessError("no echo of this node's challenge for %.2f s (limit %.2f s)"
+                                 % (now - self.measured_at, self.challenger.echo_max_age), "no_echo")
         if offset is None:
             raise FreshnessError("no echo of this node's challenge yet: the message's age is unmeasured",
                                  "no_echo")
-        if now - self.measured_at > self.challenger.echo_max_age:
-            raise FreshnessError("no echo of this node's challenge for %.2f s (limit %.2f s)"
-                                 % (now - self.measured_at, self.challenger.echo_max_age), "no_echo")
         age = now - (stamp + offset)
         if age < -CLOCK_STEP_TOL:
             self._bounds.clear()
