@@ -63,7 +63,8 @@ def test_a_delay_ramped_to_1_5_s_is_caught_once_it_exceeds_max_age(clean):
 
 
 class _Stepper:
-    """Steps every node, scoring each robot step at its own time."""
+    """Steps every node, scoring each step of a robot or haptics node at the
+    time it started (``score(node, t)``; the step's own clock read is later)."""
 
     def __init__(self, cell):
         self.cell = cell
@@ -72,9 +73,10 @@ class _Stepper:
         t_end = time.monotonic() + seconds
         while time.monotonic() < t_end:
             for n in self.cell.nodes:
+                t = time.monotonic()
                 n.step()
-                if n in self.cell.robots.values():
-                    score(time.monotonic())
+                if n is not self.cell.tracker:
+                    score(n, t)
             time.sleep(PERIOD)
 
 
@@ -90,7 +92,7 @@ def test_a_dead_haptics_node_is_noticed_within_0_1_s_despite_the_skew(skew):
         dead = time.monotonic()
         late = []
         c.haptics.pop("w1")  # it stops stepping: no more reports, its session (and token) stay
-        _Stepper(c).run(0.4, lambda now: late.append(now - dead) if now - dead > 0.1 and "w1" not in
+        _Stepper(c).run(0.4, lambda n, now: late.append(now - dead) if n is r and now - dead > 0.1 and "w1" not in
                         r.last.haptics_lost else None)
         assert not late, "robot steps %.3f s after the haptics node died still saw it cued" % late[0]
         assert "haptics report of w1 is" in r.last.haptics_lost["w1"]
@@ -115,11 +117,11 @@ def test_a_delayed_robot_state_is_not_rendered_and_the_robot_sees_the_stale_repo
         pump(c.nodes, 15.0, lambda: all_clear(c))
         onset = holder["onset"] = time.monotonic()
 
-        def score(now):
+        def score(n, now):
             if now - onset > MAX_AGE + PERIOD:
-                if "w1" not in r.last.haptics_lost:
+                if n is r and "w1" not in r.last.haptics_lost:
                     bad.append("robot took a %.3f s old report" % (now - onset))
-                if h.last[0].d is not None:
+                if n is h and h.last[0].d is not None:
                     bad.append("device rendered d=%.3f from a delayed state" % h.last[0].d)
         _Stepper(c).run(0.6, score)
         assert not bad, bad[:3]
