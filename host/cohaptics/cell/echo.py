@@ -106,13 +106,16 @@ class Freshness:
 
     def __init__(self, challenger: Challenger) -> None:
         self.challenger = challenger
-        self._bounds: "deque[Tuple[float, float]]" = deque()  # (measured at, L), L: receiver time >= stamp + L
+        # (measured at, L), L: receiver time >= stamp + L; L strictly falling
+        # front to back (a later, larger bound makes the older, smaller ones
+        # moot), so the front is the window's largest: O(1) per message.
+        self._bounds: "deque[Tuple[float, float]]" = deque()
         self.rtt: Optional[float] = None  # the newest valid echo's round trip (s)
         self.measured_at = float("-inf")  # when the newest valid echo arrived
 
     @property
     def offset(self) -> Optional[float]:
-        return max(L for _, L in self._bounds) if self._bounds else None
+        return self._bounds[0][1] if self._bounds else None
 
     def _echo(self, stamp: float, echoes: Iterable[Tuple[bytes, float]], arrived: float) -> None:
         ch = self.challenger
@@ -125,9 +128,12 @@ class Freshness:
                 self._bounds.clear()
                 raise FreshnessError("the echo of this node's challenge took %.0f ms (limit %.0f ms): the link "
                                      "delays messages" % (1e3 * rtt, 1e3 * ch.max_rtt), "slow_echo")
-            self._bounds.append((arrived, t_c + hold - stamp))
+            bound = t_c + hold - stamp
+            while self._bounds and self._bounds[-1][1] <= bound:
+                self._bounds.pop()
+            self._bounds.append((arrived, bound))
             self.rtt, self.measured_at = max(rtt, 0.0), arrived
-        while self._bounds and (arrived - self._bounds[0][0] > ch.echo_max_age or len(self._bounds) > KEEP_NONCES):
+        while self._bounds and arrived - self._bounds[0][0] > ch.echo_max_age:
             self._bounds.popleft()
 
     def age(self, stamp: float, echoes: Iterable[Tuple[bytes, float]], arrived: float, now: float) -> float:
