@@ -110,7 +110,9 @@ class BusCell:
         ep = "tcp/127.0.0.1:%d" % free_tcp_port()
         self.router = Router(BusConfig((ep,), (), "router")).start()
         bus, keys = BusConfig((), (ep,)), Keys("bench")
-        roster = Roster(tuple("w%d" % j for j in range(workers)), tuple("r%d" % i for i in range(robots)))
+        names = tuple("w%d" % j for j in range(workers))
+        # One haptics host for every worker (one HEALTH message per host and step).
+        roster = Roster(names, tuple("r%d" % i for i in range(robots)), hosts={"h0": names})
         ck = CellKeys.generate(roster)
         hands = _hands(workers)
         self.tracker = TrackerNode(bus, keys, {w: HandTracker(_Held(hands[j])) for j, w in enumerate(roster.workers)},
@@ -119,8 +121,8 @@ class BusCell:
         # trips would be faults; generous limits keep the nominal path timed.
         self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0, max_rtt=1.0),
                                  SimRobot(), ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
-        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(w, roster, state_max_age=1.0, max_rtt=1.0), None,
-                                    ck.robot, ck.haptics[w]) for w in roster.workers]
+        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(names, roster, state_max_age=1.0, max_rtt=1.0),
+                                    None, ck.robot, ck.haptics["h0"])]
         for n in [self.tracker, *self.robots, *self.haptics]:
             n.start()
         self.points_in = [_Counter(r.inbox) for r in self.robots]

@@ -149,12 +149,11 @@ class Observer:
         def on_report(s: Any) -> None:
             w = keys.name_of(s.key_expr)
             f = open_frame(s.payload.to_bytes(), cell_keys.haptics[w], KIND_HEALTH, keys.health(w))
-            body = decode_health(f.body, w)
             with self._lock:
-                self.reports[w] = body
+                self.reports.update(decode_health(f.body))
 
         self._subs = [self.session.declare_subscriber("%s/robot/*/state" % keys.base, on_state),
-                      self.session.declare_subscriber("%s/worker/*/haptics" % keys.base, on_report)]
+                      self.session.declare_subscriber("%s/haptics/*/health" % keys.base, on_report)]
 
     def state(self, robot: str) -> Optional[dict]:
         with self._lock:

@@ -17,12 +17,12 @@ def test_key_expressions_are_versioned_and_named():
     k = B.Keys("cellA")
     assert k.points("tracker") == "cohaptics/v2/cellA/tracker/tracker/points"
     assert k.state("r2") == "cohaptics/v2/cellA/robot/r2/state"
-    assert k.health("w1") == "cohaptics/v2/cellA/worker/w1/haptics"
+    assert k.health("h1") == "cohaptics/v2/cellA/haptics/h1/health"
     assert k.challenge("robot", "r2") == "cohaptics/v2/cellA/echo/robot/r2"
     assert k.device("w1") == "cohaptics/v2/cellA/device/w1/cmd"
     assert k.alive("haptics", "w1") == "cohaptics/v2/cellA/alive/haptics/w1"
     assert k.name_of(k.points("t7")) == "t7" and k.name_of(k.alive("robot", "r3")) == "r3"
-    assert k.name_of(k.challenge("haptics", "w4")) == "w4" and k.name_of(k.health("w5")) == "w5"
+    assert k.name_of(k.challenge("haptics", "w4")) == "w4" and k.name_of(k.health("h5")) == "h5"
 
 
 @pytest.mark.parametrize("name", ["", "a/b", "w*", "x" * 65, "$w"])
@@ -86,11 +86,14 @@ def test_state_is_struct_packed_and_round_trips():
         B.decode_state(raw[:224] + bytes([9]) + raw[225:], "r1")
 
 
-def test_health_round_trips():
-    raw = B.encode_health(True, "cues confirmed", "r3", 0.42)
-    assert B.decode_health(raw, "w1") == {"v": 2, "worker": "w1", "cued": True, "reason": "cues confirmed",
-                                          "robot": "r3", "d": 0.42}
-    assert B.decode_health(B.encode_health(False, "", None, None), "w1")["robot"] is None
+def test_health_carries_every_worker_of_a_host_in_one_message():
+    raw = B.encode_health([{"worker": "w1", "cued": True, "reason": "cues confirmed", "robot": "r3", "d": 0.42},
+                           {"worker": "w2", "cued": False, "reason": "", "robot": None, "d": None}])
+    got = B.decode_health(raw)
+    assert got["w1"] == {"v": 2, "worker": "w1", "cued": True, "reason": "cues confirmed", "robot": "r3", "d": 0.42}
+    assert got["w2"]["robot"] is None and got["w2"]["d"] is None and got["w2"]["cued"] is False
+    with pytest.raises(B.BusError, match="cut short"):
+        B.decode_health(raw[:-3])
 
 
 def test_a_frame_is_bound_to_its_key_its_kind_its_cell_and_its_stream():
@@ -183,3 +186,7 @@ def test_roster_trackers_publish_every_worker_once():
         Roster(("w1", "w2"), trackers={"ta": ["w1"]})
     with pytest.raises(B.BusError, match="exactly once"):
         Roster(("w1",), trackers={"ta": ["w1"], "tb": ["w1"]})
+    hosted = Roster(("w1", "w2"), ("r1",), hosts={"h1": ["w1", "w2"]})
+    assert hosted.host_of("w2") == "h1" and Roster(("w1",)).host_names == ("w1",)
+    with pytest.raises(B.BusError, match="exactly once"):
+        Roster(("w1", "w2"), hosts={"h1": ["w1"]})

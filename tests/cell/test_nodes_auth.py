@@ -57,7 +57,7 @@ def test_a_forged_cued_report_does_not_lift_the_haptics_lost_policy(forger):
 
         class Forge:
             def step(self):
-                pub.put(sealer.seal(KIND_HEALTH, c.kx.health("w1"), encode_health(True, "cues confirmed", None, None)))
+                pub.put(sealer.seal(KIND_HEALTH, c.kx.health("w1"), encode_health([{"worker": "w1", "cued": True, "reason": "cues confirmed"}])))
         r = c.robots["r1"]
         pump([Forge(), *c.nodes], 2.0, until=lambda: bool(r.last and "other_sender" in r.last.haptics_lost.get("w1", "")))
         assert "haptics report refused: other_sender" in r.last.haptics_lost["w1"]

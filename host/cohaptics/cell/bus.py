@@ -6,7 +6,7 @@ name are 1-64 letters, digits, ``_`` or ``-``::
 
     tracker/<tracker>/points   tracker -> robots   POINTS: every worker it tracks, one message per step
     robot/<robot>/state        robot -> haptics    STATE, struct-packed
-    worker/<worker>/haptics    haptics -> robots   HEALTH (the cue report)
+    haptics/<host>/health      haptics -> robots   HEALTH: the cue report of every worker the host renders for
     echo/<kind>/<name>         receiver -> senders CHALLENGE: a nonce, unsigned (kind: robot, haptics)
     device/<worker>/cmd        client -> device    queryable, COMMAND / REPLY (JSON bodies)
     alive/<kind>/<name>        liveliness token of every node
@@ -127,8 +127,8 @@ class Keys:
     def state(self, robot: str) -> str:
         return "%s/robot/%s/state" % (self.base, check_name(robot, "robot name"))
 
-    def health(self, worker: str) -> str:
-        return "%s/worker/%s/haptics" % (self.base, check_name(worker, "worker name"))
+    def health(self, host: str) -> str:
+        return "%s/haptics/%s/health" % (self.base, check_name(host, "haptics host name"))
 
     def challenge(self, kind: str, name: str = "*") -> str:
         return "%s/echo/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
@@ -140,7 +140,7 @@ class Keys:
         return "%s/alive/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
 
     def name_of(self, key: str) -> str:
-        """The last-but-one (points/state/haptics/cmd) or last (alive, echo) element of a key."""
+        """The last-but-one (points/state/health/cmd) or last (alive, echo) element of a key."""
         parts = str(key).split("/")
         return parts[-1] if len(parts) > 3 and parts[-3] in ("alive", "echo") else parts[-2]
 
@@ -475,25 +475,38 @@ def decode_state(data: bytes, robot: str) -> Dict[str, Any]:
             "workers": workers}
 
 
-_HEALTH_HEAD = struct.Struct("<Bd")
+_HEALTH_ENTRY = struct.Struct("<Bd")
 
 
-def encode_health(cued: bool, reason: str, robot: Optional[str], d: Optional[float]) -> bytes:
-    """A HEALTH body: ``<Bd`` (cued, d of the rendered robot | NaN), robot
-    (u8 len, UTF-8; 0: none), reason (u16 len, UTF-8)."""
-    return (_HEALTH_HEAD.pack(1 if cued else 0, math.nan if d is None else float(d)) + _pack_name(robot or "")
-            + _pack_text(reason))
+def encode_health(reports: Sequence[Mapping[str, Any]]) -> bytes:
+    """A HEALTH body: W u8, then per worker: name (u8 len, UTF-8) ``<Bd``
+    (cued, d of the rendered robot | NaN), that robot (u8 len, UTF-8; 0:
+    none), reason (u16 len, UTF-8). ``reports``: dicts of worker, cued,
+    reason, robot, d."""
+    if not 1 <= len(reports) <= MAX_WORKERS:
+        raise BusError("a HEALTH message holds 1..%d workers" % MAX_WORKERS)
+    parts = [_STR.pack(len(reports))]
+    for r in reports:
+        d = r.get("d")
+        parts += [_pack_name(r["worker"]), _HEALTH_ENTRY.pack(1 if r["cued"] else 0, math.nan if d is None else float(d)),
+                  _pack_name(r.get("robot") or ""), _pack_text(r.get("reason"))]
+    return b"".join(parts)
 
 
-def decode_health(data: bytes, worker: str) -> Dict[str, Any]:
+def decode_health(data: bytes) -> Dict[str, Dict[str, Any]]:
+    """worker -> ``{"v", "worker", "cued", "reason", "robot", "d"}`` of a HEALTH body."""
     r = _Reader(data, "HEALTH")
-    cued, d = r.take(_HEALTH_HEAD)
-    robot = r.name() or None
-    (n,) = r.take(_TEXT)
-    reason = r.text(n)
+    (n,) = r.take(_STR)
+    out = {}
+    for _ in range(n):
+        w = r.name()
+        cued, d = r.take(_HEALTH_ENTRY)
+        robot = r.name() or None
+        (k,) = r.take(_TEXT)
+        out[w] = {"v": BUS_VERSION, "worker": w, "cued": cued == 1, "reason": r.text(k), "robot": robot,
+                  "d": None if math.isnan(d) else d}
     r.end()
-    return {"v": BUS_VERSION, "worker": worker, "cued": cued == 1, "reason": reason, "robot": robot,
-            "d": None if math.isnan(d) else d}
+    return out
 
 
 class CounterCheck:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Dict, Mapping, Optional, Tuple, Union
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
 from cohaptics.live import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
 from cohaptics.mocap.pose_auth import TrackerKey
@@ -26,32 +26,38 @@ __all__ = ["Roster", "RobotNodeConfig", "HapticsNodeConfig", "CellKeys"]
 class Roster:
     """The cell's workers and robots (names), tracked points per worker, and
     which tracker node publishes which workers (``trackers``: name ->
-    workers; default one tracker named ``tracker`` for all). A robot takes
-    a worker's points only from that worker's tracker, under its key."""
+    workers; default one tracker named ``tracker`` for all), and which
+    haptics host reports for which workers (``hosts``: name -> workers;
+    default one host per worker, named as the worker). A robot takes a
+    worker's points only from that worker's tracker and its cue report only
+    from its host, each under that node's key."""
 
     workers: Tuple[str, ...] = ()
     robots: Tuple[str, ...] = ()
     points: int = 1
     trackers: Union[Mapping[str, Any], Tuple[Tuple[str, Tuple[str, ...]], ...], None] = None
+    hosts: Union[Mapping[str, Any], Tuple[Tuple[str, Tuple[str, ...]], ...], None] = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "workers", tuple(check_name(w, "worker name") for w in self.workers))
         object.__setattr__(self, "robots", tuple(check_name(r, "robot name") for r in self.robots))
-        self._set_trackers()
         for what, names in (("worker", self.workers), ("robot", self.robots)):
             if len(set(names)) != len(names):
                 raise BusError("the roster names a %s twice: %s" % (what, ", ".join(names)))
         if not 1 <= int(self.points) <= MAX_POINTS:
             raise BusError("points per worker must be 1..%d, got %r" % (MAX_POINTS, self.points))
+        object.__setattr__(self, "trackers", self._groups("tracker", self.trackers,
+                                                          {"tracker": self.workers} if self.workers else {}))
+        object.__setattr__(self, "hosts", self._groups("haptics host", self.hosts, {w: (w,) for w in self.workers}))
 
-    def _set_trackers(self) -> None:
-        given = self.trackers if self.trackers is not None else ({"tracker": self.workers} if self.workers else {})
-        items = tuple((check_name(t, "tracker name"), tuple(ws)) for t, ws in dict(given).items())
+    def _groups(self, what: str, given: Any, default: Mapping[str, Any]) -> Tuple[Tuple[str, Tuple[str, ...]], ...]:
+        items = tuple((check_name(t, what + " name"), tuple(ws))
+                      for t, ws in dict(default if given is None else given).items())
         served = [w for _, ws in items for w in ws]
         if sorted(served) != sorted(self.workers):
-            raise BusError("the roster's trackers must publish every worker exactly once: trackers %s, workers %s"
-                           % (dict(items), ", ".join(self.workers)))
-        object.__setattr__(self, "trackers", items)
+            raise BusError("the roster's %ss must serve every worker exactly once: %s, workers %s"
+                           % (what, dict(items), ", ".join(self.workers)))
+        return items
 
     @property
     def tracker_names(self) -> Tuple[str, ...]:
@@ -59,6 +65,16 @@ class Roster:
 
     def workers_of(self, tracker: str) -> Tuple[str, ...]:
         return dict(self.trackers)[tracker]
+
+    @property
+    def host_names(self) -> Tuple[str, ...]:
+        return tuple(h for h, _ in self.hosts)
+
+    def workers_on(self, host: str) -> Tuple[str, ...]:
+        return dict(self.hosts)[host]
+
+    def host_of(self, worker: str) -> str:
+        return next(h for h, ws in self.hosts if worker in ws)
 
 
 def _positive(name: str, value: float) -> float:
@@ -106,18 +122,34 @@ class RobotNodeConfig:
 
 @dataclass(frozen=True)
 class HapticsNodeConfig:
-    """One haptics node: its worker, the robots it renders, and how old a
-    robot state may be before that robot counts as unknown (s; measured,
-    default ``max_age_for(period, max_rtt)``)."""
+    """One haptics host: the worker (or workers, one RecyGlide each) it
+    renders for, the robots it renders, and how old a robot state may be
+    before that robot counts as unknown (s; measured, default
+    ``max_age_for(period, max_rtt)``). host: its name in the roster's
+    ``hosts`` (default: the roster's host of the first worker); ``workers``
+    is the tuple, ``worker`` the first."""
 
-    worker: str
+    worker: Union[str, Sequence[str]]
     roster: Roster
     rate_hz: float = 100.0
     state_max_age: Optional[float] = None
     max_rtt: float = DEFAULT_MAX_RTT
+    host: Optional[str] = None
+    workers: Tuple[str, ...] = field(init=False, default=())
 
     def __post_init__(self) -> None:
-        check_name(self.worker, "worker name")
+        ws = (self.worker,) if isinstance(self.worker, str) else tuple(self.worker)
+        for w in ws:
+            check_name(w, "worker name")
+        if not ws or any(w not in self.roster.workers for w in ws):
+            raise BusError("a haptics host renders 1 or more of the roster's workers, got %s" % (ws,))
+        object.__setattr__(self, "workers", ws)
+        object.__setattr__(self, "worker", ws[0])
+        host = self.host if self.host is not None else self.roster.host_of(ws[0])
+        if host not in self.roster.host_names or sorted(self.roster.workers_on(host)) != sorted(ws):
+            raise BusError("haptics host %s: the roster's hosts give it %s, not %s"
+                           % (host, dict(self.roster.hosts).get(host, ()), ws))
+        object.__setattr__(self, "host", host)
         _positive("rate_hz", self.rate_hz)
         _positive("max_rtt", self.max_rtt)
         if self.state_max_age is None:
@@ -128,7 +160,7 @@ class HapticsNodeConfig:
 @dataclass
 class CellKeys:
     """The bus keys of a cell: tracker[t] signs tracker node t's points, robot[r] r's state,
-    haptics[w] w's cue reports (see :func:`cohaptics.cell.bus.node_key`)."""
+    haptics[h] haptics host h's cue reports (see :func:`cohaptics.cell.bus.node_key`)."""
 
     tracker: Dict[str, TrackerKey] = field(default_factory=dict)
     robot: Dict[str, TrackerKey] = field(default_factory=dict)
@@ -140,11 +172,11 @@ class CellKeys:
         def get(kind: str, name: str) -> TrackerKey:
             return node_key(kind, name, store=store, create=create)
         return cls({t: get("tracker", t) for t in roster.tracker_names}, {r: get("robot", r) for r in roster.robots},
-                   {w: get("haptics", w) for w in roster.workers})
+                   {h: get("haptics", h) for h in roster.host_names})
 
     @classmethod
     def generate(cls, roster: Roster) -> "CellKeys":
         """Fresh keys in memory (tests, and a cell whose nodes share one process)."""
         return cls({t: TrackerKey.generate("tracker." + t) for t in roster.tracker_names},
                    {r: TrackerKey.generate("robot." + r) for r in roster.robots},
-                   {w: TrackerKey.generate("haptics." + w) for w in roster.workers})
+                   {h: TrackerKey.generate("haptics." + h) for h in roster.host_names})

@@ -29,7 +29,7 @@ from .bus import (KIND_HEALTH, KIND_POINTS, KIND_STATE, MAX_MESSAGES_PER_STEP, B
                   decode_health, decode_points, decode_state, open_frame)
 from .echo import Freshness, FreshnessError
 
-__all__ = ["WorkerFeed", "PointsFeed", "HealthFeed", "StateFeed", "MeasuredStream", "flood_fault"]
+__all__ = ["WorkerFeed", "PointsFeed", "HostFeed", "HealthFeed", "StateFeed", "MeasuredStream", "flood_fault"]
 
 
 def flood_fault(count: int) -> SourceFault:
@@ -131,17 +131,41 @@ class _Judged:
         self.t, self.refused = now - age, ""
 
 
-class HealthFeed(_Judged):
-    """A worker's haptics node as a robot node sees it: alive (liveliness
-    token), and its last authenticated cue report no older than ``max_age``."""
+class HostFeed(_Judged):
+    """One haptics host's HEALTH messages as a robot node sees them: alive
+    (its liveliness token), and its last authenticated reports (``body``:
+    worker -> report) with their time on this node's clock."""
 
-    def __init__(self, worker: str, key: TrackerKey, key_expr: str, fresh: Freshness, *,
-                 max_age: float = 0.05) -> None:
-        super().__init__(MeasuredStream(key, key_expr, KIND_HEALTH, fresh), lambda b: decode_health(b, worker),
-                         "haptics report")
-        self.worker, self.max_age = worker, float(max_age)
+    def __init__(self, host: str, key: TrackerKey, key_expr: str, fresh: Freshness) -> None:
+        super().__init__(MeasuredStream(key, key_expr, KIND_HEALTH, fresh), decode_health, "haptics report")
+        self.host = host
         self.alive = False
         self.refused = "no report from the haptics node yet"
+
+
+class HealthFeed:
+    """A worker's cue report as a robot node sees it, through its host's feed:
+    the host alive, its report no older than ``max_age`` and confirming cues."""
+
+    def __init__(self, worker: str, host: HostFeed, *, max_age: float = 0.05) -> None:
+        self.worker, self.host, self.max_age = worker, host, float(max_age)
+
+    @property
+    def alive(self) -> bool:
+        return self.host.alive
+
+    @property
+    def t(self) -> Optional[float]:
+        return self.host.t
+
+    @property
+    def refused(self) -> str:
+        return self.host.refused
+
+    @property
+    def body(self) -> Dict[str, Any]:
+        return self.host.body.get(self.worker) or {"reason": "host %s reports nothing for %s"
+                                                   % (self.host.host, self.worker)}
 
     def lost(self, now: float) -> Optional[str]:
         """Why the worker is not known to be cued, or None if cues are confirmed."""

@@ -85,12 +85,53 @@ class _RobotView(StateFeed):
         return Choice(self.robot, float(entry["d"]), mode if mode in SEVERITY else None)
 
 
-class HapticsNode(Node):
-    """Renders for ``config.worker`` on ``device``: a connected device object
-    (:class:`cohaptics.device.BlockingDevice`) or a connection string that
-    :meth:`start` opens with :func:`cohaptics.device.connect` (``emu:``...).
+class _Seat:
+    """One worker's RecyGlide on a haptics host: its device, renderer, cue probe, last choice."""
 
-    robot_keys: robot -> its state key; haptics_key: seals this node's reports."""
+    def __init__(self, worker: str, device: Any, render: Optional[RenderConfig], options: Dict[str, Any]) -> None:
+        self.worker = worker
+        self.target = device if isinstance(device, str) else None
+        self.options = options
+        self.device: Any = None if isinstance(device, str) else device
+        self.probe: Optional[CueProbe] = None
+        self.renderer = HapticRenderer(render)
+        self.last: Optional[Tuple[Choice, Setpoint]] = None
+
+    def open(self) -> None:
+        if self.device is None and self.target is not None:
+            from cohaptics.device import BlockingDevice
+
+            self.device = BlockingDevice(self.target, **self.options)
+
+    def render(self, c: Choice) -> Tuple[Choice, Setpoint]:
+        sp = self.renderer.render(c.d, c.mode)
+        if self.device is not None:
+            self.device.set_frame_setpoint(sp)
+        self.last = (c, sp)
+        return self.last
+
+    def report(self, choice: Choice, clock: Callable[[], float], max_age: float) -> Dict[str, Any]:
+        if self.device is not None and (self.probe is None or self.probe.device is not self.device):
+            self.probe = CueProbe(self.device, clock, max_age)
+        cued, why = self.probe.poll(clock()) if self.probe is not None else (False, "no device")
+        return {"worker": self.worker, "cued": cued, "reason": why, "robot": choice.robot, "d": choice.d}
+
+    def close(self) -> None:
+        if self.target is not None and self.device is not None:
+            dev, self.device, self.probe = self.device, None, None
+            dev.close()
+
+
+class HapticsNode(Node):
+    """Renders for ``config.workers`` (one haptics host: its name is
+    ``config.host``), each on its ``device``: a connected device object
+    (:class:`cohaptics.device.BlockingDevice`) or a connection string that
+    :meth:`start` opens with :func:`cohaptics.device.connect` (``emu:``...);
+    for several workers, a mapping worker -> device. Every robot's state is
+    verified once per step for all of them, and one HEALTH message carries
+    all their cue reports.
+
+    robot_keys: robot -> its state key; haptics_key: seals this host's reports."""
 
     kind = "haptics"
 
@@ -98,26 +139,40 @@ class HapticsNode(Node):
                  robot_keys: Mapping[str, TrackerKey], haptics_key: TrackerKey, *,
                  render: Optional[RenderConfig] = None, clock: Callable[[], float] = time.monotonic,
                  device_options: Optional[Dict[str, Any]] = None, wall: Callable[[], float] = time.time) -> None:
-        super().__init__(bus, keys, config.worker, rate_hz=config.rate_hz, clock=clock)
+        super().__init__(bus, keys, config.host, rate_hz=config.rate_hz, clock=clock)
         missing = [r for r in config.roster.robots if r not in robot_keys]
         if missing:
-            raise BusError("haptics node %s has no state key for robot %s" % (config.worker, ", ".join(missing)))
+            raise BusError("haptics node %s has no state key for robot %s" % (config.host, ", ".join(missing)))
         self.config = config
-        self._target = device if isinstance(device, str) else None
-        self._options = dict(device_options or {})
-        self.device: Any = None if isinstance(device, str) else device
-        self._probe: Optional[CueProbe] = None
-        self.renderer = HapticRenderer(render)
+        devices = device if isinstance(device, Mapping) else {w: device for w in config.workers}
+        self.seats = {w: _Seat(w, devices.get(w), render, dict(device_options or {})) for w in config.workers}
         self.challenger = Challenger(clock, max_rtt=config.max_rtt)
         self.views = {r: _RobotView(r, robot_keys[r], keys.state(r), self.challenger.stream())
                       for r in config.roster.robots}
         self._inbox = Inbox(config.roster.robots, clock)
         self._sealer = Sealer(haptics_key, wall=wall)
         self._echoes = EchoBook(self._sealer.now)
-        self._health_key = keys.health(config.worker)
+        self._health_key = keys.health(config.host)
         self._pub: Any = None
         self._challenge: Any = None
-        self.last: Optional[Tuple[Choice, Setpoint]] = None
+
+    @property
+    def _seat(self) -> _Seat:
+        return self.seats[self.config.worker]
+
+    @property
+    def device(self) -> Any:
+        """The first worker's device (the only one of a one-worker host)."""
+        return self._seat.device
+
+    @property
+    def renderer(self) -> HapticRenderer:
+        return self._seat.renderer
+
+    @property
+    def last(self) -> Optional[Tuple[Choice, Setpoint]]:
+        """The first worker's (choice, setpoint) of the last step; ``seats[w].last`` for the others."""
+        return self._seat.last
 
     @property
     def inbox(self) -> Inbox:
@@ -125,45 +180,36 @@ class HapticsNode(Node):
         return self._inbox
 
     def _declare(self, session: Any) -> None:
-        if self.device is None and self._target is not None:
-            from cohaptics.device import BlockingDevice
-
-            self.device = BlockingDevice(self._target, **self._options)
+        for seat in self.seats.values():
+            seat.open()
         self._keep(self._inbox.subscriber(session, "%s/robot/*/state" % self.keys.base, self.keys))
         self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.config.roster.robots))
         self._pub = self._keep(session.declare_publisher(self._health_key))
         self._challenge = self._keep(session.declare_publisher(self.keys.challenge("haptics", self.name)))
 
     def decide(self, now: float) -> Tuple[Choice, Setpoint]:
-        """Pick the robot, render it, post the setpoint."""
+        """Verify every robot's newest state, then pick, render and post each
+        worker's setpoint; returns the first worker's."""
         for r, v in self.views.items():
             v.take(*self._inbox.take(r), now)
-        views = {r: v.view(self.name, now, self.config.state_max_age) for r, v in self.views.items()}
-        c = choose(views)
-        sp = self.renderer.render(c.d, c.mode)
-        if self.device is not None:
-            self.device.set_frame_setpoint(sp)
-        self.last = (c, sp)
-        return c, sp
+        for w, seat in self.seats.items():
+            seat.render(choose({r: v.view(w, now, self.config.state_max_age) for r, v in self.views.items()}))
+        return self._seat.last
 
-    def report(self, choice: Choice) -> Dict[str, Any]:
-        """The cue report (module docstring)."""
-        if self.device is not None and (self._probe is None or self._probe.device is not self.device):
-            self._probe = CueProbe(self.device, self.clock, HEALTH_MAX_AGE_PERIODS / self.rate_hz)
-        cued, why = self._probe.poll(self.clock()) if self._probe is not None else (False, "no device")
-        return {"worker": self.name, "cued": cued, "reason": why, "robot": choice.robot, "d": choice.d}
+    def report(self, choice: Choice, worker: Optional[str] = None) -> Dict[str, Any]:
+        """One worker's cue report (module docstring); default the first worker."""
+        seat = self.seats[worker or self.config.worker]
+        return seat.report(choice, self.clock, HEALTH_MAX_AGE_PERIODS / self.rate_hz)
 
     def step(self) -> None:
         self._require_started()
-        c, _ = self.decide(self.clock())
-        r = self.report(c)
-        body = encode_health(r["cued"], r["reason"], r["robot"], r["d"])
+        self.decide(self.clock())
+        body = encode_health([self.report(seat.last[0], w) for w, seat in self.seats.items()])
         self._pub.put(self._sealer.seal(KIND_HEALTH, self._health_key, body, self._echoes.take(self._sealer.now())))
         self._challenge.put(encode_challenge(self.challenger.issue()))
         self.steps += 1
 
     def _close_extra(self) -> None:
         self._pub = self._challenge = None
-        if self._target is not None and self.device is not None:
-            dev, self.device, self._probe = self.device, None, None
-            dev.close()
+        for seat in self.seats.values():
+            seat.close()

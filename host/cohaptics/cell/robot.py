@@ -42,7 +42,7 @@ from .bus import (BUS_VERSION, KIND_STATE, BusConfig, BusError, Inbox, Keys, Sea
                   encode_challenge, encode_state, zenoh_put)
 from .config import RobotNodeConfig
 from .echo import Challenger, EchoBook
-from .feeds import HealthFeed, PointsFeed
+from .feeds import HealthFeed, HostFeed, PointsFeed
 from .node import Node
 
 __all__ = ["RobotNode", "RobotStep", "cell_links"]
@@ -88,7 +88,8 @@ class RobotNode(Node):
     """Drives ``robot`` (a RobotBackend) for the cell; see the module docstring.
 
     point_keys: tracker node -> its key (the roster says which workers it
-    publishes); haptics_keys: worker -> its haptics node's key; robot_key:
+    publishes); haptics_keys: haptics host -> its key (the roster says which
+    workers it reports for; by default one host per worker); robot_key:
     seals this node's state. ``wall``: the clock of this node's stamps (its
     skew does not matter: receivers measure ages with their challenges)."""
 
@@ -101,7 +102,7 @@ class RobotNode(Node):
         super().__init__(bus, keys, config.name, rate_hz=config.rate_hz, clock=clock)
         roster = config.roster
         missing = [t for t in roster.tracker_names if t not in point_keys]
-        missing += [w for w in roster.workers if w not in haptics_keys]
+        missing += [h for h in roster.host_names if h not in haptics_keys]
         if missing:
             raise BusError("robot node %s has no tracker or haptics key for %s" % (config.name, ", ".join(missing)))
         self.config, self.robot = config, robot
@@ -114,9 +115,11 @@ class RobotNode(Node):
                                        self.challenger.stream(), max_age=config.max_age) for t in roster.tracker_names}
         self.feeds = {w: f for t in self.trackers.values() for w, f in t.workers.items()}
         self.feeds = {w: self.feeds[w] for w in workers}  # roster order
-        self.health = {w: HealthFeed(w, haptics_keys[w], keys.health(w), self.challenger.stream(),
-                                     max_age=config.health_max_age) for w in workers}
-        self._points, self._reports = Inbox(roster.tracker_names, clock), Inbox(workers, clock)
+        self.hosts = {h: HostFeed(h, haptics_keys[h], keys.health(h), self.challenger.stream())
+                      for h in roster.host_names}
+        self.health = {w: HealthFeed(w, self.hosts[roster.host_of(w)], max_age=config.health_max_age)
+                       for w in workers}
+        self._points, self._reports = Inbox(roster.tracker_names, clock), Inbox(roster.host_names, clock)
         self._sealer = Sealer(robot_key, wall=wall)
         self._echoes = EchoBook(self._sealer.now)
         self._state_key = keys.state(config.name)
@@ -133,14 +136,14 @@ class RobotNode(Node):
     def _declare(self, session: Any) -> None:
         k = self.keys
         self._keep(self._points.subscriber(session, "%s/tracker/*/points" % k.base, k))
-        self._keep(self._reports.subscriber(session, "%s/worker/*/haptics" % k.base, k))
-        self._keep(echo_subscriber(session, k, "haptics", self._echoes, self.config.roster.workers))
+        self._keep(self._reports.subscriber(session, "%s/haptics/*/health" % k.base, k))
+        self._keep(echo_subscriber(session, k, "haptics", self._echoes, self.config.roster.host_names))
         self._keep(session.liveliness().declare_subscriber(k.alive("haptics"), self._on_alive, history=True))
         self._pub = self._keep(session.declare_publisher(self._state_key))
         self._challenge = self._keep(session.declare_publisher(k.challenge("robot", self.name)))
 
     def _on_alive(self, sample: Any) -> None:
-        feed = self.health.get(self.keys.name_of(sample.key_expr))
+        feed = self.hosts.get(self.keys.name_of(sample.key_expr))
         if feed is not None:
             feed.alive = sample.kind == zenoh_put()
 
@@ -165,8 +168,9 @@ class RobotNode(Node):
 
     def _haptics_lost(self, now: float, dist: Dict[str, Optional[float]]) -> Dict[str, str]:
         lost = {}
+        for h, host in self.hosts.items():
+            host.take(*self._reports.take(h), now)
         for w, feed in self.health.items():
-            feed.take(*self._reports.take(w), now)
             d = dist.get(w)
             if d is not None and d <= self.config.near_m:
                 why = feed.lost(now)

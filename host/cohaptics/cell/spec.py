@@ -5,13 +5,15 @@ A spec is one JSON object (or ``@FILE``); keys common to all kinds::
     {"kind": "router" | "tracker" | "robot" | "haptics" | "device",
      "cell": "cell", "bus": {"listen": [...], "connect": [...], "mode": "client"},
      "roster": {"workers": ["w1", ...], "robots": ["r1", ...], "points": 1,
-                "trackers": {"tracker": ["w1", ...]}},
+                "trackers": {"tracker": ["w1", ...]}, "hosts": {"w1": ["w1"], ...}},
      "rate_hz": 100, "create_keys": false}
 
 and per kind: tracker ``"hands": {"w1": {"source": "sim:walk", "center": [x,y,z],
 "calibration": FILE, "tracker_key": NAME}}``; robot ``"name", "robot": "sim" |
 "ur:HOST", "goals": [[x,y,z], ...], "haptics_lost", "slow_fraction", "near_m",
-"max_age"``; haptics ``"worker", "device": "emu:"``; device ``"worker",
+"max_age"``; haptics ``"worker"`` (or ``"workers"`` and ``"host"``: one host
+rendering several workers, as the roster's ``"hosts": {"h1": ["w1", "w2"]}``
+says), ``"device": "emu:"`` (or worker -> device); device ``"worker",
 "device", "device_id": HEX`` (its key from the key store). Bus keys come from
 the key store (``create_keys``: make missing ones, for a simulated cell).
 The process runs until SIGTERM or SIGINT, then stops its robot and leaves.
@@ -81,7 +83,7 @@ def build(spec: Mapping[str, Any]) -> Any:
     keys = Keys(spec.get("cell", "cell"))
     r = dict(spec.get("roster") or {})
     roster = Roster(tuple(r.get("workers", ())), tuple(r.get("robots", ())), int(r.get("points", 1)),
-                    r.get("trackers"))
+                    r.get("trackers"), r.get("hosts"))
     ck = CellKeys.from_store(roster, create=bool(spec.get("create_keys")))
     rate = float(spec.get("rate_hz", 100.0))
     if kind == "tracker":
@@ -96,8 +98,8 @@ def build(spec: Mapping[str, Any]) -> Any:
     if kind == "haptics":
         from .haptics import HapticsNode
 
-        cfg = HapticsNodeConfig(spec["worker"], roster, rate_hz=rate)
-        return HapticsNode(bus, keys, cfg, spec.get("device", "emu:"), ck.robot, ck.haptics[spec["worker"]])
+        cfg = HapticsNodeConfig(spec.get("workers") or spec["worker"], roster, rate_hz=rate, host=spec.get("host"))
+        return HapticsNode(bus, keys, cfg, spec.get("device", "emu:"), ck.robot, ck.haptics[cfg.host])
     if kind == "device":
         from cohaptics.device import BlockingDevice
         from .device_service import DeviceService, device_key
