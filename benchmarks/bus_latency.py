@@ -43,6 +43,7 @@ PERIOD_S = 0.01
 ROBOTS = (1, 4, 8)
 WORKERS = (1, 10, 30)
 TARGET = (4, 10)
+TARGETS = {TARGET: 5.0, (1, 1): 2.0}  # p99 ms (issue 26 §3)
 
 
 class _Held:
@@ -240,11 +241,12 @@ def rows(quick: bool = False) -> list[Row]:
     res = {s: measure(*s, cycles) for s in sizes}
     out: list[Row] = []
     for (n, m), r in res.items():
-        target = (n, m) == TARGET
-        met = (r["p99_ms"] <= 5.0 and r["misses"] == 0 and r["lost"] == 0) if target else None
+        limit = TARGETS.get((n, m))
+        target = limit is not None
+        met = (r["p99_ms"] <= limit and r["misses"] == 0 and r["lost"] == 0) if target else None
         out.append(Row(18, "bus tracker->setpoint %dx%d p99" % (n, m), r["p99_ms"], "ms", r["base_p99_ms"],
                        "same path, one process, no bus", r["base_p99_ms"] / r["p99_ms"] if r["p99_ms"] else None,
-                       "p99 <= 5 ms, no misses at 4x10" if target else "", met,
+                       "p99 <= %g ms, no misses at %dx%d" % (limit, n, m) if target else "", met,
                        "p50 %.2f ms (baseline %.2f); worst path > 10 ms in %d of %d cycles, %d lost; all nodes "
                        "serially in one process: p50 %.1f ms, %d cycles > 10 ms; CPU/step: robot node %.2f ms, "
                        "haptics node %.3f ms" % (r["p50_ms"], r["base_p50_ms"], r["misses"], r["cycles"], r["lost"],

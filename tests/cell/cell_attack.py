@@ -139,7 +139,7 @@ class Score:
     accepted_late: int = 0  # steps the points were accepted after the detection bound (onset + max age + period)
     detected_after: Optional[float] = None  # s from the delay's onset (over max_age) to the first fault
     haptics_err: List[float] = field(default_factory=list)  # rendered d - true d when rendered 2 cm farther (m)
-    haptics_far_late: int = 0  # such steps after the detection bound
+    haptics_far_late: int = 0  # such steps after the detection bound plus a state's max age and a period
     reasons: collections.Counter = field(default_factory=collections.Counter)
 
 
@@ -216,10 +216,13 @@ def _score_step(cell: Cell, hand: TrueHand, t: float, s: Score, onset: float, ma
     late = t >= onset + max_age + PERIOD
     if late and not st.unknown:
         s.accepted_late += 1
+    # The device renders the newest state it may use: up to a state's max age
+    # (and a period) after the robot's last acceptable points.
+    late_render = t >= onset + 2 * (max_age + PERIOD)
     for h in cell.haptics.values():
         h.step()
         c = h.last[0]
         rendered = 0.0 if c.d is None else c.d
         if rendered > true_d + 0.02:
             s.haptics_err.append(rendered - true_d)
-            s.haptics_far_late += late
+            s.haptics_far_late += late_render
