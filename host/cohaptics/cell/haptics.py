@@ -1,10 +1,10 @@
-"""Haptics node: one worker's RecyGlide renders the most critical robot.
+"""Haptics node (a haptics host): each of its workers' RecyGlide renders the most critical robot.
 
-Each step reads every roster robot's newest state (sealed with that robot's
-key; a refused, replayed, flooded, delayed or unmeasured message counts as no
-message; its age is measured with this node's challenge on
-``echo/haptics/<w>``, :mod:`cohaptics.cell.echo`) and picks
-the robot to render for this worker by one rule:
+Each step reads every roster robot's newest state once for all the host's
+workers (sealed with that robot's key; a refused, replayed, flooded, delayed
+or unmeasured message counts as no message; its age is measured with this
+host's challenge on ``echo/haptics/<h>``, :mod:`cohaptics.cell.echo`) and
+picks the robot to render for each worker by one rule:
 
 1. A robot whose state is missing or older than ``state_max_age``, or that
    reports this worker's position unknown, counts as distance 0: the worker
@@ -14,9 +14,10 @@ the robot to render for this worker by one rule:
 3. Ties by branch severity: protective_stop > fdcm > collision_II >
    collision_I > position > none.
 
-The chosen (d, mode) goes through :class:`HapticRenderer` to the device
-(latest setpoint wins). The node declares its liveliness token and publishes
-a sealed cue report every step on ``worker/<w>/haptics`` (struct-packed,
+The chosen (d, mode) goes through the worker's :class:`HapticRenderer` to
+its device (latest setpoint wins). The node declares its liveliness token
+``alive/haptics/<h>`` and publishes one sealed HEALTH message per step on
+``haptics/<h>/health`` with every worker's cue report (struct-packed,
 :func:`cohaptics.cell.bus.encode_health`; the frame echoes the robots' challenges):
 ``{"worker": w, "cued": bool, "reason": str, "robot": r|null, "d": m|null}``
 (``cued``: the device's :meth:`cue_health` confirms cues, read without
