@@ -146,9 +146,10 @@ class Score:
 def run_attack(*, skew: float = 0.0, delay: Callable[[float], float] = lambda t: 0.0, seconds: float = 8.0,
                onset: float = 1.0, skew_sender: Optional[Callable[[Cell, float], None]] = None,
                max_age: float = 0.06, d_at: float = 0.30) -> Score:
-    """Warm the cell up (no attack), then run ``seconds`` with the hand reaching;
-    the proxy's delay is ``delay(t - attack start)``, the skew is applied from
-    the attack's start; ``onset``: when delay(t) first exceeds max_age."""
+    """Warm the cell up (the sender's clock already ``skew`` off: a constant
+    offset, not a step), then run ``seconds`` with the hand reaching; the
+    proxy's delay is ``delay(t - attack start)``; ``onset``: when delay(t)
+    first exceeds max_age."""
     holder: dict = {}
     cell = Cell(workers=("w1",), robots=("r1",), tracker=False)
     proxy = DelayProxy(cell.port, lambda now: delay(now - holder["t0"]) if "t0" in holder else 0.0)
@@ -160,11 +161,11 @@ def run_attack(*, skew: float = 0.0, delay: Callable[[float], float] = lambda t:
     tracker.bus = client_bus(proxy.port)
     cell.tracker = tracker
     score = Score()
+    if skew_sender is not None:
+        skew_sender(cell, skew)
     try:
         cell.start()
         _pump_until(cell, hand, lambda: all_clear(cell), 15.0)
-        if skew_sender is not None:
-            skew_sender(cell, skew)
         t0 = holder["t0"] = hand.t0 = time.monotonic()
         last = t0
         while time.monotonic() - t0 < seconds:

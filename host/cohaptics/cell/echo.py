@@ -124,8 +124,7 @@ class Freshness:
             if t_c is None:
                 continue  # another receiver's nonce, or one too old to remember
             rtt = arrived - t_c - hold
-            if rtt > ch.max_rtt:
-                self._bounds.clear()
+            if rtt > ch.max_rtt:  # the older bounds stay valid lower bounds: only this message is refused
                 raise FreshnessError("the echo of this node's challenge took %.0f ms (limit %.0f ms): the link "
                                      "delays messages" % (1e3 * rtt, 1e3 * ch.max_rtt), "slow_echo")
             bound = t_c + hold - stamp
