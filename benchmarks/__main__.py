@@ -41,7 +41,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "sim": ("sim_speed:rows",),
     "scaling": ("control_step:scaling_rows",),
     "experiment": ("sim_speed:experiment_rows",),
-    "instructions": ("instructions:rows",),
+    "instructions": ("instructions:rows", "bus_latency:ir_rows"),
     "bus": ("bus_latency:rows",),
 }
 if importlib.util.find_spec("benchmarks.recording") is not None:  # the recording rows (issue 15), when present

@@ -275,6 +275,89 @@ def _linearity_rows(res: Dict[tuple, Dict[str, float]]) -> list[Row]:
     return rows_
 
 
+# --- the robot node's step in instructions (callgrind Ir: stable under load) --------------------------------------
+
+
+def _node_child(workers: int, steps: int, one_host: bool) -> None:
+    """Under callgrind: one robot node stepped in-process, fed each step what a
+    cell delivers (its tracker's POINTS and its hosts' HEALTH, echoing its
+    newest challenge); os.getppid() marks each step's own part."""
+    import os
+
+    from cohaptics.cell import bus as B
+    from cohaptics.cell.config import CellKeys, RobotNodeConfig, Roster
+    from cohaptics.cell.robot import RobotNode
+    from cohaptics.robot import SimRobot
+
+    names = tuple("w%d" % j for j in range(workers))
+    roster = Roster(names, ("r0", "r1", "r2", "r3"), hosts={"h0": names} if one_host else None)
+    ck, kx = CellKeys.generate(roster), B.Keys("bench")
+    node = RobotNode(B.BusConfig(connect=("tcp/127.0.0.1:9",)), kx,
+                     RobotNodeConfig("r0", roster, max_age=10.0, health_max_age=10.0, max_rtt=10.0), SimRobot(),
+                     ck.tracker, ck.haptics, ck.robot["r0"])
+
+    class _Put:
+        def put(self, raw: bytes) -> None:
+            self.raw = raw
+    node.session, node._pub, node._challenge = object(), _Put(), _Put()  # no bus: the step's own work only
+    for host in node.hosts.values():
+        host.alive = True
+    hands = _hands(workers)
+    tracker = B.Sealer(ck.tracker["tracker"])
+    hosts = {h: B.Sealer(ck.haptics[h]) for h in roster.host_names}
+
+    def deliver() -> None:
+        sent = node.challenger._sent
+        echo = [(next(reversed(sent)), 0.001)] if sent else []
+        body = B.encode_points(time.monotonic(), dict(zip(names, hands)), 1)
+        node._points.put("tracker", tracker.seal(B.KIND_POINTS, kx.points("tracker"), body, echo))
+        for h, sealer in hosts.items():
+            rep = [{"worker": w, "cued": True, "reason": "cues confirmed", "robot": "r0", "d": 0.5}
+                   for w in roster.workers_on(h)]
+            node._reports.put(h, sealer.seal(B.KIND_HEALTH, kx.health(h), B.encode_health(rep), echo))
+    for _ in range(30):
+        deliver()
+        node.step()
+    os.getppid()
+    for _ in range(steps):
+        deliver()
+        os.getppid()
+        node.step()
+        os.getppid()
+    if node.last.unknown or node.last.haptics_lost:
+        raise SystemExit("the measured steps were not on the nominal path: %s" % node.last.unknown)
+
+
+def node_ir(workers: int, one_host: bool, steps: int = 40) -> float:
+    """Ir of one robot-node step (median-free: callgrind counts are exact to ~0.1 %)."""
+    import sys
+
+    from .instructions import callgrind
+
+    cmd = [sys.executable, "-m", "benchmarks.bus_latency", "--node-child", str(workers), str(steps),
+           "one" if one_host else "each"]
+    parts, _ = callgrind(cmd, marker="getppid")
+    per_step = parts[2::2][:steps]
+    return sum(per_step) / len(per_step)
+
+
+V1_ROBOT_STEP_IR = {1: 1.21e6, 10: 3.41e6}  # layout v1 (4bd37fc), the same step under the same script
+
+
+def ir_rows(quick: bool = False) -> list[Row]:
+    """The robot node's step in Ir: one health host for all workers against
+    one per worker (v1's message pattern) in this run; v1's own figure in the note."""
+    out = []
+    for m in (1, 10):
+        one, each = node_ir(m, True), node_ir(m, False)
+        out.append(Row(26, "robot node step, %d worker%s, Ir" % (m, "" if m == 1 else "s"), one, "Ir", each,
+                       "same step, a HEALTH message per worker", each / one, "<= 0.5 x layout v1's %.2fM Ir"
+                       % (V1_ROBOT_STEP_IR[m] / 1e6), one <= 0.5 * V1_ROBOT_STEP_IR[m],
+                       "layout v1 took %.2fM Ir for the same step (measured once, commit 4bd37fc): %.0f %% of it"
+                       % (V1_ROBOT_STEP_IR[m] / 1e6, 100.0 * one / V1_ROBOT_STEP_IR[m])))
+    return out
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     import argparse
 
@@ -283,8 +366,15 @@ def main(argv: Optional[List[str]] = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.bus_latency", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="1x1 and 4x10 only, 60 cycles each (figures mean little)")
+    p.add_argument("--instructions", action="store_true",
+                   help="only the robot node's step in callgrind Ir (needs valgrind: apt-get install valgrind)")
+    p.add_argument("--node-child", nargs=3, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    print(format_table(rows(args.quick)))
+    if args.node_child:
+        w, n, hosts = args.node_child
+        _node_child(int(w), int(n), hosts == "one")
+        return 0
+    print(format_table(ir_rows(args.quick) if args.instructions else rows(args.quick)))
     return 0
 
 
