@@ -297,24 +297,32 @@ def _node_child(workers: int, steps: int, one_host: bool) -> None:
                      ck.tracker, ck.haptics, ck.robot["r0"])
 
     class _Put:
+        raw = b""
+
         def put(self, raw: bytes) -> None:
             self.raw = raw
-    node.session, node._pub, node._challenge = object(), _Put(), _Put()  # no bus: the step's own work only
+
+    class _Session:
+        def declare_publisher(self, key: str) -> _Put:
+            return _Put()
+    node.session, node._pub = object(), _Put()  # no bus: the step's own work only
+    node._challenges.declare(_Session(), lambda h: h)
     for host in node.hosts.values():
         host.alive = True
     hands = _hands(workers)
     tracker = B.Sealer(ck.tracker["tracker"])
     hosts = {h: B.Sealer(ck.haptics[h]) for h in roster.host_names}
 
-    def deliver() -> None:
-        sent = node.challenger._sent
-        echo = [(next(reversed(sent)), 0.001)] if sent else []
+    def deliver() -> None:  # each sender echoes the newest nonce the robot sent it
+        def echo(kind: str, name: str) -> list:
+            got = B.decode_challenge(node._challenges._pubs[(kind, name)].raw)
+            return [got[1]] if got else []
         body = B.encode_points(time.monotonic(), dict(zip(names, hands)), 1)
-        node._points.put("tracker", tracker.seal(B.KIND_POINTS, kx.points("tracker"), body, echo))
+        node._points.put("tracker", tracker.seal(B.KIND_POINTS, kx.points("tracker"), body, echo("tracker", "tracker")))
         for h, sealer in hosts.items():
             rep = [{"worker": w, "cued": True, "reason": "cues confirmed", "robot": "r0", "d": 0.5}
                    for w in roster.workers_on(h)]
-            node._reports.put(h, sealer.seal(B.KIND_HEALTH, kx.health(h), B.encode_health(rep), echo))
+            node._reports.put(h, sealer.seal(B.KIND_HEALTH, kx.health(h), B.encode_health(rep), echo("haptics", h)))
     for _ in range(30):
         deliver()
         node.step()

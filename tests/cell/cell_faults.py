@@ -32,15 +32,15 @@ class RawTracker:
         self.key_expr = keys.points(name)
         self.pub = self.session.declare_publisher(self.key_expr)
         self.sealer = Sealer(key)
-        self.echoes = EchoBook(self.sealer.now)
-        self._sub = echo_subscriber(self.session, keys, "robot", self.echoes, None)
+        self.echoes = EchoBook(time.monotonic)
+        self._sub = echo_subscriber(self.session, keys, "robot", self.echoes, None, "tracker", name)
         self.worker = worker
         self.position = np.asarray(position, dtype=float)
         self.burst = 1
 
     def message(self) -> bytes:
         body = encode_points(time.monotonic(), {self.worker: self.position}, 1)
-        return self.sealer.seal(KIND_POINTS, self.key_expr, body, self.echoes.take(self.sealer.now()))
+        return self.sealer.seal(KIND_POINTS, self.key_expr, body, self.echoes.take())
 
     def step(self) -> None:
         for _ in range(self.burst):

@@ -18,11 +18,11 @@ def test_key_expressions_are_versioned_and_named():
     assert k.points("tracker") == "cohaptics/v2/cellA/tracker/tracker/points"
     assert k.state("r2") == "cohaptics/v2/cellA/robot/r2/state"
     assert k.health("h1") == "cohaptics/v2/cellA/haptics/h1/health"
-    assert k.challenge("robot", "r2") == "cohaptics/v2/cellA/echo/robot/r2"
+    assert k.challenge("robot", "r2", "tracker", "t1") == "cohaptics/v2/cellA/echo/robot/r2/tracker/t1"
     assert k.device("w1") == "cohaptics/v2/cellA/device/w1/cmd"
     assert k.alive("haptics", "w1") == "cohaptics/v2/cellA/alive/haptics/w1"
     assert k.name_of(k.points("t7")) == "t7" and k.name_of(k.alive("robot", "r3")) == "r3"
-    assert k.name_of(k.challenge("haptics", "w4")) == "w4" and k.name_of(k.health("h5")) == "h5"
+    assert k.name_of(k.challenge("haptics", "w4", "robot", "r1")) == "w4" and k.name_of(k.health("h5")) == "h5"
 
 
 @pytest.mark.parametrize("name", ["", "a/b", "w*", "x" * 65, "$w"])
@@ -99,9 +99,9 @@ def test_health_carries_every_worker_of_a_host_in_one_message():
 def test_a_frame_is_bound_to_its_key_its_kind_its_cell_and_its_stream():
     key = TrackerKey.generate()
     s = B.Sealer(key)
-    msg = s.seal(B.KIND_STATE, KX, b"body", [(b"n" * 8, 0.0015)])
+    msg = s.seal(B.KIND_STATE, KX, b"body", [b"n" * 8, b"m" * 8])
     f = B.open_frame(msg, key, B.KIND_STATE, KX)
-    assert f.body == b"body" and f.counter == s.counter and f.echoes == ((b"n" * 8, 0.0015),)
+    assert f.body == b"body" and f.counter == s.counter and f.echoes == (b"n" * 8, b"m" * 8)
     with pytest.raises(B.BusError, match="kind 3"):
         B.open_frame(msg, key, B.KIND_HEALTH, KX)
     for other in (B.Keys("cellB").state("r1"), B.Keys("cellA").state("r2")):  # another cell, another stream
@@ -131,8 +131,8 @@ def test_a_json_body_cannot_carry_nan():
 
 
 def test_challenges_are_tiny_and_only_challenges_decode():
-    msg = B.encode_challenge(b"12345678")
-    assert len(msg) == 13 and B.decode_challenge(msg) == b"12345678"
+    msg = B.encode_challenge(77, b"12345678")
+    assert len(msg) == 21 and B.decode_challenge(msg) == (77, b"12345678")
     assert B.decode_challenge(msg[:-1]) is None and B.decode_challenge(b"CHB1" + msg[4:]) is None
 
 

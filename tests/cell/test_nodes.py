@@ -66,7 +66,9 @@ def test_a_near_worker_without_cues_slows_the_robot(cell):
     c = cell(workers=("w1",), robots=("r1",), hands=hands, devices=None)
     h = c.make_haptics("w1", device=None).start()  # no device: reports cued false
     try:
-        pump([*c.nodes, h], 3.0, until=lambda: bool(c.robots["r1"].last and c.robots["r1"].last.haptics_lost
+        # (until its first echo the report's age is unmeasured: haptics lost too, for another reason)
+        pump([*c.nodes, h], 5.0, until=lambda: bool(c.robots["r1"].last and "does not confirm cues" in
+                                                     c.robots["r1"].last.haptics_lost.get("w1", "")
                                                      and not c.robots["r1"].last.unknown))
         r = c.robots["r1"]
         assert "does not confirm cues" in r.last.haptics_lost["w1"]

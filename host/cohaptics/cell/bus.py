@@ -7,13 +7,14 @@ name are 1-64 letters, digits, ``_`` or ``-``::
     tracker/<tracker>/points   tracker -> robots   POINTS: every worker it tracks, one message per step
     robot/<robot>/state        robot -> haptics    STATE, struct-packed
     haptics/<host>/health      haptics -> robots   HEALTH: the cue report of every worker the host renders for
-    echo/<kind>/<name>         receiver -> senders CHALLENGE: a nonce, unsigned (kind: robot, haptics)
+    echo/<kind>/<name>/<sender kind>/<sender>
+                               receiver -> sender  CHALLENGE: a nonce, unsigned (kind: robot, haptics)
     device/<worker>/cmd        client -> device    queryable, COMMAND / REPLY (JSON bodies)
     alive/<kind>/<name>        liveliness token of every node
 
 CHB2 frame (little-endian): ``b"CHB2" | kind u8 | sender id 4 | counter u64
-(the sender's clock, µs, strictly rising) | n u8 | n echoes (nonce 8, hold
-µs u32) | body | tag 16``, tag = HMAC-SHA256(secret, b"CHB2-bus" | len u8 |
+(the sender's clock, µs, strictly rising) | n u8 | n echoed nonces (8
+each) | body | tag 16``, tag = HMAC-SHA256(secret, b"CHB2-bus" | len u8 |
 key expression | frame before the tag)[:16]. The key expression names the
 cell and the stream, so a message signed for cell A or for another key is
 refused by cell B (bad_mac). The echoes are the age measurement of
@@ -59,7 +60,6 @@ from cohaptics.errors import CohapticsError
 from cohaptics.extras import CELL, require
 from cohaptics.mocap.pose_auth import TrackerKey, wall_us
 
-from .echo import NONCE_LEN
 
 __all__ = [
     "BUS_VERSION", "ROOT", "CELL_EXTRA", "MAX_POINTS", "MAX_MESSAGES_PER_STEP", "BusError", "BusConfig",
@@ -67,7 +67,7 @@ __all__ = [
     "seal_json", "open_json", "encode_state", "decode_state", "encode_health", "decode_health",
     "encode_challenge", "decode_challenge", "Frame", "CounterCheck", "Inbox", "node_key", "KIND_STATE",
     "KIND_HEALTH", "KIND_COMMAND", "KIND_REPLY", "KIND_POINTS", "KIND_CHALLENGE", "check_name", "MODES",
-    "zenoh_put", "BRANCHES", "echo_subscriber",
+    "zenoh_put", "BRANCHES", "echo_subscriber", "Challenges",
 ]
 
 BUS_VERSION = 2
@@ -82,7 +82,8 @@ CHB_MAGIC = b"CHB2"
 V1_MAGICS = (b"CHB1", b"CHP2")
 _LABEL = b"CHB2-bus"
 _HEAD = struct.Struct("<4sB4sQB")
-_ECHO = struct.Struct("<8sI")
+_ECHO = struct.Struct("<8s")
+_CHALLENGE = struct.Struct("<4sBQ8s")
 TAG_LEN = 16
 MAX_BODY = 16384
 MAX_TEXT = 512  # bytes of a reason string in STATE or HEALTH
@@ -130,8 +131,10 @@ class Keys:
     def health(self, host: str) -> str:
         return "%s/haptics/%s/health" % (self.base, check_name(host, "haptics host name"))
 
-    def challenge(self, kind: str, name: str = "*") -> str:
-        return "%s/echo/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
+    def challenge(self, kind: str, name: str, sender_kind: str, sender: str) -> str:
+        """Receiver ``kind``/``name``'s challenges to sender ``sender_kind``/``sender`` (``*``: any receiver)."""
+        return "%s/echo/%s/%s/%s/%s" % (self.base, kind, name if name == "*" else check_name(name), sender_kind,
+                                        check_name(sender))
 
     def device(self, worker: str) -> str:
         return "%s/device/%s/cmd" % (self.base, check_name(worker, "worker name"))
@@ -140,9 +143,12 @@ class Keys:
         return "%s/alive/%s/%s" % (self.base, kind, name if name == "*" else check_name(name))
 
     def name_of(self, key: str) -> str:
-        """The last-but-one (points/state/health/cmd) or last (alive, echo) element of a key."""
+        """The last-but-one (points/state/health/cmd) or last (alive) element
+        of a key; of a challenge's key, the receiver."""
         parts = str(key).split("/")
-        return parts[-1] if len(parts) > 3 and parts[-3] in ("alive", "echo") else parts[-2]
+        if len(parts) > 5 and parts[-5] == "echo":
+            return parts[-3]
+        return parts[-1] if len(parts) > 3 and parts[-3] == "alive" else parts[-2]
 
 
 def _loopback(host: str) -> bool:
@@ -246,11 +252,11 @@ def _refuse_v1(data: bytes) -> None:
 
 @dataclass(frozen=True)
 class Frame:
-    """A verified CHB2 frame: the sender's counter (µs), its echoes
-    ``(nonce, hold s)`` and the body bytes."""
+    """A verified CHB2 frame: the sender's counter (µs), the nonces it
+    echoes and the body bytes."""
 
     counter: int
-    echoes: Tuple[Tuple[bytes, float], ...]
+    echoes: Tuple[bytes, ...]
     body: bytes
 
     @property
@@ -269,12 +275,12 @@ class Sealer:
     def now(self) -> float:
         return self.wall()
 
-    def seal(self, kind: int, key_expr: str, body: bytes, echoes: Sequence[Tuple[bytes, float]] = ()) -> bytes:
+    def seal(self, kind: int, key_expr: str, body: bytes, echoes: Sequence[bytes] = ()) -> bytes:
         if len(body) > MAX_BODY or len(echoes) > MAX_ECHOES:
             raise BusError("a bus message holds at most %d body bytes and %d echoes" % (MAX_BODY, MAX_ECHOES))
         self.counter = max(self.counter + 1, wall_us(self.wall))
         parts = [_HEAD.pack(CHB_MAGIC, kind, self.key.id, self.counter, len(echoes))]
-        parts += [_ECHO.pack(n, min(0xFFFFFFFF, int(hold * 1e6))) for n, hold in echoes]
+        parts += [_ECHO.pack(n) for n in echoes]
         parts.append(body)
         msg = b"".join(parts)
         return msg + _tag(self.key.secret, key_expr, msg)
@@ -298,7 +304,7 @@ def open_frame(data: bytes, key: TrackerKey, kind: int, key_expr: str) -> Frame:
     body_at = _HEAD.size + n * _ECHO.size
     if n > MAX_ECHOES or body_at > len(data) - TAG_LEN:
         raise BusError("CHB2 message with %d echoes does not fit its %d bytes" % (n, len(data)))
-    echoes = tuple((nonce, hold / 1e6) for nonce, hold in _ECHO.iter_unpack(data[_HEAD.size:body_at]))
+    echoes = tuple(n for (n,) in _ECHO.iter_unpack(data[_HEAD.size:body_at]))
     return Frame(ctr, echoes, data[body_at:-TAG_LEN])
 
 
@@ -323,15 +329,17 @@ def open_json(data: bytes, key: TrackerKey, kind: int, key_expr: str) -> Tuple[i
     return f.counter, body
 
 
-def encode_challenge(nonce: bytes) -> bytes:
-    """A CHALLENGE: ``b"CHB2" | 6 | nonce 8``, unsigned (echo.py says why)."""
-    return CHB_MAGIC + bytes((KIND_CHALLENGE,)) + bytes(nonce)
+def encode_challenge(counter: int, nonce: bytes) -> bytes:
+    """A CHALLENGE: ``b"CHB2" | 6 | counter u64 (rising per receiver) | nonce 8``,
+    unsigned (echo.py says why)."""
+    return _CHALLENGE.pack(CHB_MAGIC, KIND_CHALLENGE, counter, bytes(nonce))
 
 
-def decode_challenge(data: bytes) -> Optional[bytes]:
-    """The nonce of a CHALLENGE, or None for anything else."""
-    if len(data) == 5 + NONCE_LEN and data[:4] == CHB_MAGIC and data[4] == KIND_CHALLENGE:
-        return bytes(data[5:])
+def decode_challenge(data: bytes) -> Optional[Tuple[int, bytes]]:
+    """(counter, nonce) of a CHALLENGE, or None for anything else."""
+    if len(data) == _CHALLENGE.size and data[:4] == CHB_MAGIC and data[4] == KIND_CHALLENGE:
+        _m, _k, counter, nonce = _CHALLENGE.unpack(data)
+        return counter, nonce
     return None
 
 
@@ -582,18 +590,41 @@ class Inbox:
                                                                        s.payload.to_bytes()))
 
 
-def echo_subscriber(session: Any, keys: Keys, kind: str, book: Any, names: Optional[Sequence[str]]) -> Any:
+def echo_subscriber(session: Any, keys: Keys, kind: str, book: Any, names: Optional[Sequence[str]],
+                    sender_kind: str, sender: str) -> Any:
     """Feed ``book`` (an :class:`cohaptics.cell.echo.EchoBook`) the challenges
-    of the rostered ``names`` of ``kind`` (robot, haptics; None: any name,
-    the book's limit bounds them)."""
+    that the rostered ``names`` of ``kind`` (robot, haptics; None: any name,
+    the book's limit bounds them) send to ``sender_kind``/``sender``."""
     allowed = None if names is None else frozenset(names)
 
     def on(sample: Any) -> None:
         name = keys.name_of(sample.key_expr)
-        nonce = decode_challenge(sample.payload.to_bytes()) if allowed is None or name in allowed else None
-        if nonce is not None:
-            book.heard(name, nonce)
-    return session.declare_subscriber(keys.challenge(kind), on)
+        got = decode_challenge(sample.payload.to_bytes()) if allowed is None or name in allowed else None
+        if got is not None:
+            book.heard(name, *got)
+    return session.declare_subscriber(keys.challenge(kind, "*", sender_kind, sender), on)
+
+
+class Challenges:
+    """A receiving node's challenges on the bus: one publisher per sender
+    stream of its :class:`cohaptics.cell.echo.Challenger` (streams named
+    ``(sender kind, sender)``); :meth:`publish` once per step."""
+
+    def __init__(self, keys: Keys, kind: str, name: str, challenger: Any) -> None:
+        self.keys, self.kind, self.name, self.challenger = keys, kind, name, challenger
+        self._pubs: Dict[Any, Any] = {}
+
+    def declare(self, session: Any, keep: Callable[[Any], Any]) -> None:
+        for sender_kind, sender in self.challenger.senders:
+            key = self.keys.challenge(self.kind, self.name, sender_kind, sender)
+            self._pubs[(sender_kind, sender)] = keep(session.declare_publisher(key))
+
+    def publish(self) -> None:
+        for sender, counter, nonce in self.challenger.due():
+            self._pubs[sender].put(encode_challenge(counter, nonce))
+
+    def close(self) -> None:
+        self._pubs.clear()
 
 
 def node_key(kind: str, name: str, *, store: Any = None, create: bool = False) -> TrackerKey:

@@ -1,56 +1,51 @@
-"""Measured age: a challenge the receiver issues, echoed in the sender's next signed message.
+"""Measured age on the cell bus: the pose stream's primitive (:mod:`cohaptics.freshness`) per bus stream.
 
 Why: a sender's own timestamp says nothing about how long its message took.
-A clock 1.8 s ahead plus a 1.5 s delay on the path reads as zero transit,
-and a relay needs no key to delay authentic messages. So the receiver
-measures instead (issue 22 §2):
+A clock 1.8 s ahead plus a 1.5 s delay reads as zero transit, and a relay
+needs no key to delay authentic messages. So the receiver measures instead
+(issue 22 §2), with the same challenge/echo as the UDP pose stream:
 
-1. The receiver (:class:`Challenger`) publishes a fresh random nonce every
-   step and notes when, on *its own* clock: ``t_c``.
-2. The sender (:class:`EchoBook`) notes when each receiver's newest nonce
-   arrived, on *its* clock, and puts ``(nonce, hold)`` into its next signed
-   message: ``hold`` = the time from the nonce's arrival to that message's
-   stamp ``s``. The tag covers the echo, so only the key holder can echo.
-3. The receiver gets that message at ``t_r``: the network round trip is
-   ``rtt = t_r - t_c - hold``, and since the nonce cannot reach the sender
-   before ``t_c``, the message was sent no earlier than ``t_c + hold`` on the
-   receiver's clock. So ``L = t_c + hold - s`` is a lower bound of the clock
-   offset, and any later message stamped ``s'`` is at most
-   ``now - (s' + L)`` old. A skewed sender clock changes ``s`` and ``L``
-   alike and drops out; delay shows up as age, never as zero.
+1. A receiving node keeps one :class:`cohaptics.freshness.EchoClock` per
+   sender stream (:meth:`Challenger.stream`). Each step, :meth:`Challenger.due`
+   gives the nonces due (one outstanding per stream, a new one every
+   ``interval``, at once after a fault); the node publishes each on
+   ``echo/<its kind>/<its name>/<sender kind>/<sender>`` with a rising
+   counter (:func:`cohaptics.cell.bus.encode_challenge`).
+2. The sender (:class:`EchoBook`, an :class:`EchoResponder`: several
+   receivers) keeps each receiver's newest nonce and echoes it in every
+   signed frame it sends; the tag covers the echoes, so only the key holder
+   can echo.
+3. The receiver's stream (:class:`Freshness`) takes the echo, and from it
+   bounds the sender's clock offset; any frame's age is then at most
+   ``now - earliest(stamp)``, never less than the truth. A skewed sender
+   clock drops out; delay shows as a slow echo or as age.
 
-Faults (a :class:`FreshnessError` with the guard's code), every one
-conservative, named as the pose stream's (``cohaptics.mocap`` fault codes):
-``slow_echo`` (an echo's round trip over ``max_rtt``: the link delays), and
-``no_echo`` (no echo of a recent nonce yet, or none within ``echo_max_age``,
-so the measurement is repeated while running; or a message that would be
-younger than zero: the sender's clock stepped forward, and the offset is
-measured again). An age bound over the stream's maximum age is the
-caller's ``stale``.
-
-One :class:`Challenger` per receiving node serves every sender it hears
-(each sender stream keeps its own :class:`Freshness`); one :class:`EchoBook`
-per sending node answers every receiver. The nonces travel unsigned: a
-forged or dropped nonce can only withhold an echo, which is a fault, never
-a younger age. Clocks are passed in (seconds); this module does no I/O.
+Faults (a :class:`FreshnessError`, the pose stream's codes): ``slow_echo``
+(an echo's round trip over ``max_rtt``), ``no_echo`` (no echo yet, a
+challenge unanswered within ``max_rtt``, or a frame younger than zero: the
+sender's clock stepped forward). An age over the stream's maximum age is the
+caller's ``stale``. The nonces travel unsigned on the bus (the frame that
+echoes them is signed): a forged or dropped nonce can only withhold an echo,
+a fault, never a younger age. Clocks are passed in; this module does no I/O.
 """
 
 from __future__ import annotations
 
 import os
 import threading
-from collections import OrderedDict, deque
-from typing import Callable, Dict, Iterable, List, Optional, Tuple
+from typing import Callable, Dict, Hashable, Iterable, List, Optional, Tuple
 
 from cohaptics.errors import CohapticsError
+from cohaptics.freshness import NONCE_LEN, EchoClock, EchoResponder, FreshnessPolicy
 
 __all__ = ["NONCE_LEN", "FreshnessError", "Challenger", "Freshness", "EchoBook", "max_age_for",
-           "DEFAULT_MAX_RTT", "ECHO_MAX_AGE"]
+           "DEFAULT_MAX_RTT", "CHALLENGE_INTERVAL"]
 
-NONCE_LEN = 8
-DEFAULT_MAX_RTT = 0.04  # s: a switched LAN is < 1 ms; the rest covers scheduling on a loaded host (the whole test cell on 2 shared cores: loopback p50 6.7 ms, p99 17 ms, max 24 ms)
-ECHO_MAX_AGE = 0.5  # s without a valid echo before the offset counts as unmeasured
-KEEP_NONCES = 64  # outstanding nonces per receiver (0.64 s at 100 Hz, beyond ECHO_MAX_AGE)
+# s: a switched LAN answers in < 1 ms; the rest is the sender's wait for its
+# next step (a period), the receiver's read lag (a period) and scheduling on
+# a loaded host (the whole test cell on 2 shared cores: loopback p99 17 ms).
+DEFAULT_MAX_RTT = 0.04
+CHALLENGE_INTERVAL = 0.05  # s between challenges of one stream (20 echoes/s)
 CLOCK_STEP_TOL = 0.002  # s: an age bound below -this is a sender clock step, not rounding
 
 
@@ -69,112 +64,90 @@ class FreshnessError(CohapticsError):
         self.code = code
 
 
-class Challenger:
-    """The receiver's nonces: :meth:`issue` one per step (publish it), and
-    give each sender stream a :meth:`stream`."""
-
-    def __init__(self, clock: Callable[[], float], *, max_rtt: float = DEFAULT_MAX_RTT,
-                 echo_max_age: float = ECHO_MAX_AGE, rand: Callable[[int], bytes] = os.urandom) -> None:
-        self.clock, self.max_rtt, self.echo_max_age = clock, float(max_rtt), float(echo_max_age)
-        self._rand = rand
-        self._sent: "OrderedDict[bytes, float]" = OrderedDict()
-
-    def issue(self) -> bytes:
-        """A fresh nonce, noted at ``clock()``."""
-        nonce = self._rand(NONCE_LEN)
-        self._sent[nonce] = self.clock()
-        while len(self._sent) > KEEP_NONCES:
-            self._sent.popitem(last=False)
-        return nonce
-
-    def sent_at(self, nonce: bytes) -> Optional[float]:
-        return self._sent.get(nonce)
-
-    def stream(self) -> "Freshness":
-        return Freshness(self)
+def _reason(code: str, reason: str) -> str:
+    prefix = code + ": "
+    return reason[len(prefix):] if reason.startswith(prefix) else reason
 
 
 class Freshness:
-    """One sender's stream as one receiver measures it (module docstring).
+    """One sender's stream as one receiver measures it: an EchoClock's verdicts as errors."""
 
-    The offset is the largest lower bound of the echoes of the last
-    ``echo_max_age`` s: each is valid while the sender's clock runs evenly,
-    and the largest is the tightest, so successive samples keep their order
-    on this node's clock. A forward step of the sender's clock is caught
-    as ``no_echo`` once it exceeds a sample's age, and ages out with the
-    window in any case."""
-
-    def __init__(self, challenger: Challenger) -> None:
-        self.challenger = challenger
-        # (measured at, L), L: receiver time >= stamp + L; L strictly falling
-        # front to back (a later, larger bound makes the older, smaller ones
-        # moot), so the front is the window's largest: O(1) per message.
-        self._bounds: "deque[Tuple[float, float]]" = deque()
-        self.rtt: Optional[float] = None  # the newest valid echo's round trip (s)
-        self.measured_at = float("-inf")  # when the newest valid echo arrived
+    def __init__(self, clock: EchoClock) -> None:
+        self.clock = clock
 
     @property
-    def offset(self) -> Optional[float]:
-        return self._bounds[0][1] if self._bounds else None
+    def rtt(self) -> Optional[float]:
+        """The last good echo's round trip (s)."""
+        return self.clock.rtt
 
-    def _echo(self, stamp: float, echoes: Iterable[Tuple[bytes, float]], arrived: float) -> None:
-        ch = self.challenger
-        for nonce, hold in echoes:
-            t_c = ch.sent_at(nonce)
-            if t_c is None:
-                continue  # another receiver's nonce, or one too old to remember
-            rtt = arrived - t_c - hold
-            if rtt > ch.max_rtt:  # the older bounds stay valid lower bounds: only this message is refused
-                raise FreshnessError("the echo of this node's challenge took %.0f ms (limit %.0f ms): the link "
-                                     "delays messages" % (1e3 * rtt, 1e3 * ch.max_rtt), "slow_echo")
-            bound = t_c + hold - stamp
-            while self._bounds and self._bounds[-1][1] <= bound:
-                self._bounds.pop()
-            self._bounds.append((arrived, bound))
-            self.rtt, self.measured_at = max(rtt, 0.0), arrived
-        while self._bounds and arrived - self._bounds[0][0] > ch.echo_max_age:
-            self._bounds.popleft()
-
-    def age(self, stamp: float, echoes: Iterable[Tuple[bytes, float]], arrived: float, now: float) -> float:
-        """The most this message (sender stamp ``stamp``, s) can be old at ``now``;
-        ``arrived``: when it reached this node. FreshnessError if unknown."""
-        self._echo(stamp, echoes, arrived)
-        offset = self.offset
-        if now - self.measured_at > self.challenger.echo_max_age and self.measured_at > float("-inf"):
-            raise FreshnessError("no echo of this node's challenge for %.2f s (limit %.2f s)"
-                                 % (now - self.measured_at, self.challenger.echo_max_age), "no_echo")
-        if offset is None:
-            raise FreshnessError("no echo of this node's challenge yet: the message's age is unmeasured",
-                                 "no_echo")
-        age = now - (stamp + offset)
+    def age(self, stamp: float, echoes: Iterable[bytes], arrived: float, now: float) -> float:
+        """The most a verified frame (sender stamp ``stamp``, s; its echoed
+        nonces; ``arrived`` at this node) can be old at ``now``; FreshnessError if unknown."""
+        for nonce in echoes:
+            self.clock.echo(nonce, stamp, arrived)
+        fault = self.clock.fault(now)
+        if fault is not None:
+            raise FreshnessError(_reason(fault.code, fault.reason), fault.code)
+        age = self.clock.age(stamp, now)
+        if age is None:
+            raise FreshnessError("no echo of this node's challenge yet: the message's age is unmeasured", "no_echo")
         if age < -CLOCK_STEP_TOL:
-            self._bounds.clear()
             raise FreshnessError("message %.0f ms younger than possible: the sender's clock stepped forward; "
-                                 "measuring again" % (-1e3 * age), "no_echo")
+                                 "waiting for the next echo" % (-1e3 * age), "no_echo")
         return max(age, 0.0)
 
 
-class EchoBook:
-    """The sender's side: the newest nonce of each receiver, and when it came.
+class Challenger:
+    """A receiving node's challenges: one EchoClock per sender stream."""
 
-    :meth:`heard` runs on the bus's threads; :meth:`take` (the step) returns
-    ``(nonce, hold)`` for every nonce heard since the last take, ``hold``
-    measured to ``stamp`` on the same ``clock``."""
+    def __init__(self, clock: Callable[[], float], *, max_rtt: float = DEFAULT_MAX_RTT,
+                 interval: float = CHALLENGE_INTERVAL, rand: Callable[[int], bytes] = os.urandom) -> None:
+        self.clock = clock
+        self.policy = FreshnessPolicy(max_age=max_rtt, max_rtt=max_rtt, interval=interval)
+        self._rand = rand
+        self._clocks: Dict[Hashable, EchoClock] = {}
+        self.counter = 0
+
+    def stream(self, sender: Hashable) -> Freshness:
+        """The stream of ``sender`` (one per sender node)."""
+        c = self._clocks[sender] = EchoClock(self.policy, nonce=self._rand)
+        return Freshness(c)
+
+    @property
+    def senders(self) -> List[Hashable]:
+        return list(self._clocks)
+
+    def due(self) -> List[Tuple[Hashable, int, bytes]]:
+        """(sender, counter, nonce) of every challenge to publish now; the counter rises strictly."""
+        now = self.clock()
+        out = []
+        for sender, c in self._clocks.items():
+            nonce = c.challenge(now)
+            if nonce is not None:
+                self.counter = max(self.counter + 1, int(now * 1e6))
+                out.append((sender, self.counter, nonce))
+        return out
+
+
+class EchoBook:
+    """The sender's side: the newest nonce of each receiver (an EchoResponder).
+
+    :meth:`heard` runs on the bus's threads; :meth:`take` (the step) lists
+    the nonces to echo in the next frame: every receiver heard within 1 s,
+    at most ``limit``."""
 
     def __init__(self, clock: Callable[[], float], limit: int = 64) -> None:
-        self.clock, self.limit = clock, int(limit)
+        self.clock = clock
         self._lock = threading.Lock()
-        self._heard: Dict[str, Tuple[bytes, float]] = {}
+        self._responder = EchoResponder(max_peers=limit, expire=1.0)
 
-    def heard(self, receiver: str, nonce: bytes) -> None:
+    def heard(self, receiver: str, counter: int, nonce: bytes) -> None:
         if len(nonce) != NONCE_LEN:
             return
-        t = self.clock()
         with self._lock:
-            if receiver in self._heard or len(self._heard) < self.limit:
-                self._heard[receiver] = (bytes(nonce), t)
+            self._responder.heard(receiver, counter, nonce, self.clock())
 
-    def take(self, stamp: float) -> List[Tuple[bytes, float]]:
+    def take(self) -> List[bytes]:
         with self._lock:
-            got, self._heard = self._heard, {}
-        return [(n, max(0.0, stamp - t)) for n, t in got.values()]
+            r = self._responder
+            return [r.nonce(p) for p in r.peers(self.clock())]

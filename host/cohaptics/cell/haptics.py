@@ -35,8 +35,7 @@ from typing import Any, Callable, Dict, Mapping, Optional, Tuple
 from cohaptics.control import Branch, HapticRenderer, RenderConfig, Setpoint
 from cohaptics.mocap.pose_auth import TrackerKey
 
-from .bus import (KIND_HEALTH, BusConfig, BusError, Inbox, Keys, Sealer, echo_subscriber, encode_challenge,
-                  encode_health)
+from .bus import KIND_HEALTH, BusConfig, BusError, Challenges, Inbox, Keys, Sealer, echo_subscriber, encode_health
 from .config import HapticsNodeConfig
 from .cue_probe import CueProbe
 from .echo import Challenger, EchoBook
@@ -148,14 +147,14 @@ class HapticsNode(Node):
         devices = device if isinstance(device, Mapping) else {w: device for w in config.workers}
         self.seats = {w: _Seat(w, devices.get(w), render, dict(device_options or {})) for w in config.workers}
         self.challenger = Challenger(clock, max_rtt=config.max_rtt)
-        self.views = {r: _RobotView(r, robot_keys[r], keys.state(r), self.challenger.stream())
+        self.views = {r: _RobotView(r, robot_keys[r], keys.state(r), self.challenger.stream(("robot", r)))
                       for r in config.roster.robots}
         self._inbox = Inbox(config.roster.robots, clock)
         self._sealer = Sealer(haptics_key, wall=wall)
-        self._echoes = EchoBook(self._sealer.now)
+        self._echoes = EchoBook(clock)
+        self._challenges = Challenges(keys, "haptics", config.host, self.challenger)
         self._health_key = keys.health(config.host)
         self._pub: Any = None
-        self._challenge: Any = None
 
     @property
     def _seat(self) -> _Seat:
@@ -184,9 +183,10 @@ class HapticsNode(Node):
         for seat in self.seats.values():
             seat.open()
         self._keep(self._inbox.subscriber(session, "%s/robot/*/state" % self.keys.base, self.keys))
-        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.config.roster.robots))
+        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.config.roster.robots, "haptics",
+                                   self.name))
         self._pub = self._keep(session.declare_publisher(self._health_key))
-        self._challenge = self._keep(session.declare_publisher(self.keys.challenge("haptics", self.name)))
+        self._challenges.declare(session, self._keep)
 
     def decide(self, now: float) -> Tuple[Choice, Setpoint]:
         """Verify every robot's newest state, then pick, render and post each
@@ -206,11 +206,12 @@ class HapticsNode(Node):
         self._require_started()
         self.decide(self.clock())
         body = encode_health([self.report(seat.last[0], w) for w, seat in self.seats.items()])
-        self._pub.put(self._sealer.seal(KIND_HEALTH, self._health_key, body, self._echoes.take(self._sealer.now())))
-        self._challenge.put(encode_challenge(self.challenger.issue()))
+        self._pub.put(self._sealer.seal(KIND_HEALTH, self._health_key, body, self._echoes.take()))
+        self._challenges.publish()
         self.steps += 1
 
     def _close_extra(self) -> None:
-        self._pub = self._challenge = None
+        self._pub = None
+        self._challenges.close()
         for seat in self.seats.values():
             seat.close()

@@ -38,8 +38,8 @@ from cohaptics.mocap.pose_auth import TrackerKey
 from cohaptics.robot import RobotBackend
 from cohaptics.robot.kinematics import fk_frames
 
-from .bus import (BUS_VERSION, KIND_STATE, BusConfig, BusError, Inbox, Keys, Sealer, echo_subscriber,
-                  encode_challenge, encode_state, zenoh_put)
+from .bus import (BUS_VERSION, KIND_STATE, BusConfig, BusError, Challenges, Inbox, Keys, Sealer, echo_subscriber,
+                  encode_state, zenoh_put)
 from .config import RobotNodeConfig
 from .echo import Challenger, EchoBook
 from .feeds import HealthFeed, HostFeed, PointsFeed
@@ -112,19 +112,20 @@ class RobotNode(Node):
         workers = roster.workers
         self.challenger = Challenger(clock, max_rtt=config.max_rtt)
         self.trackers = {t: PointsFeed(t, point_keys[t], keys.points(t), roster.workers_of(t), roster.points,
-                                       self.challenger.stream(), max_age=config.max_age) for t in roster.tracker_names}
+                                       self.challenger.stream(("tracker", t)), max_age=config.max_age)
+                         for t in roster.tracker_names}
         self.feeds = {w: f for t in self.trackers.values() for w, f in t.workers.items()}
         self.feeds = {w: self.feeds[w] for w in workers}  # roster order
-        self.hosts = {h: HostFeed(h, haptics_keys[h], keys.health(h), self.challenger.stream())
+        self.hosts = {h: HostFeed(h, haptics_keys[h], keys.health(h), self.challenger.stream(("haptics", h)))
                       for h in roster.host_names}
         self.health = {w: HealthFeed(w, self.hosts[roster.host_of(w)], max_age=config.health_max_age)
                        for w in workers}
         self._points, self._reports = Inbox(roster.tracker_names, clock), Inbox(roster.host_names, clock)
         self._sealer = Sealer(robot_key, wall=wall)
-        self._echoes = EchoBook(self._sealer.now)
+        self._echoes = EchoBook(clock)
+        self._challenges = Challenges(keys, "robot", config.name, self.challenger)
         self._state_key = keys.state(config.name)
         self._pub: Any = None
-        self._challenge: Any = None
         self.stats = RobotNodeStats()
         self.last: Optional[RobotStep] = None
 
@@ -137,10 +138,11 @@ class RobotNode(Node):
         k = self.keys
         self._keep(self._points.subscriber(session, "%s/tracker/*/points" % k.base, k))
         self._keep(self._reports.subscriber(session, "%s/haptics/*/health" % k.base, k))
-        self._keep(echo_subscriber(session, k, "haptics", self._echoes, self.config.roster.host_names))
+        self._keep(echo_subscriber(session, k, "haptics", self._echoes, self.config.roster.host_names, "robot",
+                                   self.name))
         self._keep(session.liveliness().declare_subscriber(k.alive("haptics"), self._on_alive, history=True))
         self._pub = self._keep(session.declare_publisher(self._state_key))
-        self._challenge = self._keep(session.declare_publisher(k.challenge("robot", self.name)))
+        self._challenges.declare(session, self._keep)
 
     def _on_alive(self, sample: Any) -> None:
         feed = self.hosts.get(self.keys.name_of(sample.key_expr))
@@ -242,8 +244,8 @@ class RobotNode(Node):
         self._require_started()
         step = self.decide(self.clock())
         body = encode_state(self.state_body(step))
-        self._pub.put(self._sealer.seal(KIND_STATE, self._state_key, body, self._echoes.take(self._sealer.now())))
-        self._challenge.put(encode_challenge(self.challenger.issue()))
+        self._pub.put(self._sealer.seal(KIND_STATE, self._state_key, body, self._echoes.take()))
+        self._challenges.publish()
         self.steps += 1
 
     def _close_extra(self) -> None:
@@ -251,4 +253,5 @@ class RobotNode(Node):
         try:
             self.robot.stop()
         finally:
-            self._pub = self._challenge = None
+            self._pub = None
+            self._challenges.close()

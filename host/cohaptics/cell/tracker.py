@@ -69,13 +69,13 @@ class TrackerNode(Node):
             tracker_key = tracker_key[name]
         self.robots = None if robots is None else tuple(robots)
         self._sealer = Sealer(tracker_key, wall=wall)
-        self._echoes = EchoBook(self._sealer.now)
+        self._echoes = EchoBook(time.monotonic)  # only ages the receivers it remembers
         self._key = keys.points(name)
         self._pub: Any = None
         self.unknown: Dict[str, str] = {}  # worker -> why its position was published as unknown
 
     def _declare(self, session: Any) -> None:
-        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.robots))
+        self._keep(echo_subscriber(session, self.keys, "robot", self._echoes, self.robots, "tracker", self.name))
         self._pub = self._keep(session.declare_publisher(self._key))
 
     def points(self, worker: str, now: float) -> np.ndarray:
@@ -92,7 +92,7 @@ class TrackerNode(Node):
         self._require_started()
         now = self.clock()
         body = encode_points(now, {w: self.points(w, now) for w in self.trackers}, self.n_points)
-        self._pub.put(self._sealer.seal(KIND_POINTS, self._key, body, self._echoes.take(self._sealer.now())))
+        self._pub.put(self._sealer.seal(KIND_POINTS, self._key, body, self._echoes.take()))
         self.steps += 1
 
     def _close_extra(self) -> None:
