@@ -145,7 +145,7 @@ class Score:
 
 def run_attack(*, skew: float = 0.0, delay: Callable[[float], float] = lambda t: 0.0, seconds: float = 8.0,
                onset: float = 1.0, skew_sender: Optional[Callable[[Cell, float], None]] = None,
-               max_age: float = 0.06, d_at: float = 0.30) -> Score:
+               max_age: float = 0.07, d_at: float = 0.30) -> Score:
     """Warm the cell up (the sender's clock already ``skew`` off: a constant
     offset, not a step), then run ``seconds`` with the hand reaching; the
     proxy's delay is ``delay(t - attack start)``; ``onset``: when delay(t)

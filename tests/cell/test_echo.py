@@ -131,4 +131,4 @@ def test_challenge_counters_rise_and_follow_the_interval():
 
 
 def test_the_default_maximum_age_is_two_periods_and_a_round_trip():
-    assert max_age_for(0.01, 0.04) == pytest.approx(0.06)
+    assert max_age_for(0.01, 0.05) == pytest.approx(0.07)

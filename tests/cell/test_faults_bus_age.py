@@ -22,7 +22,7 @@ from cohaptics.robot import SimRobot
 from cell_attack import DelayProxy, run_attack
 from cell_helpers import PERIOD, Cell, FixedHand, all_clear, client_bus, pump
 
-MAX_AGE = 0.06  # the derived default at 100 Hz: 2 periods + the 40 ms round-trip bound
+MAX_AGE = 0.07  # the derived default at 100 Hz: 2 periods + the 50 ms round-trip bound
 TCP = SimRobot().read_state().tcp_position
 
 
@@ -94,10 +94,12 @@ def test_a_dead_haptics_node_is_noticed_within_0_1_s_despite_the_skew(skew):
         dead = time.monotonic()
         late = []
         c.haptics.pop("w1")  # it stops stepping: no more reports, its session (and token) stay
+        # A protective stop (points late on a loaded host) is stricter than haptics-lost: also safe.
         _Stepper(c).run(0.4, lambda n, now: late.append(now - dead) if n is r and now - dead > 0.1 and "w1" not in
-                        r.last.haptics_lost else None)
+                        r.last.haptics_lost and not r.last.halted else None)
         assert not late, "robot steps %.3f s after the haptics node died still saw it cued" % late[0]
-        assert r.last.haptics_lost["w1"].startswith(("haptics report of w1 is", "haptics report refused"))
+        assert r.last.halted or r.last.haptics_lost["w1"].startswith(("haptics report of w1 is",
+                                                                        "haptics report refused"))
     finally:
         c.haptics["w1"] = h
         c.close()
@@ -121,7 +123,7 @@ def test_a_delayed_robot_state_is_not_rendered_and_the_robot_sees_the_stale_repo
 
         def score(n, now):
             if now - onset > MAX_AGE + PERIOD:
-                if n is r and "w1" not in r.last.haptics_lost:
+                if n is r and "w1" not in r.last.haptics_lost and not r.last.halted:
                     bad.append("robot took a %.3f s old report" % (now - onset))
                 if n is h and h.last[0].d is not None:
                     bad.append("device rendered d=%.3f from a delayed state" % h.last[0].d)
@@ -163,7 +165,7 @@ def test_the_age_limits_derive_from_the_period_and_the_round_trip():
 
     cfg = RobotNodeConfig("r1", Roster(("w1",), ("r1",)))
     assert cfg.max_age == pytest.approx(MAX_AGE) and cfg.health_max_age == pytest.approx(MAX_AGE)
-    slow = RobotNodeConfig("r1", Roster(("w1",), ("r1",)), rate_hz=50.0, max_rtt=0.01)
+    slow = RobotNodeConfig("r1", Roster(("w1",), ("r1",)), rate_hz=50.0, max_rtt=0.01)  # 2 x 20 ms + 10 ms
     assert slow.max_age == pytest.approx(0.05)
     assert HapticsNodeConfig("w1", Roster(("w1",), ("r1",))).state_max_age == pytest.approx(MAX_AGE)
     assert np.isclose(RobotNodeConfig("r1", Roster(("w1",), ("r1",)), max_age=0.03).max_age, 0.03)

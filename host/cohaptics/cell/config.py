@@ -91,7 +91,7 @@ class RobotNodeConfig:
     applies; health_max_age: a haptics report older than this is no report.
     Both ages are measured (cohaptics.cell.echo); max_rtt bounds an echo's
     round trip, and an age left unset is ``max_age_for(period, max_rtt)``:
-    60 ms at 100 Hz."""
+    70 ms at 100 Hz."""
 
     name: str
     roster: Roster

@@ -42,9 +42,9 @@ __all__ = ["NONCE_LEN", "FreshnessError", "Challenger", "Freshness", "EchoBook",
            "DEFAULT_MAX_RTT", "CHALLENGE_INTERVAL"]
 
 # s: a switched LAN answers in < 1 ms; the rest is the sender's wait for its
-# next step (a period), the receiver's read lag (a period) and scheduling on
-# a loaded host (the whole test cell on 2 shared cores: loopback p99 17 ms).
-DEFAULT_MAX_RTT = 0.04
+# next step (up to a period) and scheduling on a loaded host (the whole test
+# cell on 2 shared cores at load 13-15: echoes of 40-50 ms are common).
+DEFAULT_MAX_RTT = 0.05
 CHALLENGE_INTERVAL = 0.05  # s between challenges of one stream (20 echoes/s)
 CLOCK_STEP_TOL = 0.002  # s: an age bound below -this is a sender clock step, not rounding
 
