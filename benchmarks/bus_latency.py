@@ -121,7 +121,7 @@ class BusCell:
         # Lock-step cycles hold every node for the others: ages and round
         # trips would be faults; generous limits keep the nominal path timed.
         self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0, max_rtt=1.0),
-                                 SimRobot(), ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
+                                 SimRobot(), ck) for r in roster.robots]
         self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(names, roster, state_max_age=1.0, max_rtt=1.0),
                                     None, ck.robot, ck.haptics["h0"])]
         for n in [self.tracker, *self.robots, *self.haptics]:
@@ -293,8 +293,7 @@ def _node_child(workers: int, steps: int, one_host: bool) -> None:
     roster = Roster(names, ("r0", "r1", "r2", "r3"), hosts={"h0": names} if one_host else None)
     ck, kx = CellKeys.generate(roster), B.Keys("bench")
     node = RobotNode(B.BusConfig(connect=("tcp/127.0.0.1:9",)), kx,
-                     RobotNodeConfig("r0", roster, max_age=10.0, health_max_age=10.0, max_rtt=10.0), SimRobot(),
-                     ck.tracker, ck.haptics, ck.robot["r0"])
+                     RobotNodeConfig("r0", roster, max_age=10.0, health_max_age=10.0, max_rtt=10.0), SimRobot(), ck)
 
     class _Put:
         raw = b""

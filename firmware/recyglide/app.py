@@ -29,7 +29,8 @@ def step(device, links, now):
     """One 100 Hz period at tick time `now`: the device tick, then the status
     push to every link when it is due. The board's loop and every emulator
     (cohaptics.emu) call this, so they cannot drift apart. Allocates
-    nothing: the status frame is the device's own buffer."""
+    nothing outside a servo table rebuild (Device.tick builds one slice per
+    call): the status frame is the device's own buffer."""
     device.tick(now)
     if device.status_due(now):
         frame = device.status_frame(now)

@@ -55,7 +55,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 from cryptography.hazmat.primitives import constant_time, hashes, hmac
 
-from cohaptics.control.apf import Branch
+from cohaptics.control.apf import BRANCH_CODES, BRANCH_NAMES
 from cohaptics.errors import CohapticsError
 from cohaptics.extras import CELL, require
 from cohaptics.mocap.pose_auth import TrackerKey, wall_us
@@ -67,7 +67,7 @@ __all__ = [
     "seal_json", "open_json", "encode_state", "decode_state", "encode_health", "decode_health",
     "encode_challenge", "decode_challenge", "Frame", "CounterCheck", "Inbox", "node_key", "KIND_STATE",
     "KIND_HEALTH", "KIND_COMMAND", "KIND_REPLY", "KIND_POINTS", "KIND_CHALLENGE", "check_name", "MODES",
-    "zenoh_put", "BRANCHES", "echo_subscriber", "Challenges",
+    "zenoh_put", "echo_subscriber", "Challenges",
 ]
 
 BUS_VERSION = 2
@@ -88,7 +88,6 @@ TAG_LEN = 16
 MAX_BODY = 16384
 MAX_TEXT = 512  # bytes of a reason string in STATE or HEALTH
 MODES = ("client", "router", "peer")
-BRANCHES = tuple(b.value for b in Branch)  # STATE's branch and mode codes: the index here
 _NONE = 255  # "null" for a code or an index
 _NAME = re.compile(r"[A-Za-z0-9_-]{1,64}\Z")
 _ENDPOINT = re.compile(r"tcp/(\[[0-9a-fA-F:]+\]|[^:/\[\]]+):(\d{1,5})\Z")
@@ -427,15 +426,15 @@ _STATE_WORKER = struct.Struct("<dBB")  # d (NaN: null), mode (255: null), haptic
 
 
 def _code(value: Optional[str]) -> int:
-    return _NONE if value is None else BRANCHES.index(value)
+    return _NONE if value is None else BRANCH_CODES[value]
 
 
 def _value(code: int) -> Optional[str]:
     if code == _NONE:
         return None
-    if code >= len(BRANCHES):
-        raise BusError("STATE holds branch code %d (0..%d)" % (code, len(BRANCHES) - 1))
-    return BRANCHES[code]
+    if code not in BRANCH_NAMES:
+        raise BusError("STATE holds branch code %d (known: %s)" % (code, sorted(BRANCH_NAMES)))
+    return BRANCH_NAMES[code]
 
 
 def encode_state(body: Mapping[str, Any]) -> bytes:

@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple, Union
 
-from cohaptics.live import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
+from cohaptics.cycle import SLOW_FRACTION, HapticsLostPolicy, check_slow_fraction
 from cohaptics.mocap.pose_auth import TrackerKey
+from cohaptics.timing import RATE_HZ
 
 from .bus import MAX_POINTS, BusError, check_name, node_key
 from .echo import DEFAULT_MAX_RTT, max_age_for
@@ -95,7 +96,7 @@ class RobotNodeConfig:
 
     name: str
     roster: Roster
-    rate_hz: float = 100.0
+    rate_hz: float = RATE_HZ
     max_age: Optional[float] = None
     near_m: float = 1.0
     haptics_lost: str = HapticsLostPolicy.SLOW.value
@@ -131,7 +132,7 @@ class HapticsNodeConfig:
 
     worker: Union[str, Sequence[str]]
     roster: Roster
-    rate_hz: float = 100.0
+    rate_hz: float = RATE_HZ
     state_max_age: Optional[float] = None
     max_rtt: float = DEFAULT_MAX_RTT
     host: Optional[str] = None

@@ -138,7 +138,7 @@ class HapticsNode(Node):
     def __init__(self, bus: BusConfig, keys: Keys, config: HapticsNodeConfig, device: Any,
                  robot_keys: Mapping[str, TrackerKey], haptics_key: TrackerKey, *,
                  render: Optional[RenderConfig] = None, clock: Callable[[], float] = time.monotonic,
-                 device_options: Optional[Dict[str, Any]] = None, wall: Callable[[], float] = time.time) -> None:
+                 device_options: Optional[Dict[str, Any]] = None) -> None:
         super().__init__(bus, keys, config.host, rate_hz=config.rate_hz, clock=clock)
         missing = [r for r in config.roster.robots if r not in robot_keys]
         if missing:
@@ -150,7 +150,7 @@ class HapticsNode(Node):
         self.views = {r: _RobotView(r, robot_keys[r], keys.state(r), self.challenger.stream(("robot", r)))
                       for r in config.roster.robots}
         self._inbox = Inbox(config.roster.robots, clock)
-        self._sealer = Sealer(haptics_key, wall=wall)
+        self._sealer = Sealer(haptics_key)  # its clock's skew does not matter: robots measure ages
         self._echoes = EchoBook(clock)
         self._challenges = Challenges(keys, "haptics", config.host, self.challenger)
         self._health_key = keys.health(config.host)

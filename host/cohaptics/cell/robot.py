@@ -9,10 +9,11 @@ same step (so within one control period). Otherwise the APF controller runs
 against all points of all workers. Then the haptics-lost policy: a worker
 within ``near_m`` of the TCP whose haptics node is not alive (liveliness
 token gone) or does not report cues confirmed holds the robot (``slow`` by
-default, as in :mod:`cohaptics.live`). The output goes to the RobotBackend,
+default: the one policy of :mod:`cohaptics.cycle`, as in the live loop). The
+step is one :class:`cohaptics.cycle.ControlCycle`. The output goes to the RobotBackend,
 and the node publishes its state (struct-packed, :func:`cohaptics.cell.bus.encode_state`,
-sealed with the robot's key; the frame echoes the haptics nodes' challenges)
-and its own challenge (``echo/robot/<r>``) for the next points and reports:
+sealed with the robot's key; the frame echoes the haptics hosts' challenges)
+and its challenges (``echo/robot/<r>/...``) for the next points and reports:
 
 ``{"v": 2, "robot": r, "t": monotonic s, "tcp": [x,y,z], "links": [[x,y,z] x 7],
 "branch": str, "stop": bool, "v_tcp": [vx,vy,vz], "nearest": worker|null, "reason": str|null, "haptics_lost": [workers],
@@ -28,19 +29,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Mapping, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
 from cohaptics.control import APFConfig, APFController, Branch, HandSample
-from cohaptics.live import GoalCycler, HapticsLostPolicy, default_goals
-from cohaptics.mocap.pose_auth import TrackerKey
+from cohaptics.cycle import ControlCycle, GoalCycler, HapticsGuard, default_goals
 from cohaptics.robot import RobotBackend
 from cohaptics.robot.kinematics import fk_frames
 
 from .bus import (BUS_VERSION, KIND_STATE, BusConfig, BusError, Challenges, Inbox, Keys, Sealer, echo_subscriber,
                   encode_state, zenoh_put)
-from .config import RobotNodeConfig
+from .config import CellKeys, RobotNodeConfig
 from .echo import Challenger, EchoBook
 from .feeds import HealthFeed, HostFeed, PointsFeed
 from .node import Node
@@ -75,6 +75,40 @@ class RobotStep:
     state: Any = None  # the RobotState the step decided on (its q and TCP go into the state message)
 
 
+class _WorkerHands:
+    """The robot node's estimate stage: every worker's guarded points as one
+    HandSample (position unknown for one: the sample is invalid)."""
+
+    def __init__(self, node: "RobotNode") -> None:
+        self.node = node
+        self.owners: List[str] = []
+        self.points: Dict[str, np.ndarray] = {}
+        self.unknown: Dict[str, str] = {}
+
+    def update(self, now: float) -> HandSample:
+        hand, self.owners, self.points, self.unknown = self.node._hands(now)
+        return hand
+
+
+class _NearWorkersCues:
+    """The robot node's cue source: a worker within ``near_m`` of the TCP
+    whose haptics node is not alive or not confirming cues."""
+
+    def __init__(self, node: "RobotNode") -> None:
+        self.node = node
+        self.distances: Dict[str, Optional[float]] = {}
+        self.lost_workers: Dict[str, str] = {}
+
+    def lost(self, now: float, state: Any, out: Any) -> Optional[str]:
+        node = self.node
+        self.distances = node._distances(node._hands_in.points, state.tcp_position)
+        self.lost_workers = node._haptics_lost(now, self.distances)
+        return "; ".join(self.lost_workers.values()) if self.lost_workers else None
+
+    def describe(self) -> str:
+        return "cues confirmed"
+
+
 @dataclass
 class RobotNodeStats:
     steps: int = 0
@@ -87,19 +121,22 @@ class RobotNodeStats:
 class RobotNode(Node):
     """Drives ``robot`` (a RobotBackend) for the cell; see the module docstring.
 
-    point_keys: tracker node -> its key (the roster says which workers it
-    publishes); haptics_keys: haptics host -> its key (the roster says which
-    workers it reports for; by default one host per worker); robot_key:
-    seals this node's state. ``wall``: the clock of this node's stamps (its
+    cell_keys (:class:`cohaptics.cell.config.CellKeys`): ``tracker[t]``
+    checks tracker node t's points (the roster says which workers it
+    publishes), ``haptics[h]`` haptics host h's cue reports (by default one
+    host per worker), ``robot[name]`` seals this node's state (its clock's
     skew does not matter: receivers measure ages with their challenges)."""
 
     kind = "robot"
 
     def __init__(self, bus: BusConfig, keys: Keys, config: RobotNodeConfig, robot: RobotBackend,
-                 point_keys: Mapping[str, TrackerKey], haptics_keys: Mapping[str, TrackerKey],
-                 robot_key: TrackerKey, *, goals: Optional[GoalCycler] = None, apf: Optional[APFConfig] = None,
-                 clock: Callable[[], float] = time.monotonic, wall: Callable[[], float] = time.time) -> None:
+                 cell_keys: CellKeys, *, goals: Optional[GoalCycler] = None, apf: Optional[APFConfig] = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(bus, keys, config.name, rate_hz=config.rate_hz, clock=clock)
+        point_keys, haptics_keys = cell_keys.tracker, cell_keys.haptics
+        if config.name not in cell_keys.robot:
+            raise BusError("robot node %s has no robot key to seal its state" % config.name)
+        robot_key = cell_keys.robot[config.name]
         roster = config.roster
         missing = [t for t in roster.tracker_names if t not in point_keys]
         missing += [h for h in roster.host_names if h not in haptics_keys]
@@ -121,13 +158,18 @@ class RobotNode(Node):
         self.health = {w: HealthFeed(w, self.hosts[roster.host_of(w)], max_age=config.health_max_age)
                        for w in workers}
         self._points, self._reports = Inbox(roster.tracker_names, clock), Inbox(roster.host_names, clock)
-        self._sealer = Sealer(robot_key, wall=wall)
+        self._sealer = Sealer(robot_key)
         self._echoes = EchoBook(clock)
         self._challenges = Challenges(keys, "robot", config.name, self.challenger)
         self._state_key = keys.state(config.name)
         self._pub: Any = None
         self.stats = RobotNodeStats()
         self.last: Optional[RobotStep] = None
+        self._hands_in = _WorkerHands(self)
+        self._cues = _NearWorkersCues(self)
+        guard = HapticsGuard(self._cues, config.policy, config.slow_fraction)
+        self._cycle = ControlCycle(robot, self._hands_in, self.controller, self.goals, guard,
+                                   period=1.0 / config.rate_hz)
 
     @property
     def inbox(self) -> Inbox:
@@ -182,23 +224,12 @@ class RobotNode(Node):
 
     def decide(self, now: float) -> RobotStep:
         """One control step without the bus output: points -> APF -> policy -> robot."""
-        period = 1.0 / self.config.rate_hz
-        hand, owners, pts, unknown = self._hands(now)
-        state = self.robot.read_state()
-        tcp = state.tcp_position
-        out = self.controller.step(state, hand, self.goals.goal(tcp), period)
-        dist = self._distances(pts, tcp)
-        lost = self._haptics_lost(now, dist)
-        qd, halt = out.qd, out.protective_stop
-        policy = self.config.policy
-        if lost and policy is HapticsLostPolicy.STOP:
-            halt = True
-        elif lost and policy is HapticsLostPolicy.SLOW:
-            qd = qd * self.config.slow_fraction
-        self.robot.apply(qd, period, free_drive=out.free_drive and not halt, stop=halt)
-        self.robot.after_apply(period)
-        self._book(out, unknown, lost, halt)
-        step = RobotStep(out, unknown, dist, lost, halt, np.zeros(6) if halt else np.asarray(qd), owners, state)
+        cyc = self._cycle.step(now)
+        hands, cues = self._hands_in, self._cues
+        out, halt, lost = cyc.out, cyc.halt, cues.lost_workers
+        self._book(out, hands.unknown, lost, halt)
+        step = RobotStep(out, hands.unknown, cues.distances, lost, halt, np.zeros(6) if halt else np.asarray(cyc.qd),
+                         hands.owners, cyc.state)
         self.last = step
         return step
 

@@ -10,7 +10,7 @@ worker's points is refused by its guard, that worker's points are NaN:
 "position unknown", never a stale pose.
 
 One clock for the step and the sources: the node ticks a
-:class:`cohaptics.live.ControllerClock` once per step and the sources read
+:class:`cohaptics.cycle.ControllerClock` once per step and the sources read
 it, so a UDP source stamps every worker's sample with the step's time, not
 with the (later, under load) moment it was read; else the guard refuses the
 last workers' samples as "from the future". Build the sources with
@@ -24,7 +24,8 @@ from typing import Any, Callable, Dict, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from cohaptics.live import ControllerClock
+from cohaptics.cycle import ControllerClock
+from cohaptics.timing import RATE_HZ
 from cohaptics.mocap import HandTracker
 from cohaptics.mocap.pose_auth import TrackerKey
 
@@ -42,16 +43,14 @@ class TrackerNode(Node):
     same count for every worker); tracker_key: this node's key, or a
     mapping tracker name -> key (:class:`CellKeys.tracker`); robots: the
     roster's robots, whose challenges it echoes (None: any, up to 64); clock: the ControllerClock
-    the sources read (or a time source the node wraps in one); wall: the
-    clock of its stamps."""
+    the sources read (or a time source the node wraps in one)."""
 
     kind = "tracker"
 
     def __init__(self, bus: BusConfig, keys: Keys, trackers: Mapping[str, Union[HandTracker, Sequence[HandTracker]]],
                  tracker_key: Union[TrackerKey, Mapping[str, TrackerKey]], *, robots: Optional[Sequence[str]] = None,
-                 name: str = "tracker", rate_hz: float = 100.0,
-                 clock: Union[ControllerClock, Callable[[], float]] = time.monotonic,
-                 wall: Callable[[], float] = time.time) -> None:
+                 name: str = "tracker", rate_hz: float = RATE_HZ,
+                 clock: Union[ControllerClock, Callable[[], float]] = time.monotonic) -> None:
         self.source_clock = clock if isinstance(clock, ControllerClock) else ControllerClock(clock)
         super().__init__(bus, keys, name, rate_hz=rate_hz, clock=self.source_clock.tick)
         self.trackers: Dict[str, list] = {}
@@ -68,7 +67,7 @@ class TrackerNode(Node):
                                % (name, name))
             tracker_key = tracker_key[name]
         self.robots = None if robots is None else tuple(robots)
-        self._sealer = Sealer(tracker_key, wall=wall)
+        self._sealer = Sealer(tracker_key)  # its clock's skew does not matter: robots measure ages
         self._echoes = EchoBook(time.monotonic)  # only ages the receivers it remembers
         self._key = keys.points(name)
         self._pub: Any = None

@@ -70,7 +70,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -123,6 +123,19 @@ class Branch(str, Enum):
 
     def __str__(self) -> str:
         return self.value
+
+    @property
+    def code(self) -> int:
+        """This branch's number in recordings, logs and streams (BRANCH_CODES)."""
+        return BRANCH_CODES[self.value]
+
+
+# Each branch's number where a number is recorded (the MCAP "branch" column,
+# the 10 Hz CSV logs, LSL, the live view's branch_code): fixed, never
+# renumbered, so old recordings keep their meaning. The one list of them.
+BRANCH_CODES = {Branch.POSITION.value: 0, Branch.COLLISION_I.value: 1, Branch.COLLISION_II.value: 2,
+                Branch.FDCM.value: 3, Branch.PROTECTIVE_STOP.value: 4}
+BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
 
 
 @dataclass(frozen=True, eq=False)
@@ -583,14 +596,52 @@ def apf_step(
     g0, g1, g2 = xg
     e = (g0 - xr0, g1 - xr1, g2 - xr2)
     v_pc = position_control(cfg, e, xg_dot)
+    frame = _named(_Frame, (q, J, R, hold_R, x_r, d, i, dists, n, P))
     if d > cfg.d_at:
         v = acceleration_ramp(cfg, v_pc, cstate.v_prev.tolist(), dt)
         reason = "d_RO=%.3f m > d_AT=%.2f m" % (d, cfg.d_at) if i >= 0 else "no tracked points (empty cell)"
-        avoid = (Branch.POSITION, v, None, math.nan, 0, 0.0, reason)
+        avoid = _named(_Avoid, (Branch.POSITION, v, None, math.nan, 0, 0.0, reason))
     else:
         v_r = (J[:3] @ qd_meas).tolist()
-        avoid = _avoid(cfg, cstate, d, n, e, v_pc, v_r, dists, i, x_r, P)
-    return _command(cfg, kin, cstate, q, J, R, hold_R, x_r, d, i, dists, v_pc, valid_time, avoid)
+        avoid = _avoid(cfg, cstate, frame, e, v_pc, v_r)
+    return _command(cfg, kin, cstate, frame, v_pc, valid_time, avoid)
+
+
+# Builds a named tuple from its fields in order without the Python-level
+# __new__ the class generates: one interpreter call less per use on the 100 Hz path.
+_named = tuple.__new__
+
+
+class _Frame(NamedTuple):
+    """A moving step's geometry: the robot side (joints q, Jacobian J, TCP
+    rotation R, the orientation to hold) and where the tracked points are
+    (the TCP x_r, the nearest point's distance d, index i and unit normal n
+    away from it, every point's distance, the points P)."""
+
+    q: np.ndarray
+    J: np.ndarray
+    R: np.ndarray
+    hold_R: np.ndarray
+    x_r: np.ndarray
+    d: float
+    i: int
+    dists: np.ndarray
+    n: Vec3
+    P: np.ndarray
+
+
+class _Avoid(NamedTuple):
+    """A moving branch's decision: the branch, the TCP velocity v (3 floats),
+    the tangent kept for the next step, theta_C, the obstacle type, the
+    weight w and the reason."""
+
+    branch: Branch
+    v: Vec3
+    tangent: np.ndarray | None
+    theta_c: float
+    otype: int
+    weight: float
+    reason: str
 
 
 def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists: np.ndarray,
@@ -610,10 +661,9 @@ def _free_drive(cfg: APFConfig, cstate: ControllerState, d: float, i: int, dists
     return out, st
 
 
-def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, v_pc: Vec3, v_r: Vec3In,
-           dists: np.ndarray, i: int, x_r: np.ndarray, P: np.ndarray) -> tuple:
-    """The collision branches (eqs. 2 and 3): (branch, v, tangent, theta_C,
-    type, w, reason)."""
+def _avoid(cfg: APFConfig, cstate: ControllerState, near: _Frame, e: Vec3, v_pc: Vec3, v_r: Vec3In) -> _Avoid:
+    """The collision branches (eqs. 2 and 3)."""
+    d, n, dists, i = near.d, near.n, near.dists, near.i
     theta_c, otype = classify(cfg, v_r, v_pc, n)
     w = math.exp(-cfg.tau * d)
     kn = cfg.k_normal * min(1.0, max(0.0, (cfg.d_at - d) / (cfg.d_at - cfg.d_act)))
@@ -638,17 +688,18 @@ def _avoid(cfg: APFConfig, cstate: ControllerState, d: float, n: Vec3, e: Vec3, 
     p0, p1, p2 = v_pc
     v0, v1, v2 = wc * p0 + w * r0, wc * p1 + w * r1, wc * p2 + w * r2
     if dists.shape[0] > 1:
-        a0, a1, a2 = _others_repulsion(cfg, dists, i, x_r, P)
+        a0, a1, a2 = _others_repulsion(cfg, dists, i, near.x_r, near.P)
         v0, v1, v2 = v0 + a0, v1 + a1, v2 + a2
-    return branch, approach_cap((v0, v1, v2), v_pc, n, cfg.v_max), tangent, theta_c, otype, w, reason
+    v = approach_cap((v0, v1, v2), v_pc, n, cfg.v_max)
+    return _named(_Avoid, (branch, v, tangent, theta_c, otype, w, reason))
 
 
-def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, q: np.ndarray, J: np.ndarray,
-             R: np.ndarray, hold_R: np.ndarray, x_r: np.ndarray, d: float, i: int, dists: np.ndarray,
-             v_pc: Vec3, valid_time: float, avoid: tuple) -> tuple[ControlOutput, ControllerState]:
+def _command(cfg: APFConfig, kin: Kinematics, cstate: ControllerState, frame: _Frame, v_pc: Vec3,
+             valid_time: float, avoid: _Avoid) -> tuple[ControlOutput, ControllerState]:
     """Orientation hold, inverse kinematics and joint-speed limits for the
-    TCP velocity ``v`` of a moving branch; the output and new state."""
+    TCP velocity ``avoid.v`` of a moving branch; the output and new state."""
     branch, (v0, v1, v2), tangent, theta_c, otype, w, reason = avoid
+    q, J, R, hold_R, x_r, d, i, dists, _, _ = frame
     o0, o1, o2 = orientation_error3(hold_R, R)
     ko = cfg.k_orient
     o0, o1, o2 = _cap3(ko * o0, ko * o1, ko * o2, cfg.omega_max)
