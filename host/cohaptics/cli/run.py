@@ -81,20 +81,14 @@ def _tracker_key(name):
 
 
 def _print_pose_stream(tracker) -> str | None:
-    """What the pose source saw: faults stopped the robot, so show them.
-    Returns the line naming a followed body that never appeared, if any."""
-    summary = getattr(tracker.source, "summary", None)  # vendor sources (natnet:, qtm:, motioncapture:)
-    if summary is not None:
-        print(summary())
-        return tracker.source.never_seen()
-    st = getattr(tracker.source, "stats", None)
-    if st is None:
-        return
-    faults = ", ".join("%s %d" % (k, getattr(st, k)) for k in (
-        "bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed", "floods")
-        if getattr(st, k))
-    print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
-    return None
+    """What the pose source saw (UDP and vendor sources have a summary): faults stopped the robot, so show them.
+    Returns the line naming a followed body that never appeared, if any (vendor sources)."""
+    summary = getattr(tracker.source, "summary", None)
+    if summary is None:
+        return None
+    print(summary())
+    never_seen = getattr(tracker.source, "never_seen", None)
+    return never_seen() if never_seen is not None else None
 
 
 
@@ -168,7 +162,8 @@ async def _run(args: argparse.Namespace, recorder=None) -> int:
         clock = ControllerClock()  # in-process hand sources share the loop's clock
         tracker = open_tracker(args.mocap, args.calibration, sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1],
                                tracker_key=_tracker_key(args.tracker),
-                               insecure_unauthenticated=args.insecure_unauthenticated_poses, clock=clock)
+                               insecure_unauthenticated=args.insecure_unauthenticated_poses, clock=clock,
+                               period=1.0 / args.rate)
         if args.device != "none":
             quiet_bumble()
             device = await connect(args.device, **identity_kwargs(args))
