@@ -22,7 +22,7 @@ import subprocess
 import sys
 import tempfile
 
-from cohaptics.device.mp_port import emulator_paths, find_micropython
+from cohaptics.emu.mp_port import emulator_paths, find_micropython
 
 from .common import Row, speedup
 

@@ -230,21 +230,6 @@ def seal(cmac, frame, ctr):
     return bytes(out)
 
 
-class _CpythonAes:
-    """cryptolib.aes stand-in for CPython (ECB only) on the `cryptography`
-    package; MicroPython uses its own cryptolib."""
-
-    def __init__(self, key, mode):
-        from cryptography.hazmat.primitives.ciphers import Cipher, algorithms, modes
-
-        if mode != 1:
-            raise ValueError("only ECB (mode 1) is provided")
-        self._enc = Cipher(algorithms.AES(bytes(key)), modes.ECB()).encryptor()
-
-    def encrypt(self, in_buf, out_buf):
-        out_buf[:] = self._enc.update(bytes(in_buf))
-
-
 def encode_auth_hello(seq, host_nonce):
     if len(host_nonce) != HOST_NONCE_LEN:
         raise ProtocolError(ERR_OUT_OF_RANGE, "host nonce must be %d bytes" % HOST_NONCE_LEN)

@@ -710,15 +710,16 @@ class Cmac:
 
 def default_aes():
     """cryptolib.aes on MicroPython; on CPython (host SDK, firmware run
-    in-process) the host module's stand-in, which a board never imports."""
+    in-process) the stand-in in cohaptics_cpython_aes, which a board never
+    holds (a leaf: the core imports no host module)."""
     try:
         from cryptolib import aes
 
         return aes
     except ImportError:
-        from cohaptics_protocol import _CpythonAes
+        from cohaptics_cpython_aes import CpythonAes
 
-        return _CpythonAes
+        return CpythonAes
 
 
 def encode_challenge(seq, dev_id, dev_nonce):

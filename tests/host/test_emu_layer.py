@@ -1,12 +1,10 @@
 """The emulation layer (cohaptics.emu): one step function shared with the
-board's main loop, one wall-clock hardware layer, and the package layering
-(device and ble do not reach into emu or each other from inside functions)."""
+board's main loop, one wall-clock hardware layer, one bluetooth stand-in
+(the package layering is tests/host/test_layering.py's, over the whole tree)."""
 
 from __future__ import annotations
 
-import ast
 import time
-from pathlib import Path
 
 import cohaptics_protocol as P
 from recyglide import app
@@ -14,9 +12,6 @@ from recyglide.hal_emu import KIND_SERVO, TICKS_PERIOD, WallClockHal
 
 from cohaptics.emu import EmulatedRecyGlide
 from conftest import ROOT, run_micropython
-
-HOST = ROOT / "host" / "cohaptics"
-
 
 def test_emulator_runs_the_board_loops_own_step(monkeypatch):
     calls = []
@@ -82,52 +77,6 @@ hal.servo(1, 1200000)
 print(hal.n, hal.dropped)
 """)
     assert out.split() == ["True", "True", "True", "1", "0"]
-
-
-def _imports(path: Path) -> list[tuple[str, bool]]:
-    """(module imported, inside a function?) for every import in a file."""
-    tree = ast.parse(path.read_text())
-    out = []
-
-    def walk(node: ast.AST, in_def: bool) -> None:
-        for child in ast.iter_child_nodes(node):
-            inside = in_def or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
-            if isinstance(child, ast.ImportFrom) and child.module:
-                mod = child.module if child.level == 0 else "cohaptics.%s.%s" % (path.parent.name, child.module)
-                out.append((mod, inside))
-            elif isinstance(child, ast.Import):
-                out.extend((a.name, inside) for a in child.names)
-            walk(child, inside)
-
-    walk(tree, False)
-    return out
-
-
-DEPRECATED = {"device/emulator.py", "device/pty_emulator.py", "device/mp_port.py", "ble/virtual_peripheral.py"}
-
-
-def _is_reexport(path: Path) -> bool:
-    """A one-release re-export of a moved module: says so, and defines nothing."""
-    tree = ast.parse(path.read_text())
-    doc = ast.get_docstring(tree) or ""
-    return doc.startswith("Deprecated path") and not any(
-        isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) for n in tree.body)
-
-
-def test_layering_device_and_ble_do_not_reach_into_emu_or_each_other():
-    bad = []
-    for path in sorted(HOST.glob("device/*.py")) + sorted(HOST.glob("ble/*.py")):
-        rel = str(path.relative_to(HOST))
-        if rel in DEPRECATED and _is_reexport(path):
-            continue  # one-release re-exports of the moved modules
-        for mod, inside in _imports(path):
-            if rel.startswith("device/") and mod.startswith("cohaptics.emu") and rel != "device/connect.py":
-                bad.append((rel, mod))  # only connect()'s lazy transport table may
-            if rel.startswith("ble/") and mod.startswith("cohaptics.device"):
-                bad.append((rel, mod))  # ble is below device's SDK: never the other way round
-            if rel.startswith("ble/") and mod.startswith("cohaptics.emu") and rel != "ble/__init__.py":
-                bad.append((rel, mod))  # (ble/__init__: the lazy one-release re-export of the peripheral)
-    assert bad == []
 
 
 def test_one_bluetooth_stand_in():

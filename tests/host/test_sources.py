@@ -17,8 +17,8 @@ from cohaptics.mocap.sources import (
     UdpPoseSource,
     decode_packet,
     encode_packet,
-    open_source,
 )
+from cohaptics.mocap.factory import open_source
 
 
 class FakeClock:

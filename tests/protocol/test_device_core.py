@@ -9,11 +9,12 @@ import subprocess
 
 import cohaptics_protocol as P
 import cohaptics_protocol_core as C
+from cohaptics_cpython_aes import CpythonAes
 from conftest import PROTOCOL, ROOT, micropython_exe
-from cohaptics.device.mp_port import has_native_emitter, strip_native
+from cohaptics.emu.mp_port import has_native_emitter, strip_native
 
 HOST_ONLY = ("encode_command", "encode_setpoint", "split_pattern", "decode_event", "decode_caps_payload",
-             "cobs_decode", "unwrap", "EnvelopeReader", "seal", "_CpythonAes", "encode_auth_hello",
+             "cobs_decode", "unwrap", "EnvelopeReader", "seal", "encode_auth_hello",
              "encode_auth_prove", "open_reply", "open_status", "sealed_uptime_newer", "envelope_json",
              "SLOT_NAMES", "STATE_NAMES", "STATUS_FIELDS", "CAPS_FIELDS", "SEALED_STATUS_FIELDS")
 
@@ -29,7 +30,8 @@ def test_host_module_reexports_the_core_and_redefines_nothing():
 def test_the_core_leaves_the_host_extras_out():
     assert [n for n in HOST_ONLY if hasattr(C, n)] == []
     assert all(hasattr(P, n) for n in HOST_ONLY)
-    assert C.default_aes() is P._CpythonAes  # CPython: the host's stand-in, looked up lazily
+    # CPython: the stand-in from its own leaf module (the core imports no host module)
+    assert C.default_aes() is CpythonAes and not hasattr(C, "CpythonAes")
 
 
 CORE_SCRIPT = r"""

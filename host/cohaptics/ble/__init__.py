@@ -5,15 +5,14 @@
   controller (``usb:0``...).
 * the RecyGlide GATT peripheral with the firmware's logic behind it is
   emulation: :mod:`cohaptics.emu.peripheral` (:class:`VirtualPeripheral`,
-  :class:`MicroPythonPeripheral`). Its names are still importable from here
-  and from ``cohaptics.ble.virtual_peripheral`` for one release.
+  :class:`MicroPythonPeripheral`), which builds on this package.
 * :mod:`cohaptics.ble.central` -- the one bumble central core (connect with
   the MTU exchange, disconnect, drop watch) under both clients:
 * :mod:`cohaptics.ble.bleak_bumble_backend` -- bleak backend classes on
   bumble, so the SDK's bleak transport runs end to end without an OS stack;
 * the SDK's ``bumble:`` transport, :mod:`cohaptics.device.bumble_transport`
-  (it imports this package lazily: bumble is the optional ``ble`` extra;
-  only the deprecated virtual_peripheral re-export reaches ``cohaptics.emu``).
+  (it imports this package lazily: bumble is the optional ``ble`` extra).
+  This package imports neither ``cohaptics.device`` nor ``cohaptics.emu``.
 
 Tested with the bumble the ``ble`` extra pins (:data:`cohaptics.ble.radio.BUMBLE_VERSION`)
 and bleak 3.1; bumble is the ``ble`` extra (also in ``test``).
@@ -21,19 +20,4 @@ and bleak 3.1; bumble is the ``ble`` extra (also in ``test``).
 
 from .radio import BUMBLE_VERSION, VIRTUAL, open_device, close_device, virtual_link
 
-_MOVED = ("SPEC_GATT", "AttWrite", "BumblePeripheral", "VirtualPeripheral", "MicroPythonPeripheral", "serve",
-          "spec_advertising")
-
-
-def __getattr__(name: str):  # PEP 562: lazy, so importing ble never imports emu
-    if name in _MOVED:
-        from cohaptics.emu import peripheral
-
-        return getattr(peripheral, name)
-    raise AttributeError("module 'cohaptics.ble' has no attribute %r" % name)
-
-
-__all__ = [
-    "BUMBLE_VERSION", "VIRTUAL", "open_device", "close_device", "virtual_link", "SPEC_GATT", "AttWrite",
-    "BumblePeripheral", "VirtualPeripheral", "MicroPythonPeripheral", "serve", "spec_advertising",
-]
+__all__ = ["BUMBLE_VERSION", "VIRTUAL", "open_device", "close_device", "virtual_link"]

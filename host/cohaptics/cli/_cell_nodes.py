@@ -10,7 +10,7 @@ from typing import Any, Dict
 
 from cohaptics.errors import ConfigError
 
-from .node import _names, _Part, recorder_part
+from ._node_parts import Part, name_list, recorder_part
 
 
 def _bridge_keys(layout: Any) -> Dict[str, Any]:
@@ -26,7 +26,7 @@ def _ports(layout: Any) -> Dict[str, int]:
     return {w: int(p) for w, p in ports.items()}
 
 
-def build_layout_part(args: argparse.Namespace, bus: Any, keys: Any) -> _Part:
+def build_layout_part(args: argparse.Namespace, bus: Any, keys: Any) -> Part:
     from cohaptics.cell import simnodes
     from cohaptics.cell.config import CellKeys
     from cohaptics.cell.world import CellLayout
@@ -39,15 +39,15 @@ def build_layout_part(args: argparse.Namespace, bus: Any, keys: Any) -> _Part:
                               % ", ".join(r.name for r in layout.robots))
         node = simnodes.robot_node(layout, args.name, bus, keys, ck, haptics_lost=args.haptics_lost,
                                    rate_hz=args.rate)
-        return _Part([node], result=lambda: _robot_result(node))
+        return Part([node], result=lambda: _robot_result(node))
     if args.kind == "haptics":
-        group = simnodes.WorkerGroup(layout, _names(args.worker, "--worker"), bus, keys, ck, _ports(layout),
+        group = simnodes.WorkerGroup(layout, name_list(args.worker, "--worker"), bus, keys, ck, _ports(layout),
                                      _bridge_keys(layout), device=args.device)
         # The models' clock starts with the cell's, not at process start-up.
-        return _Part([group], result=group.result, step=group.step, on_go=lambda c: setattr(group, "t0", c.t0))
+        return Part([group], result=group.result, step=group.step, on_go=lambda c: setattr(group, "t0", c.t0))
     if args.kind == "tracker":
         node = simnodes.tracker_node(layout, bus, keys, ck, _ports(layout), _bridge_keys(layout))
-        return _Part([node], result=lambda: {"unknown_at_end": dict(node.unknown)})
+        return Part([node], result=lambda: {"unknown_at_end": dict(node.unknown)})
     if args.kind == "recorder":
         from cohaptics.cell.recorder import RecorderNode
 

@@ -110,7 +110,7 @@ def firmware_sources() -> tuple[str, List[str], str, str]:
     ``cohaptics/firmware/main.py`` in a wheel)."""
     from importlib.util import find_spec
 
-    from cohaptics.emu.pty import firmware_paths
+    from cohaptics.firmware_files import firmware_paths
 
     fw_root, proto_dir = firmware_paths()
     pkg = os.path.join(fw_root, "recyglide")

@@ -14,11 +14,12 @@ import argparse
 import json
 import signal
 import sys
-from typing import Any, Callable, Dict, List
+from typing import Any, Dict, List
 
 from cohaptics.errors import CohapticsError, ConfigError
 
 from ._args import positive
+from ._node_parts import Part, name_list, recorder_part
 
 KINDS = ("router", "tracker", "robot", "haptics", "device-service", "recorder")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -66,13 +67,6 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.set_defaults(func=run)
 
 
-def _names(text: str, option: str, need: bool = True) -> List[str]:
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    if need and not names:
-        raise ConfigError("%s needs at least one name, e.g. %s w1,w2" % (option, option))
-    return names
-
-
 def _bus(args: argparse.Namespace) -> Any:
     from cohaptics.cell.bus import BusConfig
 
@@ -102,7 +96,7 @@ def _check(args: argparse.Namespace) -> None:
     for h in args.hand:
         if "=" not in h or not h.partition("=")[0] or not h.partition("=")[2]:
             raise ConfigError("--hand %r: use WORKER=SOURCE, e.g. --hand w1=udp:9000" % h)
-    if args.kind == "haptics" and len(_names(args.worker, "--worker")) != 1:
+    if args.kind == "haptics" and len(name_list(args.worker, "--worker")) != 1:
         raise ConfigError("a haptics node without --layout renders one worker: --worker W")
 
 
@@ -136,36 +130,7 @@ def run(args: argparse.Namespace) -> int:
     return 130 if interrupted and interrupted[0] == signal.SIGINT else 0
 
 
-class _Part:
-    """What one node process runs: start(), run(control, rate) -> result, close()."""
-
-    def __init__(self, nodes: List[Any], result: Callable[[], Dict[str, Any]] | None = None,
-                 step: Callable[[float], None] | None = None, on_go: Callable[[Any], None] | None = None) -> None:
-        self.nodes, self._result, self._step, self._on_go = nodes, result, step, on_go
-
-    def start(self) -> None:
-        for n in self.nodes:
-            n.start()
-
-    def run(self, control: Any, rate: float) -> Dict[str, Any]:
-        from cohaptics.cell.simnodes import paced
-
-        def step_all(dt: float) -> None:
-            for n in self.nodes:
-                n.step()
-        if self._on_go is not None:
-            self._on_go(control)
-        pacing = paced(control, rate, self._step or step_all)
-        out = dict(self._result() if self._result else {})
-        out.update(pacing)
-        return out
-
-    def close(self) -> None:
-        for n in self.nodes:
-            n.close()
-
-
-def _build(args: argparse.Namespace, bus: Any) -> _Part:
+def _build(args: argparse.Namespace, bus: Any) -> Part:
     from cohaptics.cell.bus import Keys
 
     keys = Keys(args.cell_name)
@@ -180,7 +145,7 @@ def _build(args: argparse.Namespace, bus: Any) -> _Part:
     return _spec_part(args, bus)
 
 
-class _RouterPart(_Part):
+class _RouterPart(Part):
     def __init__(self, router: Any) -> None:
         super().__init__([], step=lambda dt: None)
         self.router = router
@@ -195,7 +160,7 @@ class _RouterPart(_Part):
         self.router.close()
 
 
-def _spec_part(args: argparse.Namespace, bus: Any) -> _Part:
+def _spec_part(args: argparse.Namespace, bus: Any) -> Part:
     """A real node through the bus layer's spec builder (one source of the
     node kinds' wiring)."""
     from cohaptics.cell.spec import build
@@ -210,10 +175,10 @@ def _spec_part(args: argparse.Namespace, bus: Any) -> _Part:
         spec["roster"] = {"workers": list(spec["hands"])}
     elif args.kind == "robot":
         spec.update(name=args.name, robot=args.robot, haptics_lost=args.haptics_lost,
-                    roster={"workers": _names(args.workers, "--workers"), "robots": [args.name]})
+                    roster={"workers": name_list(args.workers, "--workers"), "robots": [args.name]})
     elif args.kind == "haptics":
         spec.update(worker=args.worker.strip(), device=args.device,
-                    roster={"workers": [args.worker.strip()], "robots": _names(args.robots, "--robots")})
+                    roster={"workers": [args.worker.strip()], "robots": name_list(args.robots, "--robots")})
     else:
         spec.update(worker=args.worker.strip(), device=args.device, device_id=args.device_id)
         spec["roster"] = {"workers": [args.worker.strip()]}
@@ -225,47 +190,22 @@ def _spec_part(args: argparse.Namespace, bus: Any) -> _Part:
         raise ConfigError("cohaptics node %s: %s" % (args.kind, e)) from None
     stats = getattr(node, "stats", None)
     if args.kind == "robot" and stats is not None:
-        return _Part([node], result=lambda: {"protective_stops": stats.protective_stops,
+        return Part([node], result=lambda: {"protective_stops": stats.protective_stops,
                                              "haptics_lost_steps": stats.haptics_lost_steps,
                                              "last_reason": stats.last_reason})
-    return _Part([node])
+    return Part([node])
 
 
-def _recorder_part(args: argparse.Namespace, bus: Any) -> _Part:
+def _recorder_part(args: argparse.Namespace, bus: Any) -> Part:
     import time
 
     from cohaptics.cell.bus import Keys, node_key
     from cohaptics.cell.recorder import RecorderNode
 
-    robots, workers = _names(args.robots, "--robots"), _names(args.workers, "--workers")
+    robots, workers = name_list(args.robots, "--robots"), name_list(args.workers, "--workers")
     rk = {r: node_key("robot", r, create=args.create_keys) for r in robots}
     node = RecorderNode(bus, Keys(args.cell_name), rk, workers, t0=args.t0 if args.t0 is not None else time.monotonic())
     return recorder_part(node, args.out, use_go=args.t0 is None)
-
-
-def recorder_part(node: Any, out: str, use_go: bool = True) -> _Part:
-    """A recorder node that saves its log to ``out`` when it ends; its
-    clock's zero is the launcher's go time (``use_go``). Every verified
-    state also goes to an MCAP file beside it (cell/mcap_sink.py)."""
-    from pathlib import Path
-
-    from cohaptics.cell.mcap_sink import McapCellSink
-
-    mcap_path = str(Path(out).with_suffix(".mcap"))  # the whole cell, beside the metrics' log
-    sink = McapCellSink(mcap_path)
-    node.sinks.append(sink)
-
-    def result() -> Dict[str, Any]:
-        log = node.log()
-        log.save(out)
-        sink.close()
-        return {"log": out, "mcap": mcap_path, "messages": sink.messages,
-                "samples": {r: t.n for r, t in log.robots.items()}, "refused": node.refused}
-
-    def on_go(control: Any) -> None:
-        if use_go:
-            node.t0 = control.t0
-    return _Part([node], result=result, on_go=on_go)
 
 
 if __name__ == "__main__":  # pragma: no cover

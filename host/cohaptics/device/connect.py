@@ -18,6 +18,9 @@
 ``bumble:virtual``             the event loop's in-process virtual BLE link (tests)
 =============================  ==================================================
 
+The ``emu:`` kinds are the emulation package's (:mod:`cohaptics.emu.transports`),
+reached through :data:`TRANSPORT_PROVIDERS`, not imported by the SDK.
+
 Any of them may end in ``#ID`` (8 hex digits, ``ble:RecyGlide#c0ffee01``): the
 device must then present that id in its authentication challenge, and an
 open device is refused (PROTOCOL.md, Security: device identity).
@@ -29,6 +32,7 @@ passed over and the next advertiser of that name is tried.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import re
 from dataclasses import dataclass, replace
@@ -40,7 +44,13 @@ from cohaptics.errors import CohapticsError, DeviceNotFoundError
 from .client import Device, IdentityError
 from .transport import Transport
 
-__all__ = ["Target", "parse_target", "make_transport", "connect", "BadTargetError"]
+__all__ = ["Target", "parse_target", "make_transport", "connect", "BadTargetError", "TRANSPORT_PROVIDERS"]
+
+# Connection-string kinds another package provides, by the module that does
+# (imported on first use, as the mocap vendor table does its clients): the SDK
+# never imports them, and they build on the SDK's transport base. A provider
+# module has parse(text, rest) -> value and make(value, options) -> Transport.
+TRANSPORT_PROVIDERS = {"emu": "cohaptics.emu.transports"}
 
 _MAC = re.compile(r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){5}$")
 _UUID = re.compile(r"^[0-9A-Fa-f]{8}-([0-9A-Fa-f]{4}-){3}[0-9A-Fa-f]{12}$")
@@ -84,10 +94,11 @@ def parse_target(text: str) -> Target:
     kind, _, rest = text.partition(":")
     kind = kind.strip().lower()
     rest = rest.strip()
-    if kind == "emu":
-        if rest not in ("", "virtual", "micropython", "cpython"):
-            raise BadTargetError("bad device %r: emulator is emu:, emu:virtual or emu:micropython" % text)
-        return Target("emu", "" if rest == "cpython" else rest)
+    if kind in TRANSPORT_PROVIDERS:
+        try:
+            return Target(kind, _provider(kind).parse(text, rest))
+        except CohapticsError as e:
+            raise BadTargetError(str(e)) from None
     if kind == "serial":
         if not rest:
             raise BadTargetError("bad device %r: give the port, e.g. serial:/dev/ttyUSB0 or serial:COM3" % text)
@@ -126,14 +137,8 @@ def make_transport(target: Target, **options: Any) -> Transport:
     Options: ``emulator=`` (an EmulatedRecyGlide for ``emu:``), ``ble_backend=``
     / ``scanner_backend=`` (bleak backend classes), ``scan_timeout=``.
     """
-    if target.kind == "emu":
-        if target.value == "micropython":
-            from cohaptics.emu.pty import PtyEmulatorTransport
-
-            return PtyEmulatorTransport()
-        from cohaptics.emu.inprocess import EmuTransport
-
-        return EmuTransport(options.get("emulator"), realtime=target.value != "virtual")
+    if target.kind in TRANSPORT_PROVIDERS:
+        return _provider(target.kind).make(target.value, options)
     if target.kind == "serial":
         from .serial_transport import DEFAULT_BAUD, SerialTransport
 
@@ -155,6 +160,10 @@ def make_transport(target: Target, **options: Any) -> Transport:
         scanner_backend=options.get("scanner_backend"),
         scan_timeout=options.get("scan_timeout", 10.0),
     )
+
+
+def _provider(kind: str) -> Any:
+    return importlib.import_module(TRANSPORT_PROVIDERS[kind])
 
 
 _TRANSPORT_OPTIONS = ("emulator", "ble_backend", "scanner_backend", "scan_timeout", "bumble_link")

@@ -17,10 +17,9 @@ One firmware runner and thin front-ends:
   BLE emulator's MicroPython main.
 
 Layering: emu uses the device package's transport base and the firmware;
-``cohaptics.device`` reaches emu only through ``connect()``'s lazy
-transport table. The old paths (``cohaptics.device.emulator``,
-``cohaptics.device.pty_emulator``, ``cohaptics.device.mp_port``,
-``cohaptics.ble.virtual_peripheral``) re-export from here for one release.
+``cohaptics.device`` never imports emu: :mod:`cohaptics.emu.transports`
+provides the ``emu:`` kinds of its transport table, and ``cohaptics.ble``
+(bumble plumbing, below both) never imports either.
 """
 
 from .runner import KIND_MOTOR, KIND_SERVO, TICK_MS, EmulatedRecyGlide, Rendered

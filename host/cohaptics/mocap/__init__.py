@@ -45,8 +45,8 @@ from .sources import (
     UdpPoseSource,
     decode_packet,
     encode_packet,
-    open_source,
 )
+from .factory import open_source
 
 __all__ = [
     "CalibrationError",
