@@ -93,7 +93,7 @@ async def sdk_runs(path: str, n: int, n_push: int) -> dict:
         for i in range(n):
             pos = 10.0 + (i % 2) * 20.0
             t0 = loop.time()
-            dev.transport.send_nowait(P.encode_setpoint(dev._next_seq(), int(pos * 100), 10, P.VIB_KEEP))
+            dev.transport.send_nowait(P.encode_setpoint(dev._requests.next_seq(), int(pos * 100), 10, P.VIB_KEEP))
             st = await dev.get_status()
             assert st.position_mm == pos, (st.position_mm, pos)
             res["setpoint -> status"].append(st.received - t0)

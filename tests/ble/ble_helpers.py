@@ -28,6 +28,7 @@ from cohaptics.emu.mp_port import emulator_paths
 
 import cohaptics_protocol as P
 from cohaptics.emu.peripheral import MP_STANDIN_DIR, MicroPythonPeripheral, VirtualPeripheral
+from cohaptics.emu.runner import EmulatedRecyGlide
 from cohaptics.device.client import Device
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -103,7 +104,8 @@ class Probe:
 
 async def start_peripheral(kind: str, *, tick_per_setpoint: bool = True, proto_major: Optional[int] = None) -> Probe:
     if kind == "cpython":
-        per: Any = VirtualPeripheral(tick_per_setpoint=tick_per_setpoint,
+        per: Any = VirtualPeripheral(emulator=EmulatedRecyGlide(trace=True),  # the probe reads its trace
+                                     tick_per_setpoint=tick_per_setpoint,
                                      proto=None if proto_major is None else (proto_major, 0))
     else:
         per = MicroPythonPeripheral(tick_per_setpoint=tick_per_setpoint, proto_major=proto_major)

@@ -201,9 +201,9 @@ def test_pattern_watch_help_has_no_no_view(capsys):
 
 
 def test_timeout_help_states_the_real_connect_timeout(capsys):
-    from cohaptics.device.client import Device
+    from cohaptics.device.link import DeviceOptions
 
-    real = Device.__init__.__kwdefaults__["connect_timeout"]
+    real = DeviceOptions.__dataclass_fields__["connect_timeout"].default
     out = " ".join(_help(capsys, "info").split())
     assert "connecting waits up to %g s" % real in out
 

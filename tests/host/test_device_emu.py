@@ -15,6 +15,7 @@ from cohaptics.device.connect import BadTargetError
 from cohaptics.emu import KIND_MOTOR, KIND_SERVO, EmulatedRecyGlide, EmuTransport
 from cohaptics.device.transport import Transport
 from cohaptics.errors import (
+    CohapticsError,
     ConfigError,
     DeviceDisconnectedError,
     DeviceRejectedError,
@@ -45,7 +46,7 @@ def test_uploaded_pattern_plays_exactly_as_defined_in_the_actuator_trace():
     segs = [(200, 0, 100, 0, 0), (100, 40, 40, 0, 0), (50, 0, 0, 100, 20), (300, 0, 0, 0, 0), (120, 10, 20, 30, 40)]
 
     async def go():
-        dev = await connect("emu:virtual")
+        dev = await connect("emu:virtual", emulator=EmulatedRecyGlide(trace=True))
         emu = dev.emulator
         # Thresholds 0: motor duty == pattern intensity, so the trace shows the pattern itself.
         await dev.set_config("m1_threshold_pct", 0)
@@ -74,7 +75,7 @@ def test_uploaded_pattern_plays_exactly_as_defined_in_the_actuator_trace():
 
 def test_setpoint_reaches_the_servos_and_rendered_contact_matches():
     async def go():
-        dev = await connect("emu:virtual")
+        dev = await connect("emu:virtual", emulator=EmulatedRecyGlide(trace=True))
         dev.set_setpoint(42.5, 2.5, "off")
         dev.emulator.advance(400)  # slew settles (within the 500 ms link timeout)
         r = dev.emulator.rendered()
@@ -301,12 +302,12 @@ def test_setpoints_latest_wins_and_paced():
         await asyncio.sleep(0.1)
         burst = dev.stats["setpoints_sent"]
         pos = (await dev.get_status()).position_mm
-        t0 = dev._now()
+        t0 = dev._link.now()
         n0 = dev.stats["setpoints_sent"]
-        while dev._now() - t0 < 0.5:
-            dev.set_setpoint(10.0 + (dev._now() - t0))
+        while dev._link.now() - t0 < 0.5:
+            dev.set_setpoint(10.0 + (dev._link.now() - t0))
             await asyncio.sleep(0.001)
-        elapsed = dev._now() - t0
+        elapsed = dev._link.now() - t0
         paced = dev.stats["setpoints_sent"] - n0
         await dev.close()
         return burst, pos, paced, elapsed
@@ -330,7 +331,7 @@ def test_reconnect_after_drop_restores_config_and_patterns():
         emu.reboot()  # and the device lost its RAM meanwhile
         assert emu.device.cfg[P.CFG_SLEW_DEG_S] == 600 and emu.device.bank.count(10) == 0
         with pytest.raises(DeviceDisconnectedError):
-            await dev._request(P.OP_HEARTBEAT, timeout=0.0001)
+            await dev._requests.request(P.OP_HEARTBEAT, timeout=0.0001)
         for _ in range(100):
             if dev.connected:
                 break
@@ -400,7 +401,7 @@ def test_garbage_events_never_break_the_client(frames):
     async def go():
         dev = await connect("emu:virtual")
         for f in frames:
-            dev._on_frame(f)
+            dev._requests.on_frame(f)
         st = await dev.get_status()
         await dev.close()
         return st
@@ -455,10 +456,21 @@ def test_blocking_device_real_time_and_virtual():
         assert dev.emulator.rendered().position_mm == pytest.approx(10.0, abs=0.2)
 
 
+def test_the_emulator_keeps_no_trace_unless_asked():
+    # Flat memory in long runs (issue 26 §5): no trace by default, and asking
+    # one of it is a clear error rather than an empty array.
+    emu = EmulatedRecyGlide()
+    emu.handle(P.encode_setpoint(1, 3000, 20, P.VIB_OFF))
+    emu.advance(60_000)
+    assert emu._chunks == [] and emu._n_chunk == 0  # 24,000 writes harvested and dropped, none kept
+    with pytest.raises(CohapticsError, match="trace=True"):
+        emu.trace()
+
+
 def test_emulator_is_fast_enough_for_long_simulations():
     # Not a timing assertion: checks the trace keeps everything over minutes of
     # virtual time (4 records per tick) and the clock unwraps.
-    emu = EmulatedRecyGlide(start_ms=(1 << 30) - 5000)  # crosses the 2**30 tick wrap
+    emu = EmulatedRecyGlide(start_ms=(1 << 30) - 5000, trace=True)  # crosses the 2**30 tick wrap
     emu.handle(P.encode_command(P.OP_PLAY, 1, P.SLOT_NEAR, 100, 0))
     emu.clear_trace()
     emu.advance(3 * 60 * 1000)

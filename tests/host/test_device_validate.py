@@ -115,7 +115,7 @@ def test_upload_pattern_and_the_deprecated_define_pattern_form():
             with pytest.warns(DeprecationWarning, match="upload_pattern"):
                 await dev.define_pattern(10, pat)
             await dev.play(9)  # the device took it
-            return dict(dev._patterns)  # what a reconnect re-applies
+            return dict(dev._connection.patterns)  # what a reconnect re-applies
         finally:
             await dev.close()
 

@@ -187,10 +187,10 @@ def test_counter_exhaustion_renews_the_session_before_it_runs_out(board):
     counters = []
 
     def near_the_end(dev):
-        dev._jump_session_counter(P.CTR_MAX - REKEY_MARGIN - 20)
+        dev._session.jump_counter(P.CTR_MAX - REKEY_MARGIN - 20)
 
     async def after(dev):
-        counters.append(dev._session.counter)
+        counters.append(dev._session.current.counter)
         st = await dev.get_status()  # sealed traffic works in the new session
         counters.append(st.flags & P.FLAG_AUTHENTICATED)
 

@@ -21,9 +21,9 @@ DEVICE_HELP = ("connection string: serial:PATH[@BAUD], ble:NAME, ble:AA:BB:CC:DD
 
 def connect_timeout_default() -> float:
     """The Device's own connect timeout, so the help states the real one."""
-    from cohaptics.device import Device
+    from cohaptics.device import DeviceOptions
 
-    return float(Device.__init__.__kwdefaults__["connect_timeout"])
+    return DeviceOptions().connect_timeout
 
 
 def connection_strings() -> str:

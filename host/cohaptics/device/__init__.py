@@ -28,6 +28,7 @@ import logging
 
 from .blocking import BlockingDevice, connect_blocking
 from .client import Device
+from .link import DeviceOptions
 from .connect import BadTargetError, Target, connect, parse_target
 from .cue_health import CueHealth
 from .keystore import KeyStore, KeyStoreWarning, new_identity, secret_file
@@ -42,6 +43,7 @@ __all__ = [
     "connect_blocking",
     "connection_strings_doc",
     "Device",
+    "DeviceOptions",
     "BlockingDevice",
     "Status",
     "Capabilities",

@@ -15,16 +15,24 @@ Jupyter (whose own loop is left alone)::
             break
 
 Every method has the same name and arguments as on Device and blocks until
-the device answers or the call's timeout expires. Callbacks registered with
-:meth:`on_status` run in the SDK's thread: keep them short.
+the device answers or the call's timeout expires: the public coroutines of
+:class:`Device` are wrapped generically (:func:`_blocking`, one rule: run on
+the SDK's loop, wait up to three times the call's timeout plus a margin, or
+longer for the multi-frame calls in :data:`_SLOW`), so a new command on
+``Device`` is here with no code. Only what is not a coroutine on ``Device``
+(posting setpoints, callbacks, iterators, the emulator's clock) is written
+out below. Callbacks registered with :meth:`on_status` run in the SDK's
+thread: keep them short.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
+import inspect
 import queue
 import threading
-from typing import Any, Callable, Dict, Iterator, Optional, Sequence, Union
+from typing import Any, Callable, Dict, Iterator, Optional
 
 from cohaptics.errors import DeviceDisconnectedError, DeviceTimeoutError
 from .client import Device, _deprecated, _is_frame_setpoint
@@ -35,6 +43,12 @@ from .validate import VibSpec, frame_units, setpoint_units
 __all__ = ["BlockingDevice", "connect_blocking"]
 
 _MARGIN = 2.0  # seconds the thread hop may add on top of a call's own timeout
+# Calls that send several frames, each with the call's timeout: this many times the usual wait.
+_SLOW = {"define_pattern": 8, "upload_pattern": 8, "get_all_config": 8, "save_config": 3}
+# Device's state, read through as it is (caps and stats are written out: a check, a copy).
+_MIRRORED = ("status", "connected", "name", "emulator", "failure", "timeout", "options", "last_setpoint")
+# Coroutines of Device that are not commands: the wrapper's own lifetime covers them.
+_NOT_WRAPPED = ("open", "close")
 
 
 class BlockingDevice:
@@ -98,23 +112,6 @@ class BlockingDevice:
         return self._dev.caps
 
     @property
-    def status(self) -> Optional[Status]:
-        """The latest status event received (None before the first)."""
-        return self._dev.status
-
-    @property
-    def connected(self) -> bool:
-        return self._dev.connected
-
-    @property
-    def name(self) -> str:
-        return self._dev.name
-
-    @property
-    def emulator(self) -> Any:
-        return self._dev.emulator
-
-    @property
     def stats(self) -> Dict[str, int]:
         return dict(self._dev.stats)
 
@@ -131,20 +128,13 @@ class BlockingDevice:
         if _is_frame_setpoint(position_mm):
             _deprecated("set_setpoint(Setpoint)", "set_frame_setpoint(Setpoint)")
             return self.set_frame_setpoint(position_mm)
-        self._loop.call_soon_threadsafe(self._dev._post_setpoint, setpoint_units(position_mm, depth_mm, vib))
+        setpoint_units(position_mm, depth_mm, vib)  # a bad value raises here, in the caller's thread
+        self._loop.call_soon_threadsafe(self._dev.set_setpoint, position_mm, depth_mm, vib)
 
     def set_frame_setpoint(self, setpoint: Any) -> None:
         """Post a renderer Setpoint (validated here, sent by the SDK thread, latest wins)."""
-        self._loop.call_soon_threadsafe(self._dev._post_setpoint, frame_units(setpoint))
-
-    def send_setpoint(self, position_mm: float, depth_mm: float = 0.0, vib: VibSpec = "keep") -> int:
-        if _is_frame_setpoint(position_mm):
-            _deprecated("send_setpoint(Setpoint)", "send_frame_setpoint(Setpoint)")
-            return self.send_frame_setpoint(position_mm)
-        return self._run(self._dev.send_setpoint(position_mm, depth_mm, vib), self._limit(None))
-
-    def send_frame_setpoint(self, setpoint: Any) -> int:
-        return self._run(self._dev.send_frame_setpoint(setpoint), self._limit(None))
+        frame_units(setpoint)  # a bad value raises here, in the caller's thread
+        self._loop.call_soon_threadsafe(self._dev.set_frame_setpoint, setpoint)
 
     def advance(self, ms: int) -> list:
         """Virtual-time emulator only (``emu:virtual``): run ``ms`` of emulated
@@ -213,49 +203,6 @@ class BlockingDevice:
                         timeout: Optional[float] = None) -> Status:
         return self._run(self._dev.wait_for_status(predicate, timeout), self._limit(timeout))
 
-    # --- commands ----------------------------------------------------------------------------------
-    def heartbeat(self, timeout: Optional[float] = None) -> None:
-        self._run(self._dev.heartbeat(timeout), self._limit(timeout))
-
-    def get_status(self, timeout: Optional[float] = None) -> Status:
-        return self._run(self._dev.get_status(timeout), self._limit(timeout))
-
-    def get_caps(self, timeout: Optional[float] = None) -> Capabilities:
-        return self._run(self._dev.get_caps(timeout), self._limit(timeout))
-
-    def vibrate(self, m1: int, m2: int, duration_ms: int = 0, timeout: Optional[float] = None) -> None:
-        self._run(self._dev.vibrate(m1, m2, duration_ms, timeout), self._limit(timeout))
-
-    def play(self, pattern: Union[int, str], scale: int = 100, loops: Optional[int] = None,
-             timeout: Optional[float] = None) -> None:
-        self._run(self._dev.play(pattern, scale, loops, timeout), self._limit(timeout))
-
-    def stop(self, timeout: Optional[float] = None) -> None:
-        self._run(self._dev.stop(timeout), self._limit(timeout))
-
-    def define_pattern(self, slot: Union[int, str], segments: Sequence[Sequence[int]], loops: Optional[int] = None,
-                       timeout: Optional[float] = None) -> None:
-        if hasattr(segments, "segments"):
-            _deprecated("define_pattern(slot, Pattern)", "upload_pattern(slot, Pattern)")
-            return self.upload_pattern(slot, segments, timeout, loops)
-        self._run(self._dev.define_pattern(slot, segments, loops, timeout), self._limit(timeout) * 8)
-
-    def upload_pattern(self, slot: Union[int, str], pattern: Any, timeout: Optional[float] = None,
-                       loops: Optional[int] = None) -> None:
-        self._run(self._dev.upload_pattern(slot, pattern, timeout, loops), self._limit(timeout) * 8)
-
-    def get_config(self, key: Union[str, int], timeout: Optional[float] = None) -> int:
-        return self._run(self._dev.get_config(key, timeout), self._limit(timeout))
-
-    def get_all_config(self, timeout: Optional[float] = None) -> Dict[str, int]:
-        return self._run(self._dev.get_all_config(timeout), self._limit(timeout) * 8)
-
-    def set_config(self, key: Union[str, int], value: int, timeout: Optional[float] = None) -> None:
-        self._run(self._dev.set_config(key, value, timeout), self._limit(timeout))
-
-    def save_config(self, timeout: Optional[float] = None) -> None:
-        self._run(self._dev.save_config(timeout), self._limit(timeout) * 3)
-
     # --- lifetime ------------------------------------------------------------------------------------
     def close(self) -> None:
         """Close the device and stop the SDK thread (idempotent)."""
@@ -272,6 +219,35 @@ class BlockingDevice:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def _mirror(name: str) -> property:
+    """BlockingDevice's read-only view of ``Device.<name>``: plain values,
+    read across threads without a hop (each is one attribute read)."""
+    return property(lambda self: getattr(self._dev, name), doc=getattr(Device, name).__doc__)
+
+
+def _blocking(name: str) -> Callable[..., Any]:
+    """BlockingDevice's method for the coroutine ``Device.<name>``: the same
+    signature and documentation, run on the SDK's loop."""
+    coro = getattr(Device, name)
+    sig = inspect.signature(coro)
+    slow = _SLOW.get(name, 1)
+
+    @functools.wraps(coro)
+    def call(self: "BlockingDevice", *args: Any, **kwargs: Any) -> Any:
+        timeout = sig.bind(self._dev, *args, **kwargs).arguments.get("timeout")
+        return self._run(getattr(self._dev, name)(*args, **kwargs), self._limit(timeout) * slow)
+
+    call.__signature__ = sig  # type: ignore[attr-defined]
+    return call
+
+
+for _name in _MIRRORED:
+    setattr(BlockingDevice, _name, _mirror(_name))
+for _name, _ in inspect.getmembers(Device, inspect.iscoroutinefunction):
+    if not _name.startswith("_") and _name not in _NOT_WRAPPED and not hasattr(BlockingDevice, _name):
+        setattr(BlockingDevice, _name, _blocking(_name))
 
 
 def connect_blocking(target: str = "ble:RecyGlide", **kwargs: Any) -> BlockingDevice:

@@ -6,9 +6,9 @@ device's link watchdog fed, and a device that falls silent for
 ``dead_after`` seconds counts as a lost link. On a virtual-clock transport
 (``emu:virtual``) there are no loops: a post is sent at once.
 
-A mixin of :class:`~cohaptics.device.Device`: it owns ``_sp_latest``,
-``_sp_event`` and ``_last_sp_tx`` and sends through the request layer's
-sequence numbers and the session's sealing.
+A part of :class:`~cohaptics.device.Device`: it owns the newest setpoint
+and its wake-up event, takes sequence numbers from the request part, seals
+through the session part and reports a silent device to the connection.
 """
 
 from __future__ import annotations
@@ -20,6 +20,10 @@ from typing import Optional, Tuple
 import cohaptics_protocol as P
 
 from cohaptics.errors import CohapticsError
+from .connection import Connection
+from .link import LinkState
+from .requests import Requests
+from .session import Session
 
 __all__ = ["Streamer"]
 
@@ -27,18 +31,15 @@ log = logging.getLogger("cohaptics.device")
 
 
 class Streamer:
-    """Paced setpoint stream and idle heartbeats.
+    """Paced setpoint stream and idle heartbeats."""
 
-    Uses: the request layer (``_next_seq``, ``_now``), the session
-    (``_seal``) and the connection layer (``_link_lost``)."""
-
-    _sp_latest: Optional[Tuple[int, int, int]]
-    _sp_event: Optional[asyncio.Event]
-    _last_sp_tx: float
-
-    def _init_streamer(self) -> None:
-        self._sp_latest = None  # the newest posted (position, depth, vib) in protocol units
-        self._sp_event = None  # set by a post, created in open()
+    def __init__(self, link: LinkState, requests: Requests, session: Session, connection: Connection) -> None:
+        self._link = link
+        self._requests = requests
+        self._session = session
+        self._connection = connection
+        self.latest: Optional[Tuple[int, int, int]] = None  # the newest posted (position, depth, vib) in protocol units
+        self._posted: Optional[asyncio.Event] = None  # set by a post, created in reset()
         self._last_sp_tx = -1e9
         self.last_setpoint: Optional[Tuple[int, float]] = None  # (seq, host time sent)
 
@@ -46,75 +47,93 @@ class Streamer:
     def heartbeat_period(self) -> float:
         """Seconds between heartbeats while idle: a quarter of the device's
         link timeout, so two can be lost before the watchdog trips."""
-        return min(2.0, max(0.02, self.link_timeout_ms / 4000.0))
+        return min(2.0, max(0.02, self._link.link_timeout_ms / 4000.0))
 
     @property
     def dead_after(self) -> float:
-        if self._dead_after is not None:
-            return self._dead_after
-        return max(1.0, 4 * self.heartbeat_period)
+        given = self._link.options.dead_after
+        return given if given is not None else max(1.0, 4 * self.heartbeat_period)
 
-    def _post_setpoint(self, units: Tuple[int, int, int]) -> None:
-        self._sp_latest = units
-        if self.transport.virtual_clock:
-            if self._up:
-                self._send_setpoint()
-        elif self._sp_event is not None:
-            self._sp_event.set()
+    def reset(self) -> None:
+        """On open, before the link is up: posts from now on wake the stream."""
+        self._posted = asyncio.Event()
 
-    def _send_setpoint(self) -> int:
-        sp = self._sp_latest
+    def start_loops(self) -> "list[asyncio.Task[None]]":
+        """Once the link is up: the stream and keepalive loops, unless the
+        transport runs on a virtual clock (there a post is sent at once)."""
+        ln = self._link
+        if ln.transport.virtual_clock:
+            return []
+        tasks = [ln.spawn(self._stream_loop())]
+        if ln.options.heartbeat:
+            tasks.append(ln.spawn(self._keepalive_loop()))
+        return tasks
+
+    def post(self, units: Tuple[int, int, int]) -> None:
+        self.latest = units
+        if self._link.transport.virtual_clock:
+            if self._link.up:
+                self.send()
+        elif self._posted is not None:
+            self._posted.set()
+
+    def send(self) -> int:
+        """Send the newest setpoint now; returns its sequence number."""
+        ln = self._link
+        sp = self.latest
         assert sp is not None
-        seq = self._next_seq()
-        self.transport.send_nowait(self._seal(P.encode_setpoint(seq, sp[0], sp[1], sp[2])))
-        now = self._now()
-        self._last_tx = self._last_sp_tx = now
+        seq = self._requests.next_seq()
+        ln.transport.send_nowait(self._session.seal(P.encode_setpoint(seq, sp[0], sp[1], sp[2])))
+        now = ln.now()
+        ln.last_tx = self._last_sp_tx = now
         self.last_setpoint = (seq, now)
-        self.stats["setpoints_sent"] += 1
+        ln.stats["setpoints_sent"] += 1
         return seq
 
     async def _stream_loop(self) -> None:
-        ev = self._sp_event
-        assert ev is not None and self._settled is not None
-        period = 1.0 / self.rate_hz
-        while not self._closed:
+        ln = self._link
+        ev = self._posted
+        assert ev is not None and ln.settled is not None
+        period = 1.0 / ln.options.rate_hz
+        while not ln.closed:
             await ev.wait()
-            wait = self._last_sp_tx + period - self._now()
+            wait = self._last_sp_tx + period - ln.now()
             if wait > 0:
                 await asyncio.sleep(wait)
-            if not self._up:
-                await self._settled.wait()
-                if self._failed is not None or self._closed:
+            if not ln.up:
+                await ln.settled.wait()
+                if ln.failed is not None or ln.closed:
                     return
                 continue
             ev.clear()  # posts during the wait collapse into this send
             try:
-                self._send_setpoint()
+                self.send()
             except CohapticsError as e:
-                log.debug("%s: setpoint not sent: %s", self.name, e)
+                log.debug("%s: setpoint not sent: %s", ln.name, e)
 
     async def _keepalive_loop(self) -> None:
-        assert self._settled is not None
-        while not self._closed:
-            if not self._up:
-                await self._settled.wait()
-                if self._failed is not None or self._closed:
+        ln = self._link
+        assert ln.settled is not None
+        while not ln.closed:
+            if not ln.up:
+                await ln.settled.wait()
+                if ln.failed is not None or ln.closed:
                     return
                 continue
             period = self.heartbeat_period
             await asyncio.sleep(period / 2)
-            if not self._up:
+            if not ln.up:
                 continue
-            now = self._now()
-            if now - self._last_rx > self.dead_after:
-                await self.transport.close()
-                self._link_lost("no frame from the device for %.1f s" % (now - self._last_rx))
+            now = ln.now()
+            if now - ln.last_rx > self.dead_after:
+                await ln.transport.close()
+                self._connection.link_lost("no frame from the device for %.1f s" % (now - ln.last_rx))
                 continue
-            if now - self._last_tx >= period * 0.9 or now - self._last_rx >= 2 * period:
+            if now - ln.last_tx >= period * 0.9 or now - ln.last_rx >= 2 * period:
                 try:
-                    seq = self._next_seq()
-                    self.transport.send_nowait(self._seal(P.encode_command(P.OP_HEARTBEAT, seq)))
-                    self._last_tx = now
-                    self.stats["heartbeats"] += 1
+                    seq = self._requests.next_seq()
+                    ln.transport.send_nowait(self._session.seal(P.encode_command(P.OP_HEARTBEAT, seq)))
+                    ln.last_tx = now
+                    ln.stats["heartbeats"] += 1
                 except CohapticsError:
                     pass

@@ -42,6 +42,7 @@ from recyglide.hal_emu import KIND_MOTOR, KIND_SERVO, EmuHal, MemFS
 from recyglide.ticks import TICKS_MASK
 
 from cohaptics.device.keystore import secret_file
+from cohaptics.errors import CohapticsError
 
 __all__ = ["EmulatedRecyGlide", "Rendered", "TICK_MS", "KIND_SERVO", "KIND_MOTOR"]
 
@@ -69,7 +70,10 @@ class EmulatedRecyGlide:
         fs: the emulated flash (a ``MemFS``); pass the same one to a new
             emulator to keep saved config across "power cycles".
         start_ms: emulated clock at boot.
-        trace: keep the actuator trace (see :meth:`trace`).
+        trace: keep the actuator trace (see :meth:`trace`): for tests and
+            analyses that ask for it. Off by default, so a long run
+            (``cohaptics run --device emu:``) stays flat in memory; the
+            trace grows 4 records a tick (~130 B a cycle) up to ``trace_limit``.
         trace_limit: most records kept (4 per tick); older ones are dropped.
         secret: ``(device_id, key)`` to provision, as ``cohaptics flash``
             does on a board: the emulated flash gets a ``secret.key`` and the
@@ -77,7 +81,7 @@ class EmulatedRecyGlide:
     """
 
     def __init__(self, config: Optional[dict] = None, *, fs: Optional[MemFS] = None, start_ms: int = 0,
-                 trace: bool = True, trace_limit: int = 2_000_000, caps_flags: int = 0,
+                 trace: bool = False, trace_limit: int = 2_000_000, caps_flags: int = 0,
                  secret: Optional[Tuple[bytes, bytes]] = None) -> None:
         self.fs = fs if fs is not None else MemFS()
         self.caps_flags = caps_flags
@@ -223,7 +227,11 @@ class EmulatedRecyGlide:
     def trace(self, kind: Optional[int] = None, index: Optional[int] = None) -> np.ndarray:
         """Actuator writes so far as an (N, 4) int64 array of rows
         ``(t_ms, kind, index, value)``: kind KIND_SERVO (value: pulse ns) or
-        KIND_MOTOR (value: duty %), index 0/1. Filter with ``kind``/``index``."""
+        KIND_MOTOR (value: duty %), index 0/1. Filter with ``kind``/``index``.
+        Only on an emulator made with ``trace=True``."""
+        if not self.keep_trace:
+            raise CohapticsError("this emulator keeps no actuator trace: make it with "
+                                 "EmulatedRecyGlide(trace=True) (and pass it as emulator= to connect)")
         self._harvest()
         rec = np.concatenate(self._chunks) if self._chunks else np.zeros((0, 4), dtype=np.int64)
         if len(self._chunks) > 1:
