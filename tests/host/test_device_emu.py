@@ -355,11 +355,14 @@ def test_device_reboot_without_link_drop_is_detected_and_state_restored():
         await dev.define_pattern(8, [(50, 10, 10, 10, 10)])
         await asyncio.sleep(1.5)  # uptime > 1 s
         emu.reboot()
-        for _ in range(100):
-            if dev.stats["reboots"] and emu.device.bank.count(8):
-                break
+        # Until the SDK has seen the reboot and re-applied both (an event; the
+        # bound is a fail-safe a loaded machine does not reach).
+        end = asyncio.get_running_loop().time() + 20.0
+        while asyncio.get_running_loop().time() < end and not (
+                dev.stats["reboots"] and emu.device.bank.count(8)
+                and emu.device.cfg[P.CFG_STATUS_PERIOD_MS] == 20):
             await asyncio.sleep(0.02)
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.1)  # a second reboot, wrongly seen, would count here
         got = dev.stats["reboots"], emu.device.cfg[P.CFG_STATUS_PERIOD_MS], emu.device.bank.count(8)
         await dev.close()
         return got
