@@ -177,3 +177,41 @@ def test_cli_and_sdk_word_a_bad_config_value_alike():
             await dev.close()
 
     assert str(from_cli.value) == asyncio.run(go()) == "slew_deg_s 5 is out of range 10..3000"
+
+
+def test_blocking_device_wraps_every_public_coroutine_with_its_signature():
+    import inspect
+
+    from cohaptics.device import BlockingDevice, Device
+
+    coros = {n for n, f in inspect.getmembers(Device, inspect.iscoroutinefunction)
+             if not n.startswith("_") and n not in ("open", "close")}
+    assert {"play", "define_pattern", "get_all_config", "send_frame_setpoint"} <= coros
+    for name in coros:
+        wrapped = getattr(BlockingDevice, name)
+        assert not inspect.iscoroutinefunction(wrapped), name
+        assert inspect.signature(wrapped) == inspect.signature(getattr(Device, name)), name
+
+
+def test_device_options_are_frozen_and_checked():
+    import dataclasses
+
+    from cohaptics.device import Device, DeviceOptions
+    from cohaptics.device.link import LinkState
+    from cohaptics.emu import EmuTransport
+
+    with pytest.raises(DeviceArgumentError, match="rate_hz"):
+        DeviceOptions(rate_hz=0)
+    with pytest.raises(DeviceArgumentError, match="device id"):
+        DeviceOptions(device_id="xyz")
+    opts = DeviceOptions(timeout=2, device_id="c0ffee01")
+    assert opts.timeout == 2.0 and opts.device_id == bytes.fromhex("c0ffee01")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.timeout = 3.0
+    with pytest.raises(DeviceArgumentError, match="not both"):
+        Device(EmuTransport(), opts, timeout=1.0)
+    dev = Device(EmuTransport(), opts)
+    assert dev.options is opts and dev.timeout == 2.0
+    with pytest.raises(AttributeError):
+        dev._link.undeclared = 1  # the shared state has no room for an attribute defined nowhere
+    assert isinstance(dev._link, LinkState)

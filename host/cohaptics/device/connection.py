@@ -44,8 +44,8 @@ def _put_latest(q: "asyncio.Queue[Any]", item: Any) -> None:
 class Listeners:
     """The application's callbacks and status iterators' queues."""
 
-    def __init__(self, name: str) -> None:
-        self._name = name
+    def __init__(self, link: LinkState) -> None:
+        self._link = link  # for its name in log lines (a transport may learn its address on connecting)
         self.status: List[Callable[[Status], Any]] = []
         self.errors: List[Callable[[dict], Any]] = []
         self.connection: List[Callable[[str, str], Any]] = []
@@ -58,7 +58,7 @@ class Listeners:
                 if inspect.isawaitable(r):
                     asyncio.ensure_future(r)
             except Exception:
-                log.exception("%s: callback %r failed", self._name, cb)
+                log.exception("%s: callback %r failed", self._link.name, cb)
 
     def publish(self, st: Status) -> None:
         self.emit(self.status, st)
@@ -77,7 +77,7 @@ class Connection:
         self._link = link
         self._requests = requests
         self._session = session
-        self.listeners = Listeners(link.name)
+        self.listeners = Listeners(link)
         self.overrides: Dict[int, int] = {}  # config set through the SDK: re-applied after a reconnect
         self.patterns: Dict[int, Tuple[tuple, int]] = {}  # uploaded patterns: likewise
         self._uptime_ref: Optional[int] = None  # the last uptime seen: one going backwards is a reboot

@@ -19,7 +19,7 @@ opened in, so there is no locking.
 from __future__ import annotations
 
 import asyncio
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Coroutine, Dict, Optional, Tuple, Union
 
 from cohaptics.errors import CohapticsError, DeviceDisconnectedError
@@ -84,13 +84,13 @@ class DeviceOptions:
             object.__setattr__(self, name, bool(getattr(self, name)))
         object.__setattr__(self, "device_id", device_id_bytes(self.device_id))
 
-    @classmethod
-    def names(cls) -> Tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
-
 
 class LinkState:
-    """The link of one device, as every part of it sees it (see the module)."""
+    """The link of one device, as every part of it sees it (see the module).
+    Slotted: a part cannot grow it with an attribute defined nowhere."""
+
+    __slots__ = ("transport", "options", "loop", "settled", "up", "closed", "failed", "last_tx", "last_rx", "caps",
+                 "status", "link_timeout_ms", "status_period_ms", "last_reject", "stats")
 
     def __init__(self, transport: Transport, options: DeviceOptions) -> None:
         self.transport = transport
