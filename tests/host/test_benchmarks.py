@@ -82,7 +82,11 @@ def test_fast_float_ik_baseline_was_checked_bit_identical(quick_run):
     assert "bit-identical pulses to the firmware's float IK at all 8323 grid points" in fw["note"]
     assert "four actuator writes" in fw["note"]  # the measured floor
     old = rows["firmware 100 Hz path vs old float IK (MicroPython)"]
-    assert old["baseline"] > fw["baseline"] and old["ours"] == fw["ours"]
+    # Which float IK is faster is a timing of the --quick run (tiny counts, any
+    # load: at load 13 the two read 59.9 and 64.1 us the wrong way round); the
+    # table's Ir rows carry that claim. What holds on any machine: both rows
+    # share our path's one measurement, against a measured baseline each.
+    assert old["ours"] == fw["ours"] and old["baseline"] > 0 and fw["baseline"] > 0
 
 
 def test_scaling_rows_cover_1_to_1000_points(quick_run):
