@@ -717,9 +717,12 @@ def default_aes():
 
         return aes
     except ImportError:
+        pass
+    try:
         from cohaptics_cpython_aes import CpythonAes
-
-        return CpythonAes
+    except ImportError:  # an editable install made before the module existed
+        raise ImportError("cohaptics_cpython_aes is missing: reinstall cohaptics (pip install -e .)") from None
+    return CpythonAes
 
 
 def encode_challenge(seq, dev_id, dev_nonce):
