@@ -123,6 +123,9 @@ def test_met_follows_from_the_figures(quick_run):
         "step + renderers, 100 tracked points": lambda r: r["ours"] <= 150.0,
         "step + renderers, 1000 tracked points": lambda r: r["ours"] <= 1000.0,
         "experiment 3 sim speed, in-process device": lambda r: r["ours"] >= 300.0,
+        # judged only when the traced baseline shows the measure sees growth
+        "memory over a 600 s live run (cohaptics run --device emu:, no recording)":
+            lambda r: (r["ours"] <= 1.0) if r["baseline"] > 4.0 else None,
     }
     for what, rule in checks.items():
         assert rows[what]["met"] is rule(rows[what]), rows[what]
