@@ -73,10 +73,11 @@ def test_write_modes_notifications_and_caps_read(peripherals):
         await dev.play(8)
         dev.set_setpoint(12.0, 1.0, "near")
         st = await dev.wait_for_status(lambda s: s.position_mm == 12.0, timeout=2)
-        # Idle until the keepalive has sent a heartbeat (an event, not a window:
-        # a loaded machine only makes it later); the bound is a fail-safe.
+        # Idle until a heartbeat has reached the peripheral (an event, not a
+        # window: a loaded machine only makes it later); the bound is a fail-safe.
         end = asyncio.get_running_loop().time() + 20.0
-        while dev.stats["heartbeats"] < 1 and asyncio.get_running_loop().time() < end:
+        while (not any(d[0] == P.OP_HEARTBEAT for _, d, _ in p.writes)
+               and asyncio.get_running_loop().time() < end):
             await asyncio.sleep(0.02)
         await dev.close()
         return st, dev.stats
