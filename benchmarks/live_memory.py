@@ -40,7 +40,7 @@ async def _live(seconds: float, keep_trace: bool) -> Tuple[List[Tuple[float, int
     """(virtual time, RSS) every virtual second, and the cycles run."""
     from cohaptics.device import connect
     from cohaptics.emu import EmulatedRecyGlide
-    from cohaptics.live import ControllerClock, GoalCycler, default_goals, run_live
+    from cohaptics.live import ControllerClock, GoalCycler, LiveHooks, LiveSpec, default_goals, run_live
     from cohaptics.mocap import open_tracker
     from cohaptics.robot import open_robot
 
@@ -63,7 +63,8 @@ async def _live(seconds: float, keep_trace: bool) -> Tuple[List[Tuple[float, int
 
     try:
         stats = await run_live(robot, tracker, device, goals=GoalCycler(points), clock=clock.tick,
-                               rate_hz=1.0 / period, duration=seconds, on_cycle=on_cycle)
+                               spec=LiveSpec(rate_hz=1.0 / period, duration=seconds),
+                               hooks=LiveHooks(on_cycle=on_cycle))
     finally:
         await device.close()
         tracker.close()

@@ -36,10 +36,12 @@ LAYERS: Tuple[Tuple[str, ...], ...] = (
     ("cohaptics_protocol_core",),  # every constant and check; the only protocol file on a board
     ("cohaptics_protocol", "recyglide"),  # the host codec extras; the firmware (on the core alone)
     ("cohaptics.firmware", "cohaptics.errors"),  # the board's main.py; the SDK's error types
-    ("cohaptics.extras", "cohaptics.timing", "cohaptics.numeric", "cohaptics.params", "cohaptics.firmware_files"),
+    ("cohaptics.extras", "cohaptics.timing", "cohaptics.numeric", "cohaptics.params", "cohaptics.firmware_files",
+     "cohaptics.freshness"),
     ("cohaptics.ble", "cohaptics.robot", "cohaptics.mocap", "cohaptics.telemetry"),
     ("cohaptics.device", "cohaptics.control", "cohaptics.publisher"),
-    ("cohaptics.emu", "cohaptics.patterns", "cohaptics.record", "cohaptics.liveview", "cohaptics.lsl"),
+    ("cohaptics.emu", "cohaptics.patterns", "cohaptics.record", "cohaptics.liveview", "cohaptics.lsl",
+     "cohaptics.cycle"),  # cycle: the one control cycle and pacer, below the loops that run it
     ("cohaptics.sim",),
     ("cohaptics.live", "cohaptics.cell"),  # the two loops that run a cell: peers, neither uses the other
     ("cohaptics.cli",),
@@ -53,18 +55,7 @@ IN_FLIGHT: Dict[Tuple[str, str], str] = {
     # record <-> sim: trace conversion moves into sim (branch mcap)
     ("cohaptics.record.analysis", "cohaptics.sim.runner"): "mcap",
     ("cohaptics.record.analysis", "cohaptics.sim"): "mcap",
-    ("cohaptics.record.writer", "cohaptics.sim.metrics"): "mcap",
-    ("cohaptics.record.writer", "cohaptics.sim"): "mcap",
     ("cohaptics.record.analysis", "cohaptics.sim.metrics"): "mcap",
-    # liveview -> sim.metrics, an upward import: the branch codes move beside Branch (branch mcap)
-    ("cohaptics.liveview.server", "cohaptics.sim.metrics"): "mcap",
-    ("cohaptics.liveview.server", "cohaptics.sim"): "mcap",
-    # cell -> live, a sideways import: one ControlCycle and Pacer below both (branch cycle)
-    ("cohaptics.cell.config", "cohaptics.live"): "cycle",
-    ("cohaptics.cell.robot", "cohaptics.live"): "cycle",
-    ("cohaptics.cell.simnodes", "cohaptics.live"): "cycle",
-    ("cohaptics.cell.spec", "cohaptics.live"): "cycle",
-    ("cohaptics.cell.tracker", "cohaptics.live"): "cycle",
     # sim.runner <-> its experiment modules, inside sim/runner.py's loop (branch cycle)
     ("cohaptics.sim.runner", "cohaptics.sim.exp4"): "cycle",
     ("cohaptics.sim.runner", "cohaptics.sim.freedrive"): "cycle",

@@ -8,6 +8,7 @@ the signal, so the exit code is 0). A vendor client that is slow to start on
 a loaded machine (the motioncapture child imports its library first) only
 makes the run longer; LIMIT_S is a fail-safe, never the expected end."""
 
+import dataclasses
 import re
 
 import pytest
@@ -42,14 +43,19 @@ def _stop_once_tracked(monkeypatch):
                 tracked[0] += 1
             return est
 
+        hooks = kw.get("hooks") or live.LiveHooks()
+        theirs = hooks.on_cycle
+
         def on_cycle(out):
+            if theirs is not None:
+                theirs(out)
             if out.branch.value.startswith("collision_I"):
                 avoided.append(True)
             if tracked[0] >= TRACKED_CYCLES and avoided:
                 stop.set()
 
         tracker.update = counting
-        kw["on_cycle"] = on_cycle
+        kw["hooks"] = dataclasses.replace(hooks, on_cycle=on_cycle)
         return await real(robot, tracker, device, **kw)
 
     monkeypatch.setattr(live, "run_live", run_live)

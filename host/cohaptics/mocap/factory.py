@@ -8,23 +8,26 @@ from __future__ import annotations
 
 import time
 
+from cohaptics.freshness import FreshnessPolicy
+
 from ._errors import PoseSourceError
 from .pose_auth import TrackerKey
-from .sources import Clock, PoseSource, ReplaySource, SimulatedHandSource, UdpPoseSource
+from .sources import DEFAULT_FRESHNESS, Clock, PoseSource, ReplaySource, SimulatedHandSource, UdpPoseSource
 from .vendors import VENDOR_KINDS, VENDOR_USAGE, open_vendor
 
 __all__ = ["open_source"]
 
 
 def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | None = None,
-                insecure_unauthenticated: bool = False) -> PoseSource:
+                insecure_unauthenticated: bool = False, period: float | None = None) -> PoseSource:
     """Open a pose source from a string.
 
     ``udp:PORT`` (binds 127.0.0.1), ``udp:HOST:PORT`` (binds HOST, e.g.
     0.0.0.0 for a bridge on another machine: needs ``key``, see
     UdpPoseSource), ``replay:FILE`` (CSV, see ReplaySource), ``sim`` or
     ``sim:MODE`` with MODE circle, walk or static. ``key`` makes a UDP source
-    accept only CHP2 packets signed with it. ``natnet:``, ``qtm:`` and
+    accept only CHP3 packets signed with it, their age bounded for a loop of
+    control ``period`` seconds (FreshnessPolicy.for_period; default 100 Hz). ``natnet:``, ``qtm:`` and
     ``motioncapture:`` open a vendor's client (see cohaptics.mocap.vendors);
     they follow named rigid bodies and need their ``mocap-*`` extra.
     """
@@ -39,8 +42,9 @@ def open_source(spec: str, *, clock: Clock = time.monotonic, key: TrackerKey | N
             port_n = int(port)
         except ValueError:
             raise PoseSourceError("bad mocap source %r: UDP port must be a number; %s" % (spec, usage)) from None
+        freshness = DEFAULT_FRESHNESS if period is None else FreshnessPolicy.for_period(period)
         return UdpPoseSource(port_n, host or "127.0.0.1", clock=clock, key=key,
-                             insecure_unauthenticated=insecure_unauthenticated)
+                             insecure_unauthenticated=insecure_unauthenticated, freshness=freshness)
     if kind == "replay":
         if not rest:
             raise PoseSourceError("bad mocap source %r: missing file name; %s" % (spec, usage))
