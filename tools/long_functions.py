@@ -45,7 +45,6 @@ EXEMPT_PARAMS: dict[str, str] = {
 # "path::qualified.name": over the limit, in a file another branch was
 # changing when the limit came in (issue 25); to be folded there.
 PENDING_PARAMS: dict[str, str] = {
-    "host/cohaptics/device/client.py::Device.__init__": "branch layers (the composed Device)",
     "host/cohaptics/emu/peripheral.py::VirtualPeripheral.__init__": "branch layers (emu)",
     "host/cohaptics/emu/peripheral.py::MicroPythonPeripheral.__init__": "branch layers (emu)",
     "host/cohaptics/sim/scenarios.py::ViaPointTracker.__init__": "branch science (scenarios)",
