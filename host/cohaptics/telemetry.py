@@ -16,7 +16,8 @@ the simulator) and ``wall`` the wall clock (``time.time()``) of the same
 instant, so a recording can be lined up with other logs.
 
 Rows: a Cycle flattened into one tuple of floats laid out as :data:`ROW`
-says (:func:`cycle_row`). It is what the sinks keep of a cycle: the
+says (:func:`cohaptics.liveview.channels.cycle_row`, which needs the
+controller's branch codes). It is what the sinks keep of a cycle: the
 simulator appends rows directly (a tuple costs a microsecond, a Cycle
 tens), and the recorder and the live view build their messages from rows,
 so both show the same numbers.
@@ -31,10 +32,7 @@ from typing import Any, Dict, Iterable, List, Optional, Protocol, Tuple, runtime
 
 import numpy as np
 
-from cohaptics.control.apf import BRANCH_CODES  # the controller's branches as the numbers rows carry
-
-__all__ = ["Cycle", "Event", "EVENT_KINDS", "Sink", "Telemetry", "BRANCH_CODES", "ROW", "ROW_INDEX", "width",
-           "offsets", "cycle_row"]
+__all__ = ["Cycle", "Event", "EVENT_KINDS", "Sink", "Telemetry", "ROW", "ROW_INDEX", "width", "offsets"]
 
 # Event kinds a loop may report (a sink must accept unknown ones, too).
 EVENT_KINDS = (
@@ -63,7 +61,7 @@ ROW: Tuple[Tuple[str, str, str], ...] = (
     ("tracker_ok", "1", "1: the sample guard accepted the tracker, 0: fault"),
     ("d_ro", "P", "robot to each tracked point, m"),
     ("d", "1", "the distance the controller used, m (inf: no point)"),
-    ("branch", "1", "controller branch code (BRANCH_CODES: position 0, collision_I 1, collision_II 2, fdcm 3, "
+    ("branch", "1", "controller branch code (control.apf.BRANCH_CODES: position 0, collision_I 1, collision_II 2, fdcm 3, "
                     "protective_stop 4)"),
     ("halt", "1", "1: a protective stop was applied"),
     ("late_ms", "1", "how late the cycle started, ms"),
@@ -96,34 +94,6 @@ def offsets(n_points: int) -> Dict[str, Tuple[int, int]]:
         out[name] = (at, w)
         at += w
     return out
-
-
-def _pad(values: Any, n: int) -> List[float]:
-    """``n`` floats from ``values`` (NaN-padded, cut to n)."""
-    flat = [] if values is None else np.asarray(values, dtype=float).ravel().tolist()
-    return (flat + [math.nan] * n)[:n]
-
-
-def cycle_row(c: "Cycle", n_points: int) -> tuple:
-    """The flat :data:`ROW` of a Cycle (P = ``n_points``)."""
-    tcp = np.asarray(c.tcp, dtype=float)
-    if tcp.shape == (4, 4):
-        pos, rot = tcp[:3, 3].tolist(), tcp.ravel().tolist()[:12]
-    else:
-        pos, rot = _pad(tcp, 3), _pad(c.extra.get("tcp_pose"), 12)
-    d_ro = _pad(c.d_ro, n_points)
-    finite = [v for v in d_ro if math.isfinite(v)]
-    sp, r = c.setpoint, c.extra.get("rendered")
-    nan = math.nan
-    return (float(c.t), float(c.wall), *_pad(c.q, 6), *_pad(c.qd, 6), *pos, *rot, *_pad(c.raw, 3 * n_points),
-            *_pad(c.points, 3 * n_points), 1.0 if c.tracker_ok else 0.0, *d_ro,
-            float(c.extra.get("d", min(finite) if finite else math.inf)), float(BRANCH_CODES.get(c.branch, -1)),
-            1.0 if c.halt else 0.0, float(c.late_ms),
-            nan if sp is None else float(sp.position_mm), nan if sp is None else float(sp.depth_mm),
-            nan if sp is None else float(sp.slot), nan if c.haptics_ok is None else float(bool(c.haptics_ok)),
-            nan if r is None else float(r.position_mm), nan if r is None else float(r.depth_mm),
-            nan if r is None else float(r.m1), nan if r is None else float(r.m2),
-            *_pad(c.extra.get("hand"), 3), float(c.extra.get("label", 0)))
 
 
 @dataclass(eq=False)

@@ -40,8 +40,9 @@ LAYERS: Tuple[Tuple[str, ...], ...] = (
      "cohaptics.freshness"),
     ("cohaptics.ble", "cohaptics.robot", "cohaptics.mocap", "cohaptics.telemetry"),
     ("cohaptics.device", "cohaptics.control", "cohaptics.publisher"),
-    ("cohaptics.emu", "cohaptics.patterns", "cohaptics.record", "cohaptics.liveview", "cohaptics.lsl",
+    ("cohaptics.emu", "cohaptics.patterns", "cohaptics.liveview", "cohaptics.lsl",
      "cohaptics.cycle"),  # cycle: the one control cycle and pacer, below the loops that run it
+    ("cohaptics.record",),  # recordings hold the live view's channels, written through liveview.channels
     ("cohaptics.sim",),
     ("cohaptics.live", "cohaptics.cell"),  # the two loops that run a cell: peers, neither uses the other
     ("cohaptics.cli",),
@@ -52,10 +53,6 @@ LAYERS: Tuple[Tuple[str, ...], ...] = (
 # import edges other branches are taking out while this test lands. Each
 # entry must still exist (a stale one fails), so the list only shrinks.
 IN_FLIGHT: Dict[Tuple[str, str], str] = {
-    # record <-> sim: trace conversion moves into sim (branch mcap)
-    ("cohaptics.record.analysis", "cohaptics.sim.runner"): "mcap",
-    ("cohaptics.record.analysis", "cohaptics.sim"): "mcap",
-    ("cohaptics.record.analysis", "cohaptics.sim.metrics"): "mcap",
     # sim.runner <-> its experiment modules, inside sim/runner.py's loop (branch cycle)
     ("cohaptics.sim.runner", "cohaptics.sim.exp4"): "cycle",
     ("cohaptics.sim.runner", "cohaptics.sim.freedrive"): "cycle",

@@ -32,18 +32,47 @@ import numpy as np
 from foxglove.channels import FrameTransformsChannel, SceneUpdateChannel
 from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
 
+from cohaptics.control.apf import BRANCH_CODES
 from cohaptics.device.cue_health import CueHealth
 from cohaptics.robot.kinematics import Kinematics
-from cohaptics.telemetry import BRANCH_CODES, Event, offsets
+from cohaptics.telemetry import Cycle, Event, offsets
 
 from . import topics
 from .scene import FRAME, SceneBuilder
 
-__all__ = ["LiveChannels", "jsonable", "link_and_auth", "quaternion"]
+__all__ = ["LiveChannels", "cycle_row", "jsonable", "link_and_auth", "quaternion"]
 
 _BRANCH_NAMES = {float(v): k for k, v in BRANCH_CODES.items()}
 _STATUS_FIELDS = ("state", "position_mm", "depth_mm", "m1", "m2", "slot")
 _IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def _pad(values: Any, n: int) -> List[float]:
+    """``n`` floats from ``values`` (NaN-padded, cut to n)."""
+    flat = [] if values is None else np.asarray(values, dtype=float).ravel().tolist()
+    return (flat + [math.nan] * n)[:n]
+
+
+def cycle_row(c: Cycle, n_points: int) -> tuple:
+    """The flat :data:`cohaptics.telemetry.ROW` of a Cycle (P = ``n_points``)."""
+    tcp = np.asarray(c.tcp, dtype=float)
+    if tcp.shape == (4, 4):
+        pos, rot = tcp[:3, 3].tolist(), tcp.ravel().tolist()[:12]
+    else:
+        pos, rot = _pad(tcp, 3), _pad(c.extra.get("tcp_pose"), 12)
+    d_ro = _pad(c.d_ro, n_points)
+    finite = [v for v in d_ro if math.isfinite(v)]
+    sp, r = c.setpoint, c.extra.get("rendered")
+    nan = math.nan
+    return (float(c.t), float(c.wall), *_pad(c.q, 6), *_pad(c.qd, 6), *pos, *rot, *_pad(c.raw, 3 * n_points),
+            *_pad(c.points, 3 * n_points), 1.0 if c.tracker_ok else 0.0, *d_ro,
+            float(c.extra.get("d", min(finite) if finite else math.inf)), float(BRANCH_CODES.get(c.branch, -1)),
+            1.0 if c.halt else 0.0, float(c.late_ms),
+            nan if sp is None else float(sp.position_mm), nan if sp is None else float(sp.depth_mm),
+            nan if sp is None else float(sp.slot), nan if c.haptics_ok is None else float(bool(c.haptics_ok)),
+            nan if r is None else float(r.position_mm), nan if r is None else float(r.depth_mm),
+            nan if r is None else float(r.m1), nan if r is None else float(r.m2),
+            *_pad(c.extra.get("hand"), 3), float(c.extra.get("label", 0)))
 
 
 def jsonable(x: Any) -> Any:

@@ -24,9 +24,9 @@ import foxglove
 
 from cohaptics.publisher import BatchPublisher
 from cohaptics.robot.kinematics import Kinematics
-from cohaptics.telemetry import Cycle, Event, cycle_row
+from cohaptics.telemetry import Cycle, Event
 
-from .channels import LiveChannels
+from .channels import LiveChannels, cycle_row
 
 __all__ = ["LiveView", "DEFAULT_PORT", "LOOPBACK", "SUBPROTOCOL"]
 

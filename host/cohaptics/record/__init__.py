@@ -4,7 +4,8 @@ analysis channel on its own thread) and the reader. The paper's metrics
 from recordings are the simulator's (:mod:`cohaptics.sim.recorded`): this
 package does not import ``sim``."""
 
-from cohaptics.telemetry import ROW, cycle_row
+from cohaptics.liveview.channels import cycle_row
+from cohaptics.telemetry import ROW
 
 from .schemas import ANALYSIS_TOPIC, BATCH
 from .writer import McapRecorder, RecorderError

@@ -38,7 +38,8 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from cohaptics.errors import CohapticsError
-from cohaptics.telemetry import Cycle, Event, cycle_row
+from cohaptics.liveview.channels import cycle_row
+from cohaptics.telemetry import Cycle, Event
 
 from . import schemas as S
 

@@ -23,30 +23,9 @@ from cohaptics.errors import CohapticsError
 from cohaptics.record import schemas as S
 from cohaptics.record.reader import Recording, RunLog, read_recording, restore
 
-from .runner import RunTrace
+from .runner import trace_from_run
 
-__all__ = ["trace_from_run", "traces_from_recording", "Analysis", "analyze_recordings"]
-
-
-def _ints(a: np.ndarray, dtype: Any) -> np.ndarray:
-    """Integer codes of a float column (NaN, e.g. no device: 0)."""
-    return np.nan_to_num(a, nan=0.0).astype(dtype)
-
-
-def trace_from_run(run: RunLog) -> Any:
-    """The RunTrace of a recorded run (its stride's steps only)."""
-    m, s, c = run.meta, restore(run.summary or {}), run.columns
-    col = run.col
-    return RunTrace(str(m.get("experiment", "live")), str(m.get("condition", "")), int(m.get("seed", 0)),
-                    col("t").copy(), c["tcp"].copy(), c["hand"].copy(), col("d").copy(),
-                    _ints(col("branch"), np.int8), _ints(col("label"), np.int8), col("sp_pos_mm").copy(),
-                    col("sp_depth_mm").copy(), _ints(col("sp_slot"), np.int16), col("r_pos_mm").copy(),
-                    col("r_depth_mm").copy(), col("r_m1").copy(), col("r_m2").copy(),
-                    task_time=float(s.get("task_time", math.nan)), completed=bool(s.get("completed", True)),
-                    wall_s=float(s.get("wall_s", 0.0)), device=str(s.get("device", m.get("device", ""))),
-                    frames_sent=int(s.get("frames_sent", 0)), device_errors=int(s.get("device_errors", 0)),
-                    info=dict(s.get("info", {})), haptics_lost_steps=int(s.get("haptics_lost_steps", 0)),
-                    stride=run.stride, steps=int(s.get("steps", run.steps)))
+__all__ = ["traces_from_recording", "Analysis", "analyze_recordings"]
 
 
 def traces_from_recording(rec: Recording) -> Dict[Tuple[str, int], Any]:

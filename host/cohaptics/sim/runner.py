@@ -362,6 +362,29 @@ class RunTrace:
 _NO_HAND = [math.nan] * 3
 
 
+def _ints(a: np.ndarray, dtype: Any) -> np.ndarray:
+    """Integer codes of a float column (NaN, e.g. no device: 0)."""
+    return np.nan_to_num(a, nan=0.0).astype(dtype)
+
+
+def trace_from_run(run: Any) -> "RunTrace":
+    """The RunTrace of a recorded run (a cohaptics.record RunLog; its stride's steps only)."""
+    from cohaptics.record.reader import restore
+
+    m, s, c = run.meta, restore(run.summary or {}), run.columns
+    col = run.col
+    return RunTrace(str(m.get("experiment", "live")), str(m.get("condition", "")), int(m.get("seed", 0)),
+                    col("t").copy(), c["tcp"].copy(), c["hand"].copy(), col("d").copy(),
+                    _ints(col("branch"), np.int8), _ints(col("label"), np.int8), col("sp_pos_mm").copy(),
+                    col("sp_depth_mm").copy(), _ints(col("sp_slot"), np.int16), col("r_pos_mm").copy(),
+                    col("r_depth_mm").copy(), col("r_m1").copy(), col("r_m2").copy(),
+                    task_time=float(s.get("task_time", math.nan)), completed=bool(s.get("completed", True)),
+                    wall_s=float(s.get("wall_s", 0.0)), device=str(s.get("device", m.get("device", ""))),
+                    frames_sent=int(s.get("frames_sent", 0)), device_errors=int(s.get("device_errors", 0)),
+                    info=dict(s.get("info", {})), haptics_lost_steps=int(s.get("haptics_lost_steps", 0)),
+                    stride=run.stride, steps=int(s.get("steps", run.steps)))
+
+
 class _Recorder:
     """Per-step records in Python lists, made arrays once at the end:
     appending a tuple costs a tenth of writing the same values one by one
@@ -1209,7 +1232,6 @@ def _recorded_traces(record: str, recorder: Any, plan: list, traces: list, info:
     """Finish the recording (the experiment's metadata, or the merge of the
     parallel parts) and read the runs back at their logging rate."""
     from cohaptics.record import read_recording
-    from .recorded import trace_from_run
     from cohaptics.record.schemas import META_NAME
     from cohaptics.record.writer import merge_parts
 
