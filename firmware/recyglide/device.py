@@ -119,6 +119,7 @@ class Device:
         self.cur_p = self.cur_d = 0  # the commanded contact point
         self.lift_first = True  # rise to the goal's depth before travelling
         self.resync = False  # the pulses are not yet the table's for the commanded point
+        self.last_dt = 0  # ms the last tick moved the contact for
         self.pending = None  # the table being built (build_slice), or None
         self.transit_p = self.transit_d = 0  # where the old table parks the contact meanwhile
         self.cfg = cfg
@@ -228,16 +229,23 @@ class Device:
             return
         if not new.build_step(BUILD_SLICE) or self.cur_p != self.goal_p or self.cur_d != self.goal_d:
             return
+        # A narrower pulse range must hold from the swap on: first walk the
+        # pulses into it (within the joint limit, both servos alike).
+        nxt = self.nxt
+        inside = True
+        for i in range(2):
+            lo, hi = new.pulse_limits_ns(i)
+            v = self.pulse[i]
+            nxt[i] = lo if v < lo else (hi if v > hi else v)
+            inside = inside and nxt[i] == v
+        if not inside:
+            self._walk(self.joint_ns_ms * self.last_dt)
+            return
         self.pending = None
         c = new.contact_from_pulses(self.pulse[0], self.pulse[1])
         self.servos = new
         self._settings(self.cfg)
         self.resync = True  # walk the pulses onto the new table's first (see _move)
-        # A narrower pulse range holds from this tick on (the transit point
-        # put the pulses near the new table's, so this moves them little).
-        for i in range(2):
-            lo, hi = new.pulse_limits_ns(i)
-            self.pulse[i] = lo if self.pulse[i] < lo else (hi if self.pulse[i] > hi else self.pulse[i])
         if c is not None:
             self.cur_p, self.cur_d = _grid_point(c, P.POS_MAX, DEPTH_BOTTOM)
         if self.state == P.STATE_ACTIVE:
@@ -617,13 +625,19 @@ class Device:
 
     @micropython.native
     def _catch_up(self, limit):
-        # The pulses onto the table's for the commanded point, both servos
-        # scaled alike (a straight line in joint space, a short one: the
-        # two pulse pairs reach nearly the same point), the faster at most
-        # limit ns this tick. Scaled in 1/1024 of us: products < 2**30.
+        # The pulses onto the table's for the commanded point (a short way:
+        # the two pulse pairs reach nearly the same point).
+        self.servos.pulses(self.cur_p, self.cur_d, self.nxt)
+        if self._walk(limit):
+            self.resync = False
+
+    @micropython.native
+    def _walk(self, limit):
+        # The pulses towards self.nxt, both servos scaled alike (a straight
+        # line in joint space), the faster at most limit ns this tick; True
+        # once there. Products stay below 2**30 (no long int on a 32-bit port).
         nxt = self.nxt
         pulse = self.pulse
-        self.servos.pulses(self.cur_p, self.cur_d, nxt)
         a = nxt[0] - pulse[0]
         b = nxt[1] - pulse[1]
         m = a if a >= 0 else -a
@@ -632,14 +646,14 @@ class Device:
         if m <= limit:
             pulse[0] = nxt[0]
             pulse[1] = nxt[1]
-            self.resync = False
-            return
-        r = limit // ((m >> 10) + 1)  # < 1024 * limit / m
-        # Magnitudes, rounded down, then the sign: never more than limit.
-        d = ((a if a >= 0 else -a) >> 10) * r >> 10 << 10
+            return True
+        r = (limit << 10) // (m + 1)  # 1024 * limit / m, < 1024 (limit < 2**20)
+        # Magnitudes in 32 ns, rounded down, then the sign: never more than limit.
+        d = ((a if a >= 0 else -a) >> 5) * r >> 10 << 5
         pulse[0] += d if a >= 0 else -d
-        d = ((b if b >= 0 else -b) >> 10) * r >> 10 << 10
+        d = ((b if b >= 0 else -b) >> 5) * r >> 10 << 5
         pulse[1] += d if b >= 0 else -d
+        return False
 
     # 100 Hz path ---------------------------------------------------------------------
     @micropython.native
@@ -658,6 +672,7 @@ class Device:
         self.up_ms = u
         if dt > MAX_TICK_MS:
             dt = MAX_TICK_MS
+        self.last_dt = dt
         if self.state != STATE_SAFE:
             d = (now - self.last_rx) & TICKS_MASK
             if d < TICKS_HALF and d > self.timeout:
