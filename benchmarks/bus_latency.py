@@ -1,10 +1,14 @@
-"""Issue 18: tracker -> robot node -> haptics setpoint over the Zenoh bus.
+"""Issues 18 and 26 §3: tracker -> robot node -> haptics setpoint over the Zenoh bus (layout v2).
+
+    python -m benchmarks.bus_latency            # every size (1/4/8 robots x 1/10/30 workers)
+    python -m benchmarks.bus_latency --quick    # 1x1 and 4x10, fewer cycles
+    python -m benchmarks --only bus             # the same rows in the benchmark table and results.json
 
 The cell's real node classes (cohaptics.cell: TrackerNode, RobotNode,
 HapticsNode), each with its own Zenoh client session, connected through a
 router on 127.0.0.1 (scouting off), all in this process so one clock times
-the whole path. One cycle, lock-step: the tracker publishes every worker's
-points (CHP2-signed); as soon as every robot's session has received them,
+the whole path. One cycle, lock-step: the tracker publishes one POINTS
+message for every worker (CHB2, echoing the robots' challenges); as soon as every robot's session has received it,
 each robot node steps (guard, APF against all workers, SimRobot, sealed
 state); as soon as every haptics session has every robot's state, each
 haptics node steps (verify, choose the most critical robot, render the
@@ -29,7 +33,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
-from typing import Any, Dict, List
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 
@@ -39,6 +43,7 @@ PERIOD_S = 0.01
 ROBOTS = (1, 4, 8)
 WORKERS = (1, 10, 30)
 TARGET = (4, 10)
+TARGETS = {TARGET: 5.0, (1, 1): 2.0}  # p99 ms (issue 26 §3)
 
 
 class _Held:
@@ -106,20 +111,24 @@ class BusCell:
         ep = "tcp/127.0.0.1:%d" % free_tcp_port()
         self.router = Router(BusConfig((ep,), (), "router")).start()
         bus, keys = BusConfig((), (ep,)), Keys("bench")
-        roster = Roster(tuple("w%d" % j for j in range(workers)), tuple("r%d" % i for i in range(robots)))
+        names = tuple("w%d" % j for j in range(workers))
+        # One haptics host for every worker (one HEALTH message per host and step).
+        roster = Roster(names, tuple("r%d" % i for i in range(robots)), hosts={"h0": names})
         ck = CellKeys.generate(roster)
         hands = _hands(workers)
         self.tracker = TrackerNode(bus, keys, {w: HandTracker(_Held(hands[j])) for j, w in enumerate(roster.workers)},
-                                   ck.tracker)
-        self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0), SimRobot(),
-                                 ck.tracker, ck.haptics, ck.robot[r]) for r in roster.robots]
-        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(w, roster, state_max_age=1.0), None, ck.robot,
-                                    ck.haptics[w]) for w in roster.workers]
+                                   ck.tracker, robots=roster.robots)
+        # Lock-step cycles hold every node for the others: ages and round
+        # trips would be faults; generous limits keep the nominal path timed.
+        self.robots = [RobotNode(bus, keys, RobotNodeConfig(r, roster, max_age=1.0, health_max_age=10.0, max_rtt=1.0),
+                                 SimRobot(), ck) for r in roster.robots]
+        self.haptics = [HapticsNode(bus, keys, HapticsNodeConfig(names, roster, state_max_age=1.0, max_rtt=1.0),
+                                    None, ck.robot, ck.haptics["h0"])]
         for n in [self.tracker, *self.robots, *self.haptics]:
             n.start()
         self.points_in = [_Counter(r.inbox) for r in self.robots]
         self.states_in = [_Counter(h.inbox) for h in self.haptics]
-        self.m, self.k = workers, 0
+        self.m, self.k = 1, 0  # POINTS messages per cycle: one per tracker (v1: one per worker)
         self.robot_cpu: List[float] = []
         self.haptics_cpu: List[float] = []
 
@@ -232,11 +241,12 @@ def rows(quick: bool = False) -> list[Row]:
     res = {s: measure(*s, cycles) for s in sizes}
     out: list[Row] = []
     for (n, m), r in res.items():
-        target = (n, m) == TARGET
-        met = (r["p99_ms"] <= 5.0 and r["misses"] == 0 and r["lost"] == 0) if target else None
+        limit = TARGETS.get((n, m))
+        target = limit is not None
+        met = (r["p99_ms"] <= limit and r["misses"] == 0 and r["lost"] == 0) if target else None
         out.append(Row(18, "bus tracker->setpoint %dx%d p99" % (n, m), r["p99_ms"], "ms", r["base_p99_ms"],
                        "same path, one process, no bus", r["base_p99_ms"] / r["p99_ms"] if r["p99_ms"] else None,
-                       "p99 <= 5 ms, no misses at 4x10" if target else "", met,
+                       "p99 <= %g ms, no misses at %dx%d" % (limit, n, m) if target else "", met,
                        "p50 %.2f ms (baseline %.2f); worst path > 10 ms in %d of %d cycles, %d lost; all nodes "
                        "serially in one process: p50 %.1f ms, %d cycles > 10 ms; CPU/step: robot node %.2f ms, "
                        "haptics node %.3f ms" % (r["p50_ms"], r["base_p50_ms"], r["misses"], r["cycles"], r["lost"],
@@ -265,9 +275,115 @@ def _linearity_rows(res: Dict[tuple, Dict[str, float]]) -> list[Row]:
     return rows_
 
 
-if __name__ == "__main__":  # pragma: no cover
+# --- the robot node's step in instructions (callgrind Ir: stable under load) --------------------------------------
+
+
+def _node_child(workers: int, steps: int, one_host: bool) -> None:
+    """Under callgrind: one robot node stepped in-process, fed each step what a
+    cell delivers (its tracker's POINTS and its hosts' HEALTH, echoing its
+    newest challenge); os.getppid() marks each step's own part."""
+    import os
+
+    from cohaptics.cell import bus as B
+    from cohaptics.cell.config import CellKeys, RobotNodeConfig, Roster
+    from cohaptics.cell.robot import RobotNode
+    from cohaptics.robot import SimRobot
+
+    names = tuple("w%d" % j for j in range(workers))
+    roster = Roster(names, ("r0", "r1", "r2", "r3"), hosts={"h0": names} if one_host else None)
+    ck, kx = CellKeys.generate(roster), B.Keys("bench")
+    node = RobotNode(B.BusConfig(connect=("tcp/127.0.0.1:9",)), kx,
+                     RobotNodeConfig("r0", roster, max_age=10.0, health_max_age=10.0, max_rtt=10.0), SimRobot(), ck)
+
+    class _Put:
+        raw = b""
+
+        def put(self, raw: bytes) -> None:
+            self.raw = raw
+
+    class _Session:
+        def declare_publisher(self, key: str) -> _Put:
+            return _Put()
+    node.session, node._pub = object(), _Put()  # no bus: the step's own work only
+    node._challenges.declare(_Session(), lambda h: h)
+    for host in node.hosts.values():
+        host.alive = True
+    hands = _hands(workers)
+    tracker = B.Sealer(ck.tracker["tracker"])
+    hosts = {h: B.Sealer(ck.haptics[h]) for h in roster.host_names}
+
+    def deliver() -> None:  # each sender echoes the newest nonce the robot sent it
+        def echo(kind: str, name: str) -> list:
+            got = B.decode_challenge(node._challenges._pubs[(kind, name)].raw)
+            return [got[1]] if got else []
+        body = B.encode_points(time.monotonic(), dict(zip(names, hands)), 1)
+        node._points.put("tracker", tracker.seal(B.KIND_POINTS, kx.points("tracker"), body, echo("tracker", "tracker")))
+        for h, sealer in hosts.items():
+            rep = [{"worker": w, "cued": True, "reason": "cues confirmed", "robot": "r0", "d": 0.5}
+                   for w in roster.workers_on(h)]
+            node._reports.put(h, sealer.seal(B.KIND_HEALTH, kx.health(h), B.encode_health(rep), echo("haptics", h)))
+    for _ in range(30):
+        deliver()
+        node.step()
+    os.getppid()
+    for _ in range(steps):
+        deliver()
+        os.getppid()
+        node.step()
+        os.getppid()
+    if node.last.unknown or node.last.haptics_lost:
+        raise SystemExit("the measured steps were not on the nominal path: %s" % node.last.unknown)
+
+
+def node_ir(workers: int, one_host: bool, steps: int = 40) -> float:
+    """Ir of one robot-node step (median-free: callgrind counts are exact to ~0.1 %)."""
     import sys
+
+    from .instructions import callgrind
+
+    cmd = [sys.executable, "-m", "benchmarks.bus_latency", "--node-child", str(workers), str(steps),
+           "one" if one_host else "each"]
+    parts, _ = callgrind(cmd, marker="getppid")
+    per_step = parts[2::2][:steps]
+    return sum(per_step) / len(per_step)
+
+
+V1_ROBOT_STEP_IR = {1: 1.21e6, 10: 3.41e6}  # layout v1 (4bd37fc), the same step under the same script
+
+
+def ir_rows(quick: bool = False) -> list[Row]:
+    """The robot node's step in Ir: one health host for all workers against
+    one per worker (v1's message pattern) in this run; v1's own figure in the note."""
+    out = []
+    for m in (1, 10):
+        one, each = node_ir(m, True), node_ir(m, False)
+        out.append(Row(26, "robot node step, %d worker%s, Ir" % (m, "" if m == 1 else "s"), one, "Ir", each,
+                       "same step, a HEALTH message per worker", each / one, "<= 0.5 x layout v1's %.2fM Ir"
+                       % (V1_ROBOT_STEP_IR[m] / 1e6), one <= 0.5 * V1_ROBOT_STEP_IR[m],
+                       "layout v1 took %.2fM Ir for the same step (measured once, commit 4bd37fc): %.0f %% of it"
+                       % (V1_ROBOT_STEP_IR[m] / 1e6, 100.0 * one / V1_ROBOT_STEP_IR[m])))
+    return out
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    import argparse
 
     from .common import format_table
 
-    print(format_table(rows("--quick" in sys.argv)))
+    p = argparse.ArgumentParser(prog="python -m benchmarks.bus_latency", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="1x1 and 4x10 only, 60 cycles each (figures mean little)")
+    p.add_argument("--instructions", action="store_true",
+                   help="only the robot node's step in callgrind Ir (needs valgrind: apt-get install valgrind)")
+    p.add_argument("--node-child", nargs=3, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.node_child:
+        w, n, hosts = args.node_child
+        _node_child(int(w), int(n), hosts == "one")
+        return 0
+    print(format_table(ir_rows(args.quick) if args.instructions else rows(args.quick)))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
