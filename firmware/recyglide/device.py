@@ -110,8 +110,7 @@ class Device:
         except Exception:
             self.flags |= P.FLAG_CONFIG_DEFAULTED
         self.player = Player(self.bank)  # ticks_diff inline: the 2**30 wrap of every port
-        # Motion (see the header): points in 0.01 mm, pulses in ns.
-        self.target = array("i", [0, 0])  # servo pulses of the goal
+        self.target = array("i", [0, 0])  # servo pulses of the goal (motion: points 0.01 mm, pulses ns)
         self.pulse = array("i", [0, 0])  # servo outputs: the commanded point's pulses
         self.nxt = array("i", [0, 0])  # the next step's pulses (scratch)
         self.at = array("i", [0, 0])  # contact the goal commands (STATUS), after clamping

@@ -118,7 +118,8 @@ def test_1000_setpoints_without_response_all_reach_the_actuators_in_order(centra
             try:
                 await dev.set_config("slew_deg_s", 3000)  # with response
                 await dev.set_config("contact_speed_mm_s", 300)  # each setpoint below is one tick away
-                await dev.send_setpoint(0.0, 0.0, "off")
+                for _ in range(6):  # one tick per setpoint here: let the contact get there from home (3 mm)
+                    await dev.send_setpoint(0.0, 0.0, "off")
                 await dev.get_status()
                 await probe.clear_trace()
                 setpoints = [(i * STEP, (i % 5) * 3) for i in range(N_SETPOINTS)]  # depth steps <= 1.2 mm
