@@ -32,7 +32,7 @@ from .validate import DeviceArgumentError, device_id_bytes
 __all__ = ["DeviceOptions", "LinkState", "STAT_NAMES"]
 
 STAT_NAMES = ("frames_rx", "bad_events", "bad_tags", "unmatched", "setpoints_sent", "device_errors", "reconnects",
-              "reboots", "heartbeats", "setpoints_rejected", "session_losses", "reauths")
+              "reboots", "heartbeats", "setpoints_rejected", "session_losses", "reauths", "renewals_deferred")
 
 
 @dataclass(frozen=True)

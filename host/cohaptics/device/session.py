@@ -37,6 +37,11 @@ log = logging.getLogger("cohaptics.device")
 # ~80 s of streaming at 100 Hz, so the handshake has time to succeed.
 REKEY_MARGIN = 8192
 _SESSION_GONE = (P.ERR_NOT_AUTHENTICATED, P.ERR_AUTH_FAILED)
+# At most one renewal a second: a relay injecting plain frames (a STATUS
+# outside the session, a NOT_AUTHENTICATED) cannot make the host redo its
+# handshake once per frame. The device counts as not connected meanwhile,
+# so the haptics-lost policy holds the robot.
+RENEW_MIN_GAP_S = 1.0
 
 
 class IdentityError(AuthError):
@@ -69,6 +74,7 @@ class Session:
         self.identity: Optional[bytes] = None  # the id of the first session: later ones must match
         self.current: Optional[HostSession] = None
         self.reauth_task: Optional["asyncio.Task[Any]"] = None
+        self._renewed_at: Optional[float] = None  # loop time the last renewal began (RENEW_MIN_GAP_S)
 
     def bind(self, lifecycle: Lifecycle) -> None:
         """The connection, built on top of this part."""
@@ -260,6 +266,11 @@ class Session:
         assert life is not None
         delay, longest = ln.options.backoff
         attempts = 0
+        wait = self._renewed_at + RENEW_MIN_GAP_S - ln.now() if self._renewed_at is not None else 0.0
+        if wait > 0:
+            ln.stats["renewals_deferred"] += 1
+            await asyncio.sleep(wait)
+        self._renewed_at = ln.now()
         while not ln.closed:
             try:
                 rec = await self._requests.request(P.OP_GET_CAPS, link=False)
