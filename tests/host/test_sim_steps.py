@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from cohaptics.sim import runner
+from cohaptics.sim.perception import Sighting
 from cohaptics.sim.worker import Percept, TaskAction, TaskWorker, WorkerParams, WorkerTask
 
 DT = 0.01
@@ -23,9 +24,9 @@ def _worker(feedback=True, visual=False, **kw):
 def test_perceive_sees_a_close_tcp_and_nothing_far_away():
     w = _worker(feedback=False, visual=True, visual_notice_prob=1.0)
     hand = w.position.copy()
-    assert w._perceive(1.0, DT, None, hand + [0.3, 0, 0]) == (False, 0.0, False, False)
+    assert w._perceive(1.0, DT, None, Sighting(1.0, tuple(hand + [0.3, 0, 0]), 0.0)) == (False, 0.0, False, False)
     assert w.felt_time == 0.0 and w._fix is None
-    felt, want, alarm, visual = w._perceive(1.0, DT, None, hand + [0.1, 0, 0])
+    felt, want, alarm, visual = w._perceive(1.0, DT, None, Sighting(1.0, tuple(hand + [0.1, 0, 0]), 0.0))
     assert (felt, alarm, visual) == (True, True, True) and want == w.p.visual_retreat
     assert w._fix[0] == 1.0 and w._last_felt == 1.0 and w.felt_time == DT
     assert w.reactions == 0 and w._pending is None  # perceiving decides nothing
@@ -41,21 +42,28 @@ def test_perceive_ignores_the_device_without_feedback():
 def test_react_suspends_once_and_retreats_only_for_more_clearance():
     w = _worker()
     w._pending = (1.0, 0.08, False, False)
-    w._react(1.0, None)
+    w._react(1.0)
     assert w._pending is None and w._suspended and w._suspended_since == 1.0
     assert w.reactions == 1 and w._planned == 0.08 and len(w._subs) == 1
     w._pending = (1.2, 0.05, True, False)  # less than already planned: no new retreat
-    w._react(1.2, None)
+    w._react(1.2)
     assert w._suspended_since == 1.0 and w.reactions == 1 and w.visual_reactions == 0 and len(w._subs) == 1
-    w._pending = (1.3, 0.12, True, True)  # more, seen: a visual reaction and a fix of the TCP
-    w._react(1.3, np.array([-0.8, 0.0, 0.2]))
-    assert w.visual_reactions == 1 and w._planned == 0.12 and w._fix[0] == 1.3
+    w._pending = (1.3, 0.12, True, True)  # more, after a look-up: a visual reaction, a fix from the look
+    w._look_since = 1.25
+    w._sighting = Sighting(1.28, (-0.8, 0.0, 0.2), 5.0)  # seen during the look
+    w._react(1.3)
+    assert w.visual_reactions == 1 and w._planned == 0.12 and w._fix[0] == 1.28 and w._look_since is None
+    w._pending = (1.5, 0.2, True, True)
+    w._look_since = 1.45
+    w._sighting = Sighting(1.40, (-0.7, 0.0, 0.2), 5.0)  # older than the look: not a fix from it
+    w._react(1.5)
+    assert w._fix[0] == 1.28
 
 
 def test_maybe_resume_waits_until_calm_then_starts_from_the_retreat():
     w = _worker()
     w._pending = (1.0, 0.08, False, False)
-    w._react(1.0, None)
+    w._react(1.0)
     off = w._offset(1.0)
     assert w._maybe_resume(1.0, 0.0, False, off) is off and w._suspended  # a retreat under way
     w._last_felt = 1.0

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cohaptics.errors import ConfigError
+from cohaptics.sim.perception import Sighting
 from cohaptics.sim.worker import (
     MODEL_NOTICE,
     CirclingWorker,
@@ -70,12 +71,18 @@ def _worker(feedback=True, visual=False, seed=0, **kw):
                       rng_task=np.random.default_rng(seed + 100), rng_react=rng, start_index=0)
 
 
+def _seen(t, tcp):
+    """A sighting of the TCP exactly where it is, now: these tests check what
+    the worker decides on a given percept (the perception model has its own)."""
+    return None if tcp is None else Sighting(t, tuple(np.asarray(tcp, float).tolist()), 0.0)
+
+
 def _run(w, seconds, percept=None, tcp=FAR_TCP, t0=0.0):
     xs = []
     for k in range(int(round(seconds / DT))):
         t = t0 + (k + 1) * DT
         pc = percept(t) if callable(percept) else percept
-        xs.append(w.step(t, DT, pc, tcp(t) if callable(tcp) else tcp).copy())
+        xs.append(w.step(t, DT, pc, _seen(t, tcp(t) if callable(tcp) else tcp)).copy())
     return np.array(xs)
 
 

@@ -35,6 +35,7 @@ import numpy as np
 from cohaptics.control import Goal
 from cohaptics.errors import CohapticsError
 from cohaptics.sim.scenarios import TOOL_DOWN, CollabCell, ViaPointTracker, Waypoint, collab_waypoints, collab_worker_task
+from cohaptics.sim.perception import Vision, VisionParams, eyes_of
 from cohaptics.sim.worker import MODEL_NOTICE, Percept, TaskWorker, WorkerParams, WorkerTask
 
 __all__ = [
@@ -217,19 +218,22 @@ class SimWorker:
     Each step it gets what its RecyGlide rendered (a :class:`Percept`, from
     the device's status: what the firmware commands, never the host's
     intent) and the TCP (cell frame) of the robot its haptics node renders,
+    which it sees only through its perception model (sim/perception.py),
     and returns its true hand position (cell frame). The tracker adds its
     own noise; this is ground truth."""
 
     def __init__(self, spec: WorkerSpec, layout: CellLayout, params: WorkerParams | None = None) -> None:
         self.spec = spec
         ss = np.random.SeedSequence(spec.seed)
-        rng_task, rng_react = (np.random.default_rng(s) for s in ss.spawn(2))
+        rng_task, rng_react, rng_vision = (np.random.default_rng(s) for s in ss.spawn(3))
         self.model = TaskWorker(params or WorkerParams(), spec.task(layout.robots), feedback=layout.feedback,
                                 rng_task=rng_task, rng_react=rng_react)
+        self._see = eyes_of(Vision(VisionParams(), rng_vision), self.model)  # the worker sees only through it
         self.hand = self.model.position.copy()
 
     def step(self, t: float, dt: float, percept: Percept | None, tcp: np.ndarray | None) -> np.ndarray:
-        self.hand = self.model.step(t, dt, percept, None if tcp is None else np.asarray(tcp, float))
+        sighting = None if tcp is None else self._see(t, np.asarray(tcp, float))
+        self.hand = self.model.step(t, dt, percept, sighting)
         return self.hand
 
     @property

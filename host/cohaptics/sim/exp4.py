@@ -27,6 +27,7 @@ from cohaptics.control.ssm import SSMConfig, SSMLayer, protective_distance
 from .metrics import path_length, summarize
 from .runner import DT, Progress, RunTrace, _robot_loop, open_device, run_exp3, run_jobs, seed_streams
 from .scenarios import Exp3Scenario, collab_waypoints, collab_worker_task
+from .perception import Vision, eyes_of
 from .worker import TaskWorker
 
 __all__ = ["CONDITIONS", "Exp4Scenario", "run_exp4", "exp4_run_metrics", "run_experiment4"]
@@ -59,7 +60,7 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
     if condition not in CONDITIONS:
         raise ValueError("experiment 4 condition must be one of %s, got %r" % (", ".join(CONDITIONS), condition))
     e3 = scn.exp3
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)  # the same streams as experiment 3
+    rng_task, rng_react, rng_tracker, _, rng_vision = seed_streams(seed, 5)  # the same streams as experiment 3
     worker = TaskWorker(e3.worker, collab_worker_task(), feedback=condition.endswith("+haptics"),
                         rng_task=rng_task, rng_react=rng_react)
     ssm_on = "ssm" in condition
@@ -69,7 +70,8 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
                            start=np.asarray(e3.cell.home, float), waypoints=collab_waypoints(e3.cell, e3.objects),
                            v_ref=e3.v_ref, worker=worker, device=dev, tracker_noise=e3.tracker_noise,
                            rng_tracker=rng_tracker, max_time=e3.max_time, settle=0.0, progress=None,
-                           ssm=SSMLayer(scn.ssm) if ssm_on else None, position_only=condition.startswith("ssm"))
+                           ssm=SSMLayer(scn.ssm) if ssm_on else None, position_only=condition.startswith("ssm"),
+                           see=eyes_of(Vision(e3.vision, rng_vision), worker))
     finally:
         dev.close()
 

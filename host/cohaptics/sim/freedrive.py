@@ -143,6 +143,13 @@ class GuidingWorker:
         return self._vel.copy() if self.phase == "push" else None
 
 
+def _held_tcp(t: float, tcp: np.ndarray) -> np.ndarray:
+    """The scripted hand of this experiment is told where the arm is (it
+    reaches for it and then holds it: the grip, not vision, tells it). It is
+    not the task worker: the task worker sees only through perception.py."""
+    return tcp
+
+
 def run_freedrive(condition: str, seed: int = 0, scenario: FreeDriveScenario | None = None) -> RunTrace:
     """One run (``with`` / ``without`` the display)."""
     if condition not in ("with", "without"):
@@ -156,7 +163,8 @@ def run_freedrive(condition: str, seed: int = 0, scenario: FreeDriveScenario | N
         tr = _robot_loop(experiment="freedrive", condition=condition, seed=seed, apf=e2.apf, render=e2.render,
                          start=np.asarray(e2.A, float), waypoints=[Waypoint(tuple(e2.B), 0.0, True, 1, "B")],
                          v_ref=e2.v_ref, worker=worker, device=dev, tracker_noise=e2.tracker_noise,
-                         rng_tracker=rng_tracker, max_time=scn.max_time, settle=e2.settle, progress=None)
+                         rng_tracker=rng_tracker, max_time=scn.max_time, settle=e2.settle, progress=None,
+                         see=_held_tcp)
     finally:
         dev.close()
     tr.info["events"] = dict(worker.events)

@@ -59,6 +59,7 @@ from .scenarios import (
     collab_worker_task,
     ik_pose,
 )
+from .perception import Vision, eyes_of
 from .worker import CirclingWorker, Percept, TaskWorker
 from cohaptics.telemetry import Cycle, Event
 
@@ -504,7 +505,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 tracker_noise: float, rng_tracker: np.random.Generator, max_time: float, settle: float,
                 progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
                 position_only: bool = False, whole_body: bool = False, recorder: Any = None,
-                log_hz: float = 10.0, telemetry: Any = None) -> RunTrace:
+                log_hz: float = 10.0, telemetry: Any = None,
+                see: Callable[[float, np.ndarray], Any] | None = None) -> RunTrace:
     """One run of the 100 Hz loop (:func:`_run_steps`), traced. ssm: an SSM
     layer limiting the controller's output; position_only: the controller
     ignores the hand (the APF's position controller; with ``ssm`` that is
@@ -515,7 +517,9 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     renderer and the SSM layer use it too (the smaller of it and the TCP
     distance). recorder: an McapRecorder the run streams into (nothing
     kept in memory; see _Recorder). telemetry: other sinks fed every step
-    (:mod:`cohaptics.telemetry`: the live view, LSL)."""
+    (:mod:`cohaptics.telemetry`: the live view, LSL). see: what the worker
+    gets of the robot each step, from (t, true TCP): its perception model
+    (:func:`cohaptics.sim.perception.eyes_of`; None: it sees nothing)."""
     kin_robot = SimRobot()
     robot = SimRobot(q0=ik_pose(kin_robot.kinematics, start, TOOL_DOWN))
     if worker is None or position_only:
@@ -535,7 +539,7 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                             noise=_noise_rows(rng_tracker, tracker_noise).__next__ if tracker_noise > 0 else None,
                             whole_body=whole_body, progress=progress,
                             label="%s/%s seed %d" % (experiment, condition, seed),
-                            report=_StepReport(telemetry) if telemetry else None)
+                            report=_StepReport(telemetry) if telemetry else None, see=see or eyes_of(None, None))
     completed = via.done
     trace = rec.trace(experiment, condition, seed, task_time=via.done_time - settle if completed else math.nan,
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
@@ -551,11 +555,14 @@ def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, v
                hold: Goal, device: DeviceLink, worker: TaskWorker | None, rec: _Recorder, wb_log: list, *,
                settle: float, tail: float, max_time: float, noise: Callable[[], np.ndarray] | None,
                ssm: SSMLayer | None, position_only: bool, whole_body: bool, progress: Progress | None,
-               label: str, report: "_StepReport | None" = None) -> int:
+               label: str, report: "_StepReport | None" = None,
+               see: Callable[[float, np.ndarray], Any] = eyes_of(None, None)) -> int:
     """The 100 Hz steps, ``hold`` until ``settle``, on to ``tail`` s after the
     last via point (or ``max_time``): tracker sample (hand + ``noise()``) ->
     controller -> renderer -> device -> robot -> worker, recorded into
-    ``rec``. Returns the steps on which the device's cue health was not OK."""
+    ``rec``; the worker sees the robot only through ``see`` (its perception
+    model, perception.eyes_of). Returns the steps on which the device's cue
+    health was not OK."""
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
@@ -622,7 +629,7 @@ def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, v
             if worker is not None:
                 add_hand(hand.tolist())
         if worker is not None:
-            hand = worker.step(t + DT, DT, pc, x)
+            hand = worker.step(t + DT, DT, pc, see(t + DT, x))
         if progress is not None and k % 50 == 0:
             progress.update(t, "%s t=%5.1f s" % (label, t))
     return lost_steps
@@ -737,7 +744,7 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
     if condition not in ("none", "without", "with"):
         raise CohapticsError("experiment 3 condition must be none, without or with, got %r" % (condition,))
     scn = scenario or Exp3Scenario()
-    rng_task, rng_react, rng_tracker, rng_link = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, rng_link, rng_vision = seed_streams(seed, 5)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker, collab_worker_task(), feedback=(condition == "with"),
@@ -754,7 +761,8 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
                            v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
                            rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress,
                            whole_body=bool(getattr(scn, "whole_body", False)), recorder=recorder,
-                           log_hz=scn.log_hz, telemetry=telemetry)
+                           log_hz=scn.log_hz, telemetry=telemetry,
+                           see=eyes_of(Vision(scn.vision, rng_vision), worker))
     finally:
         if own:
             dev.close()
@@ -767,7 +775,7 @@ def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None
     if condition not in ("none", "static", "with"):
         raise CohapticsError("experiment 2 condition must be none, static or with, got %r" % (condition,))
     scn = scenario or Exp2Scenario()
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, _, rng_vision = seed_streams(seed, 5)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker.replace(jitter_sd=0.0 if condition == "static" else scn.worker.jitter_sd),
@@ -780,7 +788,7 @@ def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None
                            start=np.asarray(scn.A, float), waypoints=[Waypoint(tuple(scn.B), 0.0, True, 1, "B")],
                            v_ref=scn.v_ref, worker=worker, device=dev, tracker_noise=scn.tracker_noise,
                            rng_tracker=rng_tracker, max_time=scn.max_time, settle=scn.settle, progress=progress,
-                           recorder=recorder, log_hz=scn.log_hz)
+                           recorder=recorder, log_hz=scn.log_hz, see=eyes_of(Vision(scn.vision, rng_vision), worker))
     finally:
         if own:
             dev.close()

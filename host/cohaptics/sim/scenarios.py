@@ -35,6 +35,7 @@ from cohaptics.control import APFConfig, Goal, RenderConfig
 from cohaptics.robot import HOME_Q, Kinematics
 from cohaptics.robot.kinematics import dls_solve, orientation_error
 
+from .perception import VisionParams
 from .worker import TaskAction, WorkerParams, WorkerTask
 
 __all__ = [
@@ -313,6 +314,7 @@ class Exp3Scenario:
     apf: APFConfig = field(default_factory=lambda: sim_apf_config())
     render: RenderConfig = field(default_factory=RenderConfig)  # 0.40 -> 0.20 m window
     worker: WorkerParams = field(default_factory=WorkerParams)
+    vision: VisionParams = field(default_factory=VisionParams)  # what the worker sees of the robot
     v_ref: float = 0.2  # m/s cruise speed of the task (paper: max TCP speed 0.2 m/s)
     log_hz: float = 10.0  # paper: data collected at 10 Hz
     tracker_noise: float = 0.001  # m, sd of the simulated tracker (per axis)
@@ -337,6 +339,7 @@ class Exp2Scenario:
     # The worker has nothing else to do and was told to avoid the TCP by the
     # feel of the display: every felt cue is acted on (react_cue = 0).
     worker: WorkerParams = field(default_factory=lambda: WorkerParams(react_cue=0.0))
+    vision: VisionParams = field(default_factory=VisionParams)
     v_ref: float = 0.2
     settle: float = 1.0  # s before the robot starts
     log_hz: float = 10.0

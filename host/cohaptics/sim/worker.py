@@ -23,10 +23,16 @@ the reason for the choice. The model has three parts:
    While reacting the task is suspended; once nothing has been felt for a
    resume delay, or after ``suspend_max`` with only a mild cue left
    (habituation), the hand goes back to its task.
-3. **Without haptics.** The worker does not perceive the robot's distance; only
-   when the TCP comes within ``visual_notice_distance`` may they notice it
-   (with a probability per approach, after a longer visual reaction time)
-   and pull back by a fixed amount.
+3. **Vision (both conditions; the only channel without haptics).** The worker
+   sees the robot only through :mod:`cohaptics.sim.perception` (latency,
+   one percept per fixation, a field of view around where it looks, a
+   localisation error): :meth:`TaskWorker.step` takes a
+   :class:`~cohaptics.sim.perception.Sighting`, never the true TCP. Only when
+   the SEEN TCP is within ``visual_notice_distance`` of the hand may the
+   worker notice it (with a probability per approach, after a longer visual
+   reaction time) and pull back by a fixed amount. It looks where its hand
+   is going (its task target); after an alarming cue it looks at its own
+   hand (a "look-up"), and a sighting from that look is its visual fix.
 
 The blindfolded circling worker of experiment 1 is :class:`CirclingWorker`.
 
@@ -44,6 +50,8 @@ import numpy as np
 
 from cohaptics.errors import ConfigError
 from cohaptics.params import DictParams
+
+from .perception import Sighting
 
 __all__ = [
     "MODEL_NOTICE",
@@ -217,9 +225,14 @@ class WorkerTask:
     actions: tuple
     start: str
     shoulder: tuple = (-1.35, -0.15, 0.45)
+    eye_above_shoulder: float = 0.27  # geom.: m from the shoulder up to the eyes (adult, seated at a table)
 
     def point(self, name: str) -> np.ndarray:
         return np.asarray(self.points[name], dtype=float)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return np.asarray(self.shoulder, dtype=float) + np.array([0.0, 0.0, self.eye_above_shoulder])
 
 
 def min_jerk(tau: float) -> float:
@@ -271,6 +284,7 @@ class TaskWorker:
         self.rt = rng_task
         self.rr = rng_react
         self.shoulder = np.asarray(task.shoulder, dtype=float)
+        self.eye = task.eye
         n = len(task.actions)
         self.idx = int(self.rt.integers(n)) if start_index is None else int(start_index) % n
         p0 = task.point(task.start)
@@ -300,6 +314,8 @@ class TaskWorker:
         # (time, TCP position), the own task motion (filtered velocity of the
         # planned hand path) and the retreat direction of this episode
         self._fix: tuple[float, np.ndarray] | None = None
+        self._sighting: Sighting | None = None  # what the worker sees of the robot now (perception.py)
+        self._look_since: float | None = None  # looking at its own hand since (a look-up after a cue)
         self._vel = np.zeros(3)
         self._prev_base = p0.copy()
         self._away: np.ndarray | None = None
@@ -410,16 +426,27 @@ class TaskWorker:
         return _lognormal(self.rr, p.rt_tactile_median, p.rt_sigma, p.rt_tactile_min, p.rt_tactile_max)
 
     # --- one step ----------------------------------------------------------------------------------
-    def step(self, t: float, dt: float, percept: Percept | None, tcp: np.ndarray | None) -> np.ndarray:
+    def gaze_point(self) -> np.ndarray:
+        """Where the worker looks (base frame): its own hand during a
+        look-up, else the target of its task motion (gaze leads the hand to
+        the next action's target, Land & Hayhoe 2001)."""
+        return self.position if self._look_since is not None else self._to
+
+    def step(self, t: float, dt: float, percept: Percept | None, sighting: Sighting | None) -> np.ndarray:
         """Advance to time t (s) and return the hand position (base frame, m).
 
         percept: the device's rendering now (ignored without feedback);
-        tcp: the TCP position the worker may see (late visual notice)."""
-        felt, want, alarm, visual = self._perceive(t, dt, percept, tcp)
+        sighting: what the worker sees of the robot (perception.Vision), or
+        None when it is out of view. The true robot state is refused: the
+        worker perceives only through the perception model."""
+        if sighting is not None and not isinstance(sighting, Sighting):
+            raise TypeError("TaskWorker.step takes a perception.Sighting (what the worker sees), not %s: "
+                            "pass the true state through cohaptics.sim.perception.Vision" % type(sighting).__name__)
+        felt, want, alarm, visual = self._perceive(t, dt, percept, sighting)
         if self._pending is None and felt and want > 0.0:
             self._decide(t, want, alarm, visual)
         if self._pending is not None and t >= self._pending[0]:
-            self._react(t, tcp)
+            self._react(t)
         off = self._offset(t)
         if self._suspended:
             self.suspended_time += dt
@@ -429,7 +456,7 @@ class TaskWorker:
         return self._place_hand(t, dt, off)
 
     def _perceive(self, t: float, dt: float, percept: Percept | None,
-                  tcp: np.ndarray | None) -> tuple[bool, float, bool, bool]:
+                  sighting: Sighting | None) -> tuple[bool, float, bool, bool]:
         """What the worker notices now: (felt, want, alarm, visual) -- a cue
         felt (or the robot seen), the retreat it asks for (m), whether it is
         an alarm, whether the retreat comes from seeing the robot."""
@@ -440,15 +467,17 @@ class TaskWorker:
         visual = False
         if self.feedback and percept is not None:
             felt, want, alarm = self._felt(percept)
-        if self.visual and tcp is not None:
-            v = self.position - tcp
+        self._sighting = sighting if self.visual else None
+        if self.visual and sighting is not None:
+            seen = sighting.vector()
+            v = self.position - seen
             d = math.sqrt(float(v.dot(v)))  # = np.linalg.norm(v), without its overhead
             if d < p.visual_notice_distance:
                 if not self._visual_episode:
                     self._visual_episode = True
                     self._visual_noticed = bool(self.rr.uniform() < p.visual_notice_prob)
                 if self._visual_noticed:
-                    self._fix = (t, np.array(tcp, dtype=float))  # seen: a visual fix
+                    self._fix = (sighting.t, seen)  # seen (with its error and latency): a visual fix
                     felt = alarm = True
                     if p.visual_retreat > want:
                         want = p.visual_retreat
@@ -463,14 +492,18 @@ class TaskWorker:
             self._missed = 0.0
         return felt, want, alarm, visual
 
-    def _react(self, t: float, tcp: np.ndarray | None) -> None:
+    def _react(self, t: float) -> None:
         """The pending reaction fires: suspend the task (once per episode)
         and add a retreat submovement for what the cue asks beyond the
-        retreat already planned."""
+        retreat already planned. After a look-up, a sighting taken since the
+        look began is a visual fix (none if the robot was out of view)."""
         _, want_c, was_visual, look = self._pending
         self._pending = None
-        if look and tcp is not None:
-            self._fix = (t, np.array(tcp, dtype=float))  # it looked up: a visual fix
+        if look:
+            s = self._sighting
+            if s is not None and self._look_since is not None and s.t >= self._look_since:
+                self._fix = (s.t, s.vector())
+            self._look_since = None
         if not self._suspended:
             here = self._base(t)
             self._from = here.copy()
@@ -567,6 +600,8 @@ class TaskWorker:
             rt += float(self.rr.uniform(p.distraction_delay_min, p.distraction_delay_max))
             self.distractions += 1
         self._pending = (t + rt, target, visual, look)
+        if look:
+            self._look_since = t  # eyes to the own hand until the reaction fires
         self.reaction_times.append(rt)
         if not self._suspended:
             self._resume_after = _lognormal(self.rr, p.resume_delay_median, p.resume_delay_sigma)
