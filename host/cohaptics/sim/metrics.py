@@ -50,6 +50,7 @@ __all__ = [
     "exp1_metrics",
 ]
 
+ENCOUNTER_M = 0.15  # m: "the hand within 15 cm of the TCP", the encounter rate's threshold (issue 23 §2)
 BRANCH_CODES = {"position": 0, "collision_I": 1, "collision_II": 2, "fdcm": 3, "protective_stop": 4}
 BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
 AVOID_CODES = (1, 2)
@@ -122,6 +123,9 @@ def collab_metrics(t: np.ndarray, tcp: np.ndarray, d: np.ndarray, branch: np.nda
         "time_protective_stop_s": time_in(branch, (4,), dt),
         "path_m": path,
         "task_time_s": float(task_time),
+        # the designed encounter (scenarios.collab_worker_task): how often and how long the hand was close
+        "encounter": bool(min_distance(d) < ENCOUNTER_M),
+        "time_within_15cm_s": float(np.count_nonzero(np.asarray(d, float) < ENCOUNTER_M) * dt),
     }
     out["extra_path_m"] = path - reference_path if reference_path is not None else math.nan
     return out
@@ -234,7 +238,7 @@ def paired_test(metric: str, a: Sequence[float], b: Sequence[float], *, larger_i
 
 EXP3_KEYS = ("min_distance_m", "share_under_d_at", "share_under_d_at_all_samples", "samples_under_window",
              "time_avoiding_s", "time_collision_I_s", "time_collision_II_s", "time_fdcm_s", "extra_path_m",
-             "path_m", "task_time_s")
+             "path_m", "task_time_s", "encounter", "time_within_15cm_s")
 EXP2_KEYS = ("min_distance_m", "time_avoiding_s", "time_fdcm_s", "extra_path_m", "path_m", "task_time_s")
 
 # Paired tests reported when there are several seeds: (metric, larger is better).

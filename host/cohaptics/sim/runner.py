@@ -526,7 +526,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
         apf = apf.replace(allow_empty=True)
     ctrl = APFController(apf, robot.kinematics)
     x0 = robot.read_state().tcp_position.copy()
-    via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN)
+    via = ViaPointTracker(x0, waypoints, v_ref=v_ref, orientation=TOOL_DOWN,
+                          on_waypoint=getattr(worker, "cell_signal", None))  # the cell's "part arriving" light
     rec = _Recorder(recorder)
     rec.begin(experiment, condition, seed, 0 if worker is None else 1, log_hz=log_hz, d_at=apf.d_at,
               d_act=apf.d_act, window_far=render.window_far, device=device.name)

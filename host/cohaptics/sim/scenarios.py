@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -108,7 +108,8 @@ class ViaPointTracker:
     def __init__(self, start: Sequence[float], waypoints: Sequence[Waypoint], *, v_ref: float = 0.2,
                  a_ref: float = 0.5, lookahead: float | None = None, tol: float = 0.003, blend: float = 0.03,
                  settle_tol: float = 0.01, settle_speed: float = 0.005, settle_time: float = 0.5,
-                 orientation: np.ndarray | None = None) -> None:
+                 orientation: np.ndarray | None = None,
+                 on_waypoint: Callable[[float, str], None] | None = None) -> None:
         if not waypoints:
             raise ValueError("ViaPointTracker needs at least one waypoint")
         self.wps = list(waypoints)
@@ -117,6 +118,7 @@ class ViaPointTracker:
         self._still_since: float | None = None
         self._last: tuple[float, np.ndarray] | None = None
         self.R = orientation
+        self.on_waypoint = on_waypoint  # told (t, name) when the move to a via-point starts (the cell's signal)
         self.i = 0
         self._start(np.asarray(start, dtype=float))
         self._dwell_until: float | None = None
@@ -195,6 +197,8 @@ class ViaPointTracker:
         prev = self.E
         self.i += 1
         self._start(prev)
+        if self.on_waypoint is not None:
+            self.on_waypoint(t, self.wps[self.i].name)
 
 
 def path_of_waypoints(start: Sequence[float], wps: Sequence[Waypoint]) -> float:
@@ -273,7 +277,13 @@ def collab_worker_task() -> WorkerTask:
     pattern, dropped into the shared cube box) and measure two cylinders
     (pick one, measure it with a caliper in front of the body, drop it into
     the shared cylinder box). Points are where the right wrist (the tracker)
-    is; one cycle of the list takes about 35 s."""
+    is; one cycle of the list takes about 35 s.
+
+    The encounter is designed, not left to the seed: the cell signals each
+    part the robot brings to a shared box (a stack light as the TCP starts
+    down into the box) and the worker reaches into that box to take it out
+    (``takt``, after ``takt_delay_min..max``): four crossings of the robot's
+    path per run, at the box, while the TCP comes down, releases and leaves."""
     points = {
         "bin": (-1.00, 0.24, 0.08),
         "assemble": (-0.93, 0.05, 0.13),
@@ -290,7 +300,9 @@ def collab_worker_task() -> WorkerTask:
         TaskAction("rest", 2.0), TaskAction("cylinders", 1.5), TaskAction("measure", 5.0),
         TaskAction("cylinder box", 1.0), TaskAction("rest", 2.0),
     )
-    return WorkerTask(points, actions, "rest", shoulder=(-1.35, -0.15, 0.45))
+    takt = (("release cube 1", "cube box"), ("release cube 2", "cube box"),
+            ("release cylinder 1", "cylinder box"), ("release cylinder 2", "cylinder box"))
+    return WorkerTask(points, actions, "rest", shoulder=(-1.35, -0.15, 0.45), takt=takt)
 
 
 def sim_apf_config(**changes: Any) -> APFConfig:

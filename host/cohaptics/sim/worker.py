@@ -140,6 +140,10 @@ class WorkerParams(DictParams):
     max_retries: int = 2  # retreats from the same reach after which the worker skips it
     wait_while_cued: bool = True  # with feedback: a new reach waits while a cue is felt
     wait_max: float = 2.0  # s, longest such wait
+    # --- the designed encounter (experiment 3, scenarios.collab_worker_task) -----------------
+    takt_delay_min: float = 0.5  # geom.: s from the cell's "part arriving" signal to the reach for
+    takt_delay_max: float = 2.5  # the part: the hand arrives while the TCP comes down, releases and
+    # leaves (descent 2 s at 0.2 m/s, release 0.5 s), so the reach crosses the robot's path by design
 
     # --- late visual notice (both conditions; the only channel without haptics) ------------
     visual_notice_distance: float = 0.15  # calib.: the TCP is noticed only this close
@@ -225,6 +229,11 @@ class WorkerTask:
     actions: tuple
     start: str
     shoulder: tuple = (-1.35, -0.15, 0.45)
+    # The cell's "part arriving" signal (a stack light as the robot starts down
+    # into a box): robot waypoint name -> the task point the worker reaches
+    # for, to take the part out. Empty: no such signal (the worker's own schedule only).
+    takt: tuple = ()  # ((waypoint name, task point), ...)
+    takt_dwell: float = 1.5  # s at the box taking the part out
     eye_above_shoulder: float = 0.27  # geom.: m from the shoulder up to the eyes (adult, seated at a table)
 
     def point(self, name: str) -> np.ndarray:
@@ -323,6 +332,9 @@ class TaskWorker:
         self._missed = 0.0  # a cue level that went unnoticed: only a stronger one is noticed
         self._retries = 0  # retreats from the current action
         self._redo = False
+        self._takt_due: list[tuple[float, str]] = []  # (time, task point) of signalled reaches
+        self._interrupt: TaskAction | None = None  # the signalled action under way
+        self.takt_reaches = 0
         # jitter (OU) state, 3 floats; its coefficients (a, c) for the step dt _jit_dt
         self._jit = (0.0, 0.0, 0.0)
         self._jit_dt = math.nan
@@ -340,6 +352,29 @@ class TaskWorker:
         self.skipped_actions = 0
 
     # --- task ---------------------------------------------------------------------------
+    def cell_signal(self, t: float, waypoint_name: str) -> None:
+        """The cell signals that the robot starts the move to ``waypoint_name``
+        (a stack light, not the robot's position): for a "part arriving" the
+        worker plans to reach for the part after a delay drawn in
+        [takt_delay_min, takt_delay_max] (its task schedule stream)."""
+        for name, point in self.task.takt:
+            if name == waypoint_name:
+                delay = float(self.rt.uniform(self.p.takt_delay_min, self.p.takt_delay_max))
+                self._takt_due.append((t + delay, point))
+
+    def _takt_reach(self, t: float) -> bool:
+        """Start a signalled reach that is due (at a task point or dwelling:
+        the dwell is cut short and the interrupted action redone after)."""
+        if not self._takt_due or self._takt_due[0][0] > t:
+            return False
+        _, point = self._takt_due.pop(0)
+        self._interrupt = TaskAction(point, self.task.takt_dwell)
+        self.idx = (self.idx - 1) % len(self.task.actions)  # redo the interrupted action afterwards
+        self._redo = True
+        self.takt_reaches += 1
+        self._start_reach(t, self._to, self.task.point(point))
+        return True
+
     def _draw_dwell(self, action: TaskAction, t: float) -> float:
         mean = action.dwell * self.p.dwell_scale
         return t + _lognormal(self.rt, mean, _cv_sigma(self.p.dwell_cv)) if mean > 0 else t
@@ -646,7 +681,10 @@ class TaskWorker:
                 self._at_target = True
                 self._from = self._to.copy()
                 self._T = 0.0
-                self._dwell_until = self._draw_dwell(self.task.actions[self.idx], t)
+                action, self._interrupt = self._interrupt or self.task.actions[self.idx], None
+                self._dwell_until = self._draw_dwell(action, t)
+            return
+        if self._takt_reach(t):
             return
         if t < self._dwell_until:
             return
