@@ -12,7 +12,9 @@ from cohaptics.errors import ConfigError
 from cohaptics.robot import SimRobot
 from cohaptics.sim.scenarios import TOOL_DOWN, sim_apf_config
 
-CFG = SSMConfig()  # v_h 1.6 m/s, T_r 0.1 s, a 1 m/s^2, C 0.10 m, Z_d 0.01 m, Z_r 0.005 m
+# hand-computed cases on round figures: v_h 1.6 m/s on both ISO 13855 branches, T_r 0.1 s, a 1 m/s^2,
+# C 0.10 m, Z_d 0.01 m, Z_r 0.005 m
+CFG = SSMConfig(v_human=1.6, v_human_far=1.6, t_reaction=0.10, a_stop=1.0)
 
 
 def test_protective_distance_hand_computed():
@@ -26,8 +28,22 @@ def test_protective_distance_hand_computed():
     assert protective_distance(1.0, CFG) == pytest.approx(2.475)
     # another parameter set: v_h 2.0, T_r 0.05, a 2, no C / Z, v = 0.5:
     # T_s = 0.25, S_h = 2 * 0.3 = 0.6, S_r = 0.025, S_s = 0.25 / 4 = 0.0625 -> 0.6875
-    c2 = SSMConfig(v_human=2.0, t_reaction=0.05, a_stop=2.0, intrusion=0.0, z_human=0.0, z_robot=0.0)
+    c2 = SSMConfig(v_human=2.0, v_human_far=2.0, t_reaction=0.05, a_stop=2.0, intrusion=0.0, z_human=0.0,
+                   z_robot=0.0)
     assert protective_distance(0.5, c2) == pytest.approx(0.6875)
+    # ISO 13855: above 0.5 m with 2.0 m/s, recomputed with 1.6 m/s: 1.6 * 0.3 + 0.025 + 0.0625
+    assert protective_distance(0.5, c2.replace(v_human_far=1.6)) == pytest.approx(0.5675)
+
+
+def test_shipped_figures_iso_13855_and_ur10_stop():
+    cfg = SSMConfig()  # v_h 2.0 / 1.6 m/s around 0.5 m; T_r 44 ms; a_s 0.4 m/s^2 (0.2 m/s to 0 in 0.5 s)
+    assert protective_distance(0.0, cfg) == pytest.approx(2.0 * 0.044 + 0.115)  # 0.203 m
+    t = separation_terms(0.2, cfg)  # T_s 0.5 s: with 2.0 m/s S_p is 1.26 m > 0.5 m, so 1.6 m/s
+    assert t["T_s"] == pytest.approx(0.5) and t["v_h"] == 1.6
+    assert t["S_p"] == pytest.approx(1.6 * 0.544 + 0.2 * 0.044 + 0.05 + 0.115)
+    for d in (0.25, 0.45, 0.6, 1.0, 1.5):  # both branches invert
+        assert protective_distance(allowed_speed(d, cfg), cfg) == pytest.approx(d)
+    assert separation_terms(allowed_speed(0.45, cfg), cfg)["v_h"] == 2.0
 
 
 def test_allowed_speed_inverts_the_distance():

@@ -19,12 +19,12 @@ from __future__ import annotations
 import argparse
 
 from ._telemetry import add_view_options, check_view_options, open_view_sinks
-from .experiment import add_sim_options, execute
+from .experiment import add_sim_options, execute, resolve_seed
 
 __all__ = ["register", "run"]
 
 EPILOG = """examples:
-  cohaptics demo                     # seed 0, folder ./cohaptics-out/exp3-<timestamp>
+  cohaptics demo                     # one held-out seed (2000), folder ./cohaptics-out/exp3-<timestamp>
   cohaptics demo --seed 3 --out demo-out
   cohaptics demo --runs 10 --jobs 2  # mean +- sd over 10 seeds, paired tests
   cohaptics demo --emulator micropython   # firmware under the MicroPython unix port (real time, ~6 min)
@@ -50,6 +50,7 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     check_view_options(args)
+    resolve_seed(args, 3)
     if not (args.live or args.lsl):
         execute(3, args, "cohaptics demo")
         return 0

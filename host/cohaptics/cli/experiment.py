@@ -28,12 +28,15 @@ from typing import Callable, Sequence
 
 from cohaptics.errors import CohapticsError
 
-__all__ = ["register", "run", "execute", "add_sim_options"]
+__all__ = ["register", "run", "execute", "add_sim_options", "resolve_seed"]
+
+HELD_OUT_START = 2000  # = cohaptics.sim.fit.HELD_OUT_SEEDS.start (a test checks; importing sim here is slow)
 
 
 EPILOG = """examples:
-  cohaptics experiment 3                       # one seed, folder ./cohaptics-out/exp3-<timestamp>
-  cohaptics experiment 3 --runs 20 --jobs 2    # 20 seeds: mean +- sd and paired tests
+  cohaptics experiment 3                       # one held-out seed, folder ./cohaptics-out/exp3-<timestamp>
+  cohaptics experiment 3 --runs 20 --jobs 2    # 20 held-out seeds: mean +- sd, 95 % intervals, paired tests
+  cohaptics experiment 3 --fit --jobs 2        # refit the worker model on its training seeds (writes fit.json)
   cohaptics experiment 1 --seed 7 --out out/exp1
   cohaptics experiment 2 --emulator micropython  # firmware under the MicroPython unix port (real time, slow)
   cohaptics experiment 3 --sensitivity --runs 3 --jobs 2   # band of each effect over the worker parameters
@@ -44,7 +47,9 @@ The worker is a simulated model, not a human subject; every output says so.
 
 
 def add_sim_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="first seed (default %(default)s)")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="first seed (default: experiments 3 and 4 and the demo start at the held-out seeds, %d, "
+                        "which the worker model was never fitted on; 1 and 2 at 0)" % HELD_OUT_START)
     p.add_argument("--runs", type=int, default=None, metavar="K",
                    help="seeds N..N+K-1; results are aggregated (mean, sd, paired tests) (default %(default)s)")
     p.add_argument("--out", metavar="DIR", help="output folder (default ./cohaptics-out/exp<N>-<timestamp>)")
@@ -72,6 +77,9 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     p.add_argument("--free-drive", action="store_true",
                    help="experiment 2 only: the worker takes hold of the arm, so FDCM and its cue are exercised; "
                         "it pushes the arm through the robot back-end's guide()")
+    p.add_argument("--fit", action="store_true",
+                   help="experiment 3 only: fit the worker model's calibrated parameters on the declared training "
+                        "seeds against the paper's without-haptics row (sim/fit.py); writes fit.json")
     p.add_argument("--link-sweep", action="store_true",
                    help="experiment 3 only: sweep the radio link's latency and loss between renderer and device "
                         "(--runs seeds per setting, default 3); names the latency at which haptics stop helping")
@@ -88,8 +96,31 @@ def _check(args: argparse.Namespace) -> None:
         raise CohapticsError("--runs must be >= 1, got %d" % args.runs)
     if args.jobs < 1:
         raise CohapticsError("--jobs must be >= 1, got %d" % args.jobs)
+    if args.seed is None:
+        args.seed = 0
     if args.seed < 0:
         raise CohapticsError("--seed must be >= 0, got %d" % args.seed)
+
+
+def resolve_seed(args: argparse.Namespace, number: int) -> None:
+    """--seed not given: the held-out seeds for the collaborative task (3, 4),
+    0 for experiments 1 and 2."""
+    if args.seed is None:
+        args.seed = HELD_OUT_START if number in (3, 4) else 0
+
+
+def _refuse_training_seeds(number: int, seeds: list) -> None:
+    """Tables of the collaborative task are never computed on the fit's
+    training seeds (issue 23 §1)."""
+    if number != 3:
+        return
+    from cohaptics.sim.fit import HELD_OUT_SEEDS, TRAINING_SEEDS, overlaps_training
+
+    bad = overlaps_training(seeds)
+    if bad:
+        raise CohapticsError("seeds %d..%d are the worker model's training seeds (the fit used them): pick seeds "
+                             "outside %d..%d, e.g. the held-out seeds from --seed %d"
+                             % (bad[0], bad[-1], TRAINING_SEEDS.start, TRAINING_SEEDS.stop - 1, HELD_OUT_SEEDS.start))
 
 
 def _check_micropython(args: argparse.Namespace) -> None:
@@ -136,6 +167,7 @@ def execute(number: int, args: argparse.Namespace, command: str) -> dict:
     if out.exists() and not out.is_dir():
         raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
     seeds = list(range(args.seed, args.seed + args.runs))
+    _refuse_training_seeds(number, seeds)
     args.record_path = _record_path(args, out)
     result = _run_with_progress(number, seeds, args)
     try:
@@ -181,7 +213,13 @@ def _no_record_here(args: argparse.Namespace, what: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    resolve_seed(args, args.number)
     cmd = "cohaptics experiment %d" % args.number + (" " + " ".join(shlex.quote(a) for a in _extra(args)))
+    if getattr(args, "fit", False):
+        if args.number != 3:
+            raise CohapticsError("--fit is for experiment 3 only: run 'cohaptics experiment 3 --fit'")
+        fit(args, cmd.strip() + " --fit")
+        return 0
     if getattr(args, "sensitivity", False):
         if args.number != 3:
             raise CohapticsError("--sensitivity is for experiment 3 only: run 'cohaptics experiment 3 --sensitivity'")
@@ -307,6 +345,38 @@ def _print_files(files: dict) -> None:
     sys.stdout.flush()
 
 
+def fit(args: argparse.Namespace, command: str) -> dict:
+    """``experiment 3 --fit``: the calibration on the training seeds (sim/fit.py)."""
+    import json
+
+    from cohaptics.sim.fit import TRAINING_SEEDS, run_fit
+    from cohaptics.sim.sweep_report import write_sweep
+
+    out = _prepare(args, "--fit", "exp3-fit")
+    res = run_fit(TRAINING_SEEDS, jobs=args.jobs, progress=not args.no_progress)
+    res["command"] = command
+
+    def write() -> dict:
+        (out / "fit.json").write_text(json.dumps(res, indent=1) + "\n")
+        return write_sweep(out, "experiment 3, fit of the worker model on its training seeds", fit_table(res), res,
+                           [], command, ["Fitted on the without-haptics condition only: the with-haptics effect is "
+                                         "a prediction. Tables use the held-out seeds (docs/worker-model.md)."])
+    return _write(out, write)
+
+
+def fit_table(res: dict) -> str:
+    """The fit's result as text: parameters, targets, training means, residuals."""
+    lines = ["fit on training seeds %d..%d (without haptics), %d evaluations, %.0f s wall (--jobs %d)"
+             % (res["training_seeds"][0], res["training_seeds"][1], len(res["evaluations"]), res["wall_s"], res["jobs"])]
+    lines += ["  %s = %g  (start %g, bounds %g..%g)" % (k, v, res["start"][k], *res["bounds"][k])
+              for k, v in sorted(res["best"].items())]
+    lines.append("  %-20s %10s %10s %10s" % ("metric", "target", "fit mean", "log resid"))
+    for k, target in res["targets"].items():
+        lines.append("  %-20s %10.3f %10.3f %+10.3f" % (k, target, res["best_means"][k], res["residuals"][k]))
+    lines.append("  loss (mean squared log residual) %.4f" % res["best_loss"])
+    return "\n".join(lines)
+
+
 def sensitivity(args: argparse.Namespace, command: str) -> dict:
     """``experiment 3 --sensitivity``: the one-at-a-time sweep and its outputs."""
     from cohaptics.sim.sensitivity import SWEEP, run_sensitivity
@@ -330,7 +400,7 @@ def sensitivity(args: argparse.Namespace, command: str) -> dict:
 
 def _extra(args: argparse.Namespace) -> Sequence[str]:
     out = []
-    if args.seed:
+    if args.seed is not None:
         out += ["--seed", str(args.seed)]
     if args.runs is not None and args.runs != 1:
         out += ["--runs", str(args.runs)]

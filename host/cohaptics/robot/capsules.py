@@ -1,14 +1,21 @@
 """Whole-body distance: the robot's links and the worker's forearm as capsules.
 
 The paper measures TCP-to-hand only, but an elbow or forearm link can reach
-the worker first. Robot links are capsules (segment + radius) between
-consecutive DH frame origins of the kinematic model plus the tool (flange ->
-TCP); the worker's forearm is a capsule from the elbow to the wrist (the
-tracked point). The DH origins of a UR arm are not the tube axes (the
-shoulder and elbow offsets are folded into the frames), so the radii are
-generous; :data:`UR10_CAPSULES` says which. Distances are surface to surface
-(0 when the capsules touch or overlap) and computed for all links at once
-(numpy, no Python loop over links).
+the worker first. Robot links are capsules (segment + radius) on the UR10's
+PHYSICAL link axes, not on the DH skeleton: UR's DH table folds the lateral
+offsets of the shoulder, elbow and wrist joints into d4, so the upper arm of
+the real arm runs ``SHOULDER_OFFSET`` (0.220941 m) beside the skeleton and
+the forearm ``FOREARM_OFFSET`` (0.049041 m) beside it, along the joint axes.
+The offsets are ur_description's (Universal Robots / ROS-Industrial,
+``ur10.urdf.xacro``: shoulder_offset 0.220941, elbow_offset -0.1719, as in
+the ``ur10_robot.urdf`` that the ``example-robot-data`` wheel ships; the
+lateral offsets add up to the DH d4 = 0.163941). A capsule end is a DH frame
+origin plus an offset along that frame's z (the next joint's axis). The last
+capsule is the tool, flange -> TCP: the simulated cell configures a gripper
+of ``sim.scenarios.TOOL_LENGTH`` as the TCP offset. The worker's forearm is
+a capsule from the elbow to the wrist (the tracked point). Distances are
+surface to surface (0 when the capsules touch or overlap) and computed for
+all links at once (numpy, no Python loop over links).
 """
 
 from __future__ import annotations
@@ -21,17 +28,33 @@ import numpy as np
 
 from .kinematics import Kinematics, fk_frames
 
-__all__ = ["UR10_CAPSULES", "ARM_LINKS", "TOOL_LINK", "segment_distances", "robot_segments", "elbow_point", "WholeBody", "whole_body_distance"]
+__all__ = ["SHOULDER_OFFSET", "ELBOW_OFFSET", "FOREARM_OFFSET", "UR10_CAPSULES", "ARM_LINKS", "TOOL_LINK",
+           "capsule_points", "segment_distances", "robot_segments", "elbow_point", "WholeBody", "whole_body_distance"]
 
-# (from frame, to frame, radius m); frame 7 is the TCP. Radii: UR10 tube
-# diameters ~0.12-0.15 m (base, shoulder, upper arm), ~0.09 m (wrists).
-UR10_CAPSULES = ((0, 1, 0.08), (1, 2, 0.075), (2, 3, 0.065), (3, 4, 0.05), (4, 5, 0.05), (5, 6, 0.045),
-                 (6, 7, 0.04))
+SHOULDER_OFFSET = 0.220941  # m, ur_description ur10 shoulder_offset: upper-arm axis beside the DH skeleton
+ELBOW_OFFSET = -0.1719  # m, ur_description ur10 elbow_offset: the forearm steps back towards the skeleton
+FOREARM_OFFSET = SHOULDER_OFFSET + ELBOW_OFFSET  # 0.049041 m
+
+# ((frame, offset along its z), (frame, offset), radius m); frame 7 is the
+# TCP. Radii from the UR10's housings and tubes (UR10 data sheet drawing:
+# base and shoulder housings ~0.15-0.16 m across, upper arm tube ~0.12 m,
+# forearm ~0.09 m, wrists ~0.09 m) plus a few mm.
+UR10_CAPSULES = (
+    ((0, 0.0), (1, 0.0), 0.08),  # base column up to the shoulder-lift axis
+    ((1, 0.0), (1, SHOULDER_OFFSET), 0.075),  # shoulder housing, along the lift axis
+    ((1, SHOULDER_OFFSET), (2, SHOULDER_OFFSET), 0.065),  # upper arm tube
+    ((2, SHOULDER_OFFSET), (2, FOREARM_OFFSET), 0.06),  # elbow housing, along the elbow axis
+    ((2, FOREARM_OFFSET), (3, FOREARM_OFFSET), 0.05),  # forearm tube
+    ((3, FOREARM_OFFSET), (4, 0.0), 0.045),  # wrist 1, along its axis to wrist 2
+    ((4, 0.0), (5, 0.0), 0.045),  # wrist 2 -> wrist 3
+    ((5, 0.0), (6, 0.0), 0.045),  # wrist 3 -> flange
+    ((6, 0.0), (7, 0.0), 0.04),  # the tool: flange -> TCP
+)
 TOOL_LINK = len(UR10_CAPSULES) - 1
 # The wrist links and the tool are "the TCP end" (within ~0.2 m of the TCP);
-# base, upper arm and forearm (0, 1, 2) are the links the paper's TCP-only
-# distance does not see.
-ARM_LINKS = (0, 1, 2)
+# base, shoulder, upper arm, elbow and forearm are the links the paper's
+# TCP-only distance does not see.
+ARM_LINKS = (0, 1, 2, 3, 4)
 
 
 def segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -67,14 +90,22 @@ def segment_distances(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.nda
     return np.linalg.norm(cp - cq, axis=-1), s
 
 
-def robot_segments(kin: Kinematics, q: Sequence[float], capsules=UR10_CAPSULES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(starts (L, 3), ends (L, 3), radii (L,)) of the robot's capsules at q."""
+def capsule_points(kin: Kinematics, q: Sequence[float], ends: Sequence[tuple]) -> np.ndarray:
+    """Points (N, 3) given as (DH frame 0..6 or 7 = TCP, offset m along that
+    frame's z axis) at joint values q."""
     F = fk_frames(kin.model, q)
     tcp = F[6] @ kin.tcp if kin.tcp is not None else F[6]
-    pts = np.vstack([F[:, :3, 3], tcp[None, :3, 3]])
-    i = np.array([c[0] for c in capsules])
-    j = np.array([c[1] for c in capsules])
-    return pts[i], pts[j], np.array([c[2] for c in capsules], dtype=float)
+    frames = np.concatenate([F, tcp[None]], axis=0)
+    idx = np.array([e[0] for e in ends])
+    off = np.array([e[1] for e in ends], dtype=float)
+    return frames[idx, :3, 3] + frames[idx, :3, 2] * off[:, None]
+
+
+def robot_segments(kin: Kinematics, q: Sequence[float], capsules=UR10_CAPSULES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(starts (L, 3), ends (L, 3), radii (L,)) of the robot's capsules at q."""
+    pts = capsule_points(kin, q, [c[0] for c in capsules] + [c[1] for c in capsules])
+    n = len(capsules)
+    return pts[:n], pts[n:], np.array([c[2] for c in capsules], dtype=float)
 
 
 def elbow_point(shoulder: np.ndarray, wrist: np.ndarray, upper: float = 0.30, fore: float = 0.27) -> np.ndarray:

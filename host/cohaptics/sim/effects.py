@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
+import numpy as np
+
 __all__ = [
     "RATIO_BAND",
     "EFFECT_METRICS",
@@ -28,12 +30,17 @@ __all__ = [
     "exp3_effects",
     "exp3_per_seed_claims",
     "exp1_per_seed_claims",
+    "DIRECTION_GOAL",
+    "bootstrap_effects",
     "CALIBRATED",
     "STRUCTURAL",
     "P_VALUE_NOTE",
 ]
 
 RATIO_BAND = (0.5, 2.0)
+DIRECTION_GOAL = 0.70  # issue 23 §7: the paper's direction in at least this share of seeds, per metric
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 23  # the bootstrap's own generator: intervals are reproducible
 
 # The paper's experiment-3 numbers (one trial per condition).
 PAPER_EXP3 = {
@@ -133,6 +140,33 @@ def exp3_per_seed_claims(runs: Sequence[dict]) -> list[dict]:
                     "delta_min": min(fin) if fin else math.nan, "delta_max": max(fin) if fin else math.nan,
                     "failing_seeds": [int(r["seed"]) for r, d in zip(runs, deltas)
                                       if math.isfinite(d) and not (d > 0 if larger else d < 0)]})
+    return out
+
+
+def bootstrap_effects(runs: Sequence[dict], resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
+                      paper: dict = PAPER_EXP3) -> dict:
+    """Per metric: the effect D (seed mean of with - without), its ratio to
+    the paper's D with a 95 % percentile bootstrap interval over seeds
+    (paired: a resample draws whole seeds), the share of seeds with the
+    paper's direction, and the goal's verdict (ratio within RATIO_BAND and
+    the direction in at least DIRECTION_GOAL of the seeds)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for key, _label, _unit, _sc, _dg, larger in EFFECT_METRICS:
+        d = np.array([r["with"][key] - r["without"][key] for r in runs], dtype=float)
+        d = d[np.isfinite(d)]
+        pd = paper["with"][key] - paper["without"][key]
+        if d.size == 0:
+            out[key] = {"n": 0, "verdict": "n/a"}
+            continue
+        boot = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(axis=1)
+        lo, hi = np.percentile(boot, [2.5, 97.5])
+        share = float(np.mean(d > 0 if larger else d < 0))
+        r = float(d.mean() / pd)
+        ok = RATIO_BAND[0] <= r <= RATIO_BAND[1] and share >= DIRECTION_GOAL
+        out[key] = {"n": int(d.size), "delta": float(d.mean()), "delta_ci95": [float(lo), float(hi)],
+                    "ratio": r, "ratio_ci95": sorted([float(lo / pd), float(hi / pd)]),
+                    "direction_share": share, "verdict": "reproduced" if ok else "not reproduced"}
     return out
 
 

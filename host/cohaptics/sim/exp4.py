@@ -71,16 +71,15 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
                            v_ref=e3.v_ref, worker=worker, device=dev, tracker_noise=e3.tracker_noise,
                            rng_tracker=rng_tracker, max_time=e3.max_time, settle=0.0, progress=None,
                            ssm=SSMLayer(scn.ssm) if ssm_on else None, position_only=condition.startswith("ssm"),
-                           see=eyes_of(Vision(e3.vision, rng_vision), worker))
+                           whole_body=ssm_on,  # ISO/TS 15066: SSM's separation is to any robot part
+                           see=eyes_of(Vision(e3.vision, rng_vision), worker), tool=e3.tool())
     finally:
         dev.close()
 
 
 def _sp_vec(v: np.ndarray, cfg: SSMConfig) -> np.ndarray:
-    """S_p for an array of robot speeds (same formula as ssm.separation_terms)."""
-    t_s = v / cfg.a_stop
-    return (cfg.v_human * (cfg.t_reaction + t_s) + v * cfg.t_reaction + v * v / (2.0 * cfg.a_stop)
-            + cfg.intrusion + cfg.z_human + cfg.z_robot)
+    """S_p for an array of robot speeds (ssm.protective_distance, the one formula)."""
+    return np.array([protective_distance(x, cfg) for x in np.asarray(v, float).tolist()])
 
 
 def exp4_run_metrics(tr: RunTrace, cfg: SSMConfig, ref: dict | None = None) -> dict:
@@ -109,12 +108,19 @@ def exp4_run_metrics(tr: RunTrace, cfg: SSMConfig, ref: dict | None = None) -> d
         m["idle_extra_s"] = idle - ref["idle_s"]
         m["extra_path_m"] = path - ref["path_m"]
         m["task_time_extra_s"] = m["task_time_s"] - ref["task_time_s"]
+    wb = tr.info.get("whole_body", {})
+    for key in COMMON:  # the criteria every controller is scored on (whole body, from the runner's log)
+        m[key] = float(wb.get(_COMMON_SRC[key], math.nan))
     m["worker"] = dict(tr.info)
     return m
 
 
+# Every controller on the same criteria (issue 23 §5), not on SSM's own rule.
+COMMON = ("min_whole_body_m", "time_within_0_1_m_s", "speed_within_0_3_m_mps")
+_COMMON_SRC = {"min_whole_body_m": "min_whole_body_m", "time_within_0_1_m_s": "time_within_close_s",
+               "speed_within_0_3_m_mps": "speed_within_near_mps"}
 KEYS = ("min_distance_m", "violation_s", "violation_episodes", "halted_s", "task_time_s", "task_time_extra_s",
-        "idle_extra_s", "extra_path_m")
+        "idle_extra_s", "extra_path_m") + COMMON
 
 
 def run_experiment4(seeds: Sequence[int] = (0,), *, scenario: Exp4Scenario | None = None, jobs: int = 1,

@@ -28,7 +28,14 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .effects import PAPER_EXP3, P_VALUE_NOTE, exp1_per_seed_claims, exp3_effects, exp3_per_seed_claims
+from .effects import (
+    PAPER_EXP3,
+    P_VALUE_NOTE,
+    bootstrap_effects,
+    exp1_per_seed_claims,
+    exp3_effects,
+    exp3_per_seed_claims,
+)
 
 __all__ = [
     "BRANCH_CODES",
@@ -48,6 +55,8 @@ __all__ = [
     "PAPER_EXP3",
     "experiment_metrics",
     "exp1_metrics",
+    "encounter_rates",
+    "ENCOUNTER_M",
 ]
 
 ENCOUNTER_M = 0.15  # m: "the hand within 15 cm of the TCP", the encounter rate's threshold (issue 23 §2)
@@ -330,6 +339,18 @@ def exp1_metrics(traces: dict, seeds: Sequence[int], scn) -> dict:
     }
 
 
+def encounter_rates(runs: Sequence[dict]) -> dict:
+    """Per condition: the share of runs with the hand within ENCOUNTER_M of
+    the TCP, and the mean time (s) it was (the designed encounter's size)."""
+    out = {}
+    for c in ("without", "with"):
+        hits = [bool(r[c].get("encounter", False)) for r in runs]
+        out[c] = {"share_of_runs": float(np.mean(hits)) if hits else math.nan,
+                  "time_within_s": summarize([r[c].get("time_within_15cm_s", math.nan) for r in runs]),
+                  "threshold_m": ENCOUNTER_M}
+    return out
+
+
 def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> dict:
     """Metrics of a whole experiment from its traces, keyed (condition, seed)
     (experiment 1: (d_SR, seed))."""
@@ -340,6 +361,9 @@ def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> 
         out["whole_body"] = {c: summarize([r[c]["worker"].get("whole_body", {}).get("not_tcp_share", math.nan)
                                            for r in out["runs"]]) for c in ("without", "with")}
         out["per_seed_claims"] = exp3_per_seed_claims(out["runs"])
+        if len(seeds) >= 2:
+            out["bootstrap"] = bootstrap_effects(out["runs"])
+        out["encounters"] = encounter_rates(out["runs"])
         out["p_value_note"] = P_VALUE_NOTE
         return out
     if number == 2:

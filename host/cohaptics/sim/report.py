@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import plots
-from .effects import CALIBRATED, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, RATIO_BAND, STRUCTURAL
+from .effects import CALIBRATED, DIRECTION_GOAL, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, RATIO_BAND, STRUCTURAL
 from .worker import MODEL_NOTICE
 
 __all__ = ["format_table", "write_outputs", "default_out_dir", "TITLES"]
@@ -149,7 +149,37 @@ def _effects_block(m: dict) -> list[str]:
     for c in m.get("per_seed_claims", []):
         if c["seeds"] > 1:
             lines.append("per seed: %s in %d/%d seeds" % (c["claim"], c["seeds_holding"], c["seeds"]))
+    return lines + _goal_block(m) + _encounter_block(m)
+
+
+def _goal_block(m: dict) -> list[str]:
+    """The goal per metric: D / paper's D with its 95 % bootstrap interval,
+    the share of seeds with the paper's direction, the verdict."""
+    B = m.get("bootstrap")
+    if not B:
+        return []
+    lines = ["goal: D within %.1f-%.0fx of the paper's and its direction in >= %.0f %% of seeds (95 %% bootstrap "
+             "intervals over %d seeds)" % (RATIO_BAND[0], RATIO_BAND[1], 100 * DIRECTION_GOAL, len(m["seeds"]))]
+    for key, label, *_ in EFFECT_METRICS:
+        b = B[key]
+        if not b.get("n"):
+            continue
+        lo, hi = b["ratio_ci95"]
+        v = b["verdict"]
+        lines.append("  %-28s D/paper %5.2fx [%5.2f, %5.2f]  direction %3.0f %%  %s" % (
+            label, b["ratio"], lo, hi, 100 * b["direction_share"], v.upper() if v == "not reproduced" else v))
     return lines
+
+
+def _encounter_block(m: dict) -> list[str]:
+    enc = m.get("encounters")
+    if not enc:
+        return []
+    parts = ["%s: %.0f %% of runs, %.2f s" % (c, 100 * enc[c]["share_of_runs"], enc[c]["time_within_s"]["mean"])
+             for c in ("without", "with")]
+    return ["encounters (hand within %.0f cm of the TCP; designed, scenarios.collab_worker_task): %s "
+            "(the paper reports no such rate; its closest without haptics: 12.4 cm)"
+            % (100 * enc["without"]["threshold_m"], "; ".join(parts))]
 
 
 def _delta(side: dict, unit: str, sc: float, dg: int) -> str:

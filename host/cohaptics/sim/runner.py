@@ -83,6 +83,8 @@ __all__ = [
 ]
 
 DT = PERIOD_S  # s, controller and device period (100 Hz)
+WB_CLOSE_M = 0.10  # m of whole-body distance: "time within 0.1 m" (issue 23 §5, every controller)
+WB_NEAR_M = 0.30  # m: "robot speed while within 0.3 m"
 TICK_MS = 10
 NOISE_BLOCK = 1024  # control steps of tracker noise drawn at once
 EMULATORS = ("in-process", "micropython")
@@ -506,7 +508,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                 progress: Progress | None, tail: float = 0.5, ssm: SSMLayer | None = None,
                 position_only: bool = False, whole_body: bool = False, recorder: Any = None,
                 log_hz: float = 10.0, telemetry: Any = None,
-                see: Callable[[float, np.ndarray], Any] | None = None) -> RunTrace:
+                see: Callable[[float, np.ndarray], Any] | None = None,
+                tool: np.ndarray | None = None) -> RunTrace:
     """One run of the 100 Hz loop (:func:`_run_steps`), traced. ssm: an SSM
     layer limiting the controller's output; position_only: the controller
     ignores the hand (the APF's position controller; with ``ssm`` that is
@@ -519,9 +522,10 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
     kept in memory; see _Recorder). telemetry: other sinks fed every step
     (:mod:`cohaptics.telemetry`: the live view, LSL). see: what the worker
     gets of the robot each step, from (t, true TCP): its perception model
-    (:func:`cohaptics.sim.perception.eyes_of`; None: it sees nothing)."""
-    kin_robot = SimRobot()
-    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, start, TOOL_DOWN))
+    (:func:`cohaptics.sim.perception.eyes_of`; None: it sees nothing). tool:
+    the TCP offset of the configured tool (4x4, flange frame; None: the flange)."""
+    kin_robot = SimRobot(tcp=tool)
+    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, start, TOOL_DOWN), tcp=tool)
     if worker is None or position_only:
         apf = apf.replace(allow_empty=True)
     ctrl = APFController(apf, robot.kinematics)
@@ -546,7 +550,8 @@ def _robot_loop(*, experiment: str, condition: str, seed: int, apf, render: Rend
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
                       device_errors=len(getattr(device, "errors", ())),
-                      info=_run_info(worker, ssm, device, wb_log), haptics_lost_steps=lost_steps)
+                      info=_run_info(worker, ssm, device, wb_log, DT if whole_body else 10 * DT),
+                      haptics_lost_steps=lost_steps)
     if progress is not None:
         progress.finish_run(trace.sim_s)
     return trace
@@ -595,7 +600,7 @@ def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, v
         else:
             out = ctrl_step(state, sample, goal, DT)
         if worker is not None and (whole_body or k % 10 == 0):
-            out = _whole_body_step(robot, worker, state.q, hand, out, whole_body, wb_log)
+            out = _whole_body_step(robot, worker, state, hand, out, whole_body, wb_log)
         if ssm is not None:
             out = ssm.limit(out, out.d_ro)
         sp = renderer.render(out.d_ro, None) if position_only else render(out)
@@ -670,18 +675,21 @@ def _noise_rows(rng: np.random.Generator, sd: float) -> Iterator[np.ndarray]:
         yield from block
 
 
-def _whole_body_step(robot: SimRobot, worker: TaskWorker, q: np.ndarray, hand: np.ndarray, out: Any,
+def _whole_body_step(robot: SimRobot, worker: TaskWorker, state: Any, hand: np.ndarray, out: Any,
                      whole_body: bool, wb_log: list) -> Any:
-    """Log the whole-body distance (robot capsules to the forearm) and, with
-    ``whole_body``, hand the controller output the smaller distance."""
-    wb = whole_body_distance(robot.kinematics, q, hand, elbow_point(worker.shoulder, hand))
-    wb_log.append((wb.distance, wb.tcp_distance, wb.link))
+    """Log the whole-body distance (robot capsules to the forearm) and the
+    robot's TCP speed and, with ``whole_body``, hand the controller output
+    the smaller distance."""
+    wb = whole_body_distance(robot.kinematics, state.q, hand, elbow_point(worker.shoulder, hand))
+    v = state.tcp_velocity
+    wb_log.append((wb.distance, wb.tcp_distance, wb.link, math.sqrt(float(v[:3].dot(v[:3])))))
     if whole_body and wb.distance < out.d_ro:
         return replace(out, d_ro=wb.distance)
     return out
 
 
-def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLink, wb_log: list) -> dict:
+def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLink, wb_log: list,
+              wb_period: float = 10 * DT) -> dict:
     """A run's ``info``: the worker's reactions, the SSM layer's and the
     link's counts, whichever took part."""
     info: dict[str, Any] = {}
@@ -691,7 +699,7 @@ def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLin
                 "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan,
                 "missed_cues": getattr(worker, "missed_cues", 0), "distractions": getattr(worker, "distractions", 0),
                 "skipped_actions": getattr(worker, "skipped_actions", 0)}
-        info["whole_body"] = _whole_body_stats(wb_log)
+        info["whole_body"] = _whole_body_stats(wb_log, period=wb_period)
     if ssm is not None:
         info["ssm_stopped_s"] = ssm.stopped_steps * DT
         info["ssm_scaled_s"] = ssm.scaled_steps * DT
@@ -711,10 +719,12 @@ def _guide(robot: SimRobot, v: np.ndarray | None) -> None:
     robot.guide(dls_solve(J, np.concatenate([np.asarray(v, float), np.zeros(3)]), 0.05, 0.08).qd, DT)
 
 
-def _whole_body_stats(log: list, window: float = 0.40) -> dict:
+def _whole_body_stats(log: list, window: float = 0.40, period: float = 10 * DT) -> dict:
     """How often the closest robot part was not the TCP end but an arm link
-    (base, upper arm, forearm), of the 10 Hz samples with the forearm within
-    ``window`` of the robot's surface."""
+    (base, upper arm, forearm), of the samples (every ``period`` s) with the
+    forearm within ``window`` of the robot's surface; and the criteria every
+    controller is scored on (experiment 4): the minimum whole-body distance,
+    the time within WB_CLOSE_M and the robot's TCP speed while within WB_NEAR_M."""
     if not log:
         return {"samples": 0}
     a = np.array(log, dtype=float)
@@ -722,10 +732,14 @@ def _whole_body_stats(log: list, window: float = 0.40) -> dict:
     not_tcp = near & np.isin(a[:, 2], ARM_LINKS)  # an arm link, not the wrist / tool end, was closest
     n = int(np.count_nonzero(near))
     links = {int(k): int(np.count_nonzero(near & (a[:, 2] == k))) for k in np.unique(a[near, 2])} if n else {}
+    close = a[:, 0] < WB_NEAR_M
     return {"samples": n, "not_tcp": int(np.count_nonzero(not_tcp)),
             "not_tcp_share": float(np.count_nonzero(not_tcp) / n) if n else math.nan,
             "min_whole_body_m": float(a[:, 0].min()), "min_tcp_forearm_m": float(a[:, 1].min()),
-            "closest_link_counts": links}
+            "closest_link_counts": links,
+            "time_within_close_s": float(np.count_nonzero(a[:, 0] < WB_CLOSE_M) * period),
+            "speed_within_near_mps": float(a[close, 3].mean()) if np.any(close) else 0.0,
+            "max_speed_within_near_mps": float(a[close, 3].max()) if np.any(close) else 0.0}
 
 
 def _distance(x: np.ndarray, sample: np.ndarray) -> float:
@@ -763,7 +777,7 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
                            rng_tracker=rng_tracker, max_time=scn.max_time, settle=0.0, progress=progress,
                            whole_body=bool(getattr(scn, "whole_body", False)), recorder=recorder,
                            log_hz=scn.log_hz, telemetry=telemetry,
-                           see=eyes_of(Vision(scn.vision, rng_vision), worker))
+                           see=eyes_of(Vision(scn.vision, rng_vision), worker), tool=scn.tool())
     finally:
         if own:
             dev.close()

@@ -33,7 +33,7 @@ import numpy as np
 
 from cohaptics.control import APFConfig, Goal, RenderConfig
 from cohaptics.robot import HOME_Q, Kinematics
-from cohaptics.robot.kinematics import dls_solve, orientation_error
+from cohaptics.robot.kinematics import dls_solve, orientation_error, tcp_offset
 
 from .perception import VisionParams
 from .worker import TaskAction, WorkerParams, WorkerTask
@@ -43,6 +43,7 @@ __all__ = [
     "ViaPointTracker",
     "ik_pose",
     "TOOL_DOWN",
+    "TOOL_LENGTH",
     "CollabCell",
     "collab_waypoints",
     "collab_worker_task",
@@ -52,6 +53,12 @@ __all__ = [
     "path_of_waypoints",
     "sim_apf_config",
 ]
+
+# The configured tool of the simulated cell (ours; the paper does not name its
+# gripper): a parallel gripper, flange to fingertip 0.15 m (the class of a
+# Robotiq 2F-85 on its coupling). The TCP is its tip, so the task's via-points
+# are fingertip positions and the tool capsule (robot/capsules.py) is this long.
+TOOL_LENGTH = 0.15
 
 # Tool pointing down (z of the TCP along -z of the base), as at HOME_Q.
 TOOL_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -333,9 +340,14 @@ class Exp3Scenario:
     max_time: float = 400.0  # s, a run that has not finished by then is reported as such
     link: Any = None  # a cohaptics.sim.link.LinkParams: radio link between renderer and device (None: ideal)
     whole_body: bool = False  # renderer uses the link-capsule to forearm distance (always logged at 10 Hz)
+    tool_length: float = TOOL_LENGTH  # m, flange -> TCP of the configured gripper (the tool capsule's length)
 
     def replace(self, **kw: Any) -> "Exp3Scenario":
         return replace(self, **kw)
+
+    def tool(self) -> np.ndarray | None:
+        """The TCP offset of the configured tool: along the flange's z."""
+        return tcp_offset((0.0, 0.0, self.tool_length)) if self.tool_length > 0 else None
 
 
 @dataclass(frozen=True)

@@ -105,8 +105,11 @@ def as_dict(x: Any) -> Any:
 
 # --- experiment 4 ---------------------------------------------------------------------------
 
-_E4_ROWS = (("minimum distance", "min_distance_m", "cm", 100.0, 1),
-            ("separation violation", "violation_s", "s", 1.0, 2),
+_E4_ROWS = (("min. whole-body distance (all)", "min_whole_body_m", "cm", 100.0, 1),
+            ("time within 0.1 m, whole body", "time_within_0_1_m_s", "s", 1.0, 2),
+            ("robot speed within 0.3 m (mean)", "speed_within_0_3_m_mps", "cm/s", 100.0, 1),
+            ("minimum distance (controller's own)", "min_distance_m", "cm", 100.0, 1),
+            ("SSM's own rule: violation", "violation_s", "s", 1.0, 2),
             ("violation episodes", "violation_episodes", "", 1.0, 1),
             ("halted by safety (SSM stop, FDCM)", "halted_s", "s", 1.0, 2),
             ("task time", "task_time_s", "s", 1.0, 1),
