@@ -20,7 +20,10 @@ def test_exp4_small(tmp_path):
         assert r[c]["completed"]
     assert r["ssm"]["task_time_s"] >= r["apf"]["task_time_s"]  # slowing down costs time
     table = exp4_table(m)
-    assert "MODEL" in table and "separation violation" in table and "S_p(0) = 0.275 m" in table
+    assert "MODEL" in table and "violation" in table and "S_p(0) = 0.203 m" in table
+    assert "min. whole-body distance (all)" in table and "time within 0.1 m, whole body" in table
+    for c in CONDITIONS:  # every controller on the same criteria
+        assert 0.0 <= r[c]["min_whole_body_m"] < 1.0 and r[c]["time_within_0_1_m_s"] >= 0.0, c
     fig = plot_exp4_pareto(m, tmp_path / "pareto.png")
     assert is_png(fig)
     files = write_sweep(tmp_path, "exp4", table, m, [("pareto", "pareto.png")], "test")

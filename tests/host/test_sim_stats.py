@@ -19,7 +19,7 @@ import pytest
 from cohaptics.sim.runner import run_experiment
 from cohaptics.sim.scenarios import Exp3Scenario
 
-SEEDS = list(range(100, 120))
+SEEDS = list(range(5000, 5020))  # neither the fit's training seeds nor the tables' held-out ones
 ALPHA = 0.01  # what the report uses
 TEST_ALPHA = 0.05
 

@@ -80,6 +80,9 @@ def register(sub: "argparse._SubParsersAction") -> argparse.ArgumentParser:
     p.add_argument("--fit", action="store_true",
                    help="experiment 3 only: fit the worker model's calibrated parameters on the declared training "
                         "seeds against the paper's without-haptics row (sim/fit.py); writes fit.json")
+    p.add_argument("--power", action="store_true",
+                   help="experiment 3 only: add a MODEL-BASED power analysis to the table (paired trials a real "
+                        "study needs for alpha 0.05, power 0.8, from the seeds' spread; use --runs 20 or more)")
     p.add_argument("--link-sweep", action="store_true",
                    help="experiment 3 only: sweep the radio link's latency and loss between renderer and device "
                         "(--runs seeds per setting, default 3); names the latency at which haptics stop helping")
@@ -170,6 +173,8 @@ def execute(number: int, args: argparse.Namespace, command: str) -> dict:
     _refuse_training_seeds(number, seeds)
     args.record_path = _record_path(args, out)
     result = _run_with_progress(number, seeds, args)
+    if getattr(args, "power", False):
+        result.metrics["show_power"] = True
     try:
         files = write_outputs(result, out, command)
     except OSError as e:
@@ -215,6 +220,8 @@ def _no_record_here(args: argparse.Namespace, what: str) -> None:
 def run(args: argparse.Namespace) -> int:
     resolve_seed(args, args.number)
     cmd = "cohaptics experiment %d" % args.number + (" " + " ".join(shlex.quote(a) for a in _extra(args)))
+    if getattr(args, "power", False) and args.number != 3:
+        raise CohapticsError("--power is for experiment 3 only: run 'cohaptics experiment 3 --power --runs 20'")
     if getattr(args, "fit", False):
         if args.number != 3:
             raise CohapticsError("--fit is for experiment 3 only: run 'cohaptics experiment 3 --fit'")

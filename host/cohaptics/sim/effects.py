@@ -32,6 +32,7 @@ __all__ = [
     "exp1_per_seed_claims",
     "DIRECTION_GOAL",
     "bootstrap_effects",
+    "power_analysis",
     "CALIBRATED",
     "STRUCTURAL",
     "P_VALUE_NOTE",
@@ -67,13 +68,15 @@ PAPER_RELATIVE = {k: (PAPER_EXP3["with"][k] - PAPER_EXP3["without"][k]) / PAPER_
 
 # Which parameters were calibrated, and to which of the paper's numbers.
 CALIBRATED = (
-    ("visual_notice_distance, visual_notice_prob, visual_retreat",
-     "the paper's without-haptics row: minimum distance 12.4 cm, 38 % of samples under d_AT, 9.44 s avoiding, "
-     "38 cm extra path"),
-    ("retreat_per_stroke, retreat_near_vib, retreat_critical_vib, react_cue",
-     "the paper's with-haptics row: minimum distance 16.6 cm, 19 % under d_AT, 4.35 s avoiding, 7 cm extra path"),
-    ("cue_miss_prob, distraction_prob",
-     "not fitted: set inside the band the HRI literature gives (docs/worker-model.md)"),
+    ("visual_notice_distance, visual_notice_prob",
+     "FITTED by code ('cohaptics experiment 3 --fit', sim/fit.py) on training seeds 100-109 against the paper's "
+     "without-haptics row only (12.4 cm, 38 % under d_AT, 9.44 s avoiding, 38 cm extra path); tables use the "
+     "held-out seeds 2000-2199"),
+    ("retreat_per_stroke, retreat_near_vib, retreat_critical_vib, react_cue, visual_retreat",
+     "chosen before issue 23 (on seeds 0-19, outside every table's seeds), not refitted: the with-haptics effect "
+     "is a prediction of the model, not a fit"),
+    ("cue_miss_prob, distraction_prob, perception (sim/perception.py)",
+     "not fitted: set inside the band the HRI and vision literature gives (docs/worker-model.md)"),
     ("circle_target_cue, circle_gain",
      "experiment 1: medians and IQRs growing with d_SR, and case 4 staying above 0.1 m"),
 )
@@ -167,6 +170,34 @@ def bootstrap_effects(runs: Sequence[dict], resamples: int = BOOTSTRAP_RESAMPLES
         out[key] = {"n": int(d.size), "delta": float(d.mean()), "delta_ci95": [float(lo), float(hi)],
                     "ratio": r, "ratio_ci95": sorted([float(lo / pd), float(hi / pd)]),
                     "direction_share": share, "verdict": "reproduced" if ok else "not reproduced"}
+    return out
+
+
+Z_ALPHA = 1.959964  # two-sided alpha = 0.05
+Z_POWER = 0.841621  # power 0.8
+
+
+def power_analysis(runs: Sequence[dict], paper: dict = PAPER_EXP3) -> dict:
+    """MODEL-BASED sample size: paired trials (with and without haptics, one
+    pair per participant or trial) a real study needs to detect each effect
+    at two-sided alpha 0.05 with power 0.8, n = ((z_a + z_b) sd / D)^2 + 2
+    (normal approximation with the usual small-sample allowance), from the
+    model's between-seed sd of the paired difference; for the model's D and
+    for the paper's D. Only as good as the model's spread."""
+    out = {}
+    for key, *_ in EFFECT_METRICS:
+        d = np.array([r["with"][key] - r["without"][key] for r in runs], dtype=float)
+        d = d[np.isfinite(d)]
+        if d.size < 2:
+            continue
+        sd = float(d.std(ddof=1))
+        pd = paper["with"][key] - paper["without"][key]
+
+        def need(effect: float) -> float:
+            return math.ceil(((Z_ALPHA + Z_POWER) * sd / abs(effect)) ** 2) + 2 if effect else math.inf
+
+        out[key] = {"sd_of_difference": sd, "n_for_model_effect": need(float(d.mean())),
+                    "n_for_paper_effect": need(pd), "seeds": int(d.size)}
     return out
 
 

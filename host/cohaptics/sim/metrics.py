@@ -33,6 +33,7 @@ from .effects import (
     P_VALUE_NOTE,
     bootstrap_effects,
     exp1_per_seed_claims,
+    power_analysis,
     exp3_effects,
     exp3_per_seed_claims,
 )
@@ -363,6 +364,7 @@ def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> 
         out["per_seed_claims"] = exp3_per_seed_claims(out["runs"])
         if len(seeds) >= 2:
             out["bootstrap"] = bootstrap_effects(out["runs"])
+            out["power"] = power_analysis(out["runs"])
         out["encounters"] = encounter_rates(out["runs"])
         out["p_value_note"] = P_VALUE_NOTE
         return out

@@ -77,8 +77,22 @@ def _header(m: dict, number: int) -> list[str]:
         "CoHaptics " + TITLES[number],
         BANNER,
         "seed %s (%s); emulated RecyGlide: %s" % (seed_txt, runs, emu_txt),
-        "",
-    ]
+    ] + (_seed_note(seeds) if number == 3 else []) + [""]
+
+
+def _seed_note(seeds: list) -> list[str]:
+    """Which seed range the table is on (issue 23 §7: never the fit's), and
+    that a few seeds are a small sample."""
+    from .fit import HELD_OUT_SEEDS, TRAINING_SEEDS
+
+    held = all(s in HELD_OUT_SEEDS for s in seeds)
+    lines = ["seeds %s the worker model was fitted on (training seeds %d..%d)%s" % (
+        "held out from those" if held else "outside those", TRAINING_SEEDS.start, TRAINING_SEEDS.stop - 1,
+        "" if held else "; the declared held-out range is %d..%d" % (HELD_OUT_SEEDS.start, HELD_OUT_SEEDS.stop - 1))]
+    if len(seeds) < 100:
+        lines.append("a small sample (%d seed%s): the README's table is on 100 held-out seeds with 95 %% intervals"
+                     % (len(seeds), "" if len(seeds) == 1 else "s"))
+    return lines
 
 
 def _table_exp3(m: dict) -> list[str]:
@@ -149,7 +163,19 @@ def _effects_block(m: dict) -> list[str]:
     for c in m.get("per_seed_claims", []):
         if c["seeds"] > 1:
             lines.append("per seed: %s in %d/%d seeds" % (c["claim"], c["seeds_holding"], c["seeds"]))
-    return lines + _goal_block(m) + _encounter_block(m)
+    return lines + _goal_block(m) + _encounter_block(m) + (_power_block(m) if m.get("show_power") else [])
+
+
+def _power_block(m: dict) -> list[str]:
+    """--power: the MODEL-BASED sample sizes (effects.power_analysis)."""
+    P = m.get("power") or {}
+    lines = ["power (MODEL-BASED: from the model's between-seed spread, not from people): paired trials needed "
+             "for alpha 0.05 (two-sided), power 0.8"]
+    for key, label, *_ in EFFECT_METRICS:
+        if key in P:
+            lines.append("  %-28s n = %s for the model's D, %s for the paper's D (sd of the difference over %d seeds)"
+                         % (label, P[key]["n_for_model_effect"], P[key]["n_for_paper_effect"], P[key]["seeds"]))
+    return lines
 
 
 def _goal_block(m: dict) -> list[str]:
