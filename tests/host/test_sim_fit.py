@@ -43,7 +43,7 @@ def test_seed_ranges_are_declared_and_disjoint():
 def test_start_is_inside_the_bounds_and_targets_are_the_papers_without_row():
     for name, (lo, hi) in FIT_BOUNDS.items():
         assert lo <= FIT_START[name] <= hi
-        assert getattr(WorkerParams(), name) != FIT_START[name] or lo == hi  # not started from the shipped value
+        assert FIT_START[name] == pytest.approx((lo + hi) / 2)  # declared: the centre, not the shipped value
     assert FIT_TARGETS == {k: PAPER_EXP3["without"][k] for k in FIT_TARGETS}
 
 

@@ -22,7 +22,7 @@ def _worker(feedback=True, visual=False, **kw):
 
 
 def test_perceive_sees_a_close_tcp_and_nothing_far_away():
-    w = _worker(feedback=False, visual=True, visual_notice_prob=1.0)
+    w = _worker(feedback=False, visual=True, visual_notice_prob=1.0, visual_notice_distance=0.15)
     hand = w.position.copy()
     assert w._perceive(1.0, DT, None, Sighting(1.0, tuple(hand + [0.3, 0, 0]), 0.0)) == (False, 0.0, False, False)
     assert w.felt_time == 0.0 and w._fix is None
@@ -108,8 +108,8 @@ def test_run_info_reports_only_what_took_part():
     assert runner._run_info(None, None, runner.InProcessDevice(), []) == {}
     w = _worker()
     w.reactions, w.reaction_times = 2, [0.3, 0.5]
-    info = runner._run_info(w, None, runner.InProcessDevice(), [(0.2, 0.3, 5), (0.25, 0.25, -1)])
+    info = runner._run_info(w, None, runner.InProcessDevice(), [(0.2, 0.3, 5, 0.1), (0.25, 0.25, -1, 0.0)])
     assert info["reactions"] == 2 and info["median_reaction_time_s"] == pytest.approx(0.4)
     assert info["whole_body"]["samples"] == 2 and "ssm_stopped_s" not in info and "link" not in info
-    assert math.isnan(runner._run_info(_worker(), None, runner.InProcessDevice(), [(0.2, 0.2, -1)])
+    assert math.isnan(runner._run_info(_worker(), None, runner.InProcessDevice(), [(0.2, 0.2, -1, 0.0)])
                       ["median_reaction_time_s"])

@@ -149,7 +149,8 @@ def test_lifted_contact_is_not_felt():
 
 
 def test_visual_notice_only_when_close():
-    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=20.0, visual_notice_prob=1.0)
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=20.0, visual_notice_prob=1.0,
+              visual_notice_distance=0.15)
     hand0 = np.array(_task().points["a"])
     w = _worker(feedback=False, visual=True, **kw)
     _run(w, 2.0, None, hand0 + [0.2, 0, 0])
@@ -266,7 +267,8 @@ def _miss_once(seed, kw):
 def test_no_approach_retreat_oscillation_at_a_blocked_reach():
     # The TCP parks 8 cm from task point b, always noticed (visual_notice_prob
     # = 1): the worker must not keep reaching into it after every retreat.
-    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, visual_notice_prob=1.0)
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, visual_notice_prob=1.0,
+              visual_notice_distance=0.15)
     b = np.array(_task().points["b"])
     w = _worker(feedback=False, visual=True, **kw)
     _run(w, 40.0, None, b + [0.08, 0.0, 0.0])

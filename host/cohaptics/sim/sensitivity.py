@@ -25,8 +25,8 @@ __all__ = ["SWEEP", "SensitivityResult", "run_sensitivity"]
 
 # parameter -> (low, high): plausible ranges (docs/worker-model.md says why)
 SWEEP = {
-    "visual_notice_distance": (0.10, 0.25),
-    "visual_notice_prob": (0.25, 1.0),
+    "visual_notice_distance": (0.20, 0.35),  # around the fit (sim/fit.py: 0.35 at its upper bound)
+    "visual_notice_prob": (0.4, 0.8),  # the fit's fine grid around 0.6
     "retreat_per_stroke": (0.03, 0.10),
     "react_cue": (0.25, 0.75),
     "cue_miss_prob": (0.0, 0.25),

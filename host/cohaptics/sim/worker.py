@@ -146,8 +146,10 @@ class WorkerParams(DictParams):
     # leaves (descent 2 s at 0.2 m/s, release 0.5 s), so the reach crosses the robot's path by design
 
     # --- late visual notice (both conditions; the only channel without haptics) ------------
-    visual_notice_distance: float = 0.15  # calib.: the TCP is noticed only this close
-    visual_notice_prob: float = 0.5  # calib.: chance per approach (attention on the task)
+    # FITTED (sim/fit.py, cohaptics/data/exp3_fit.json: training seeds 100-109, the paper's
+    # without-haptics row): a SEEN TCP is noticed this close, with this chance per approach
+    visual_notice_distance: float = 0.35
+    visual_notice_prob: float = 0.6
     rt_visual_median: float = 0.60  # s; lit.: visual choice RT with divided attention
     rt_visual_min: float = 0.40
     rt_visual_max: float = 1.00
