@@ -112,3 +112,23 @@ def test_bootstrap_interval_and_direction_share():
     mixed = bootstrap_effects(_runs([3 * pd, 3 * pd, -pd, -pd, -pd]))["time_avoiding_s"]  # size ok, 40 % direction
     assert mixed["ratio"] == pytest.approx(0.6) and mixed["direction_share"] == pytest.approx(0.4)
     assert mixed["direction_share"] < DIRECTION_GOAL and mixed["verdict"] == "not reproduced"
+
+
+def test_the_shipped_best_point_reproduces_its_training_means():
+    # The fit's numbers are the code's: its best point rerun on the training seeds (without haptics) gives
+    # the means fit.json recorded, to the last digit (runs are deterministic per seed). The search itself is
+    # 'cohaptics experiment 3 --fit' (~20 min on 2 loaded cores); its logic is tested above.
+    from cohaptics.sim.fit import _without_means
+    from cohaptics.sim.metrics import _robot_run_metrics
+    from cohaptics.sim.runner import run_jobs
+    from cohaptics.sim.scenarios import Exp3Scenario
+
+    fit = _shipped_fit()
+    scn = Exp3Scenario()
+    seeds = list(TRAINING_SEEDS)
+    traces = run_jobs([(3, "none", seeds[0], scn)] + [(3, "without", s, scn) for s in seeds], 2)
+    ref = _robot_run_metrics(traces[0], scn.log_hz, scn.apf.d_at, scn.render.window_far, None)["path_m"]
+    assert ref == pytest.approx(fit["reference_path_m"], abs=1e-12)
+    means = _without_means(traces[1:], seeds, scn, ref)
+    for k, v in fit["best_means"].items():
+        assert means[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k

@@ -561,14 +561,12 @@ def _run_steps(robot: SimRobot, ctrl: APFController, renderer: HapticRenderer, v
                hold: Goal, device: DeviceLink, worker: TaskWorker | None, rec: _Recorder, wb_log: list, *,
                settle: float, tail: float, max_time: float, noise: Callable[[], np.ndarray] | None,
                ssm: SSMLayer | None, position_only: bool, whole_body: bool, progress: Progress | None,
-               label: str, report: "_StepReport | None" = None,
-               see: Callable[[float, np.ndarray], Any] = eyes_of(None, None)) -> int:
+               label: str, report: "_StepReport | None" = None, see: Callable = eyes_of(None, None)) -> int:
     """The 100 Hz steps, ``hold`` until ``settle``, on to ``tail`` s after the
     last via point (or ``max_time``): tracker sample (hand + ``noise()``) ->
     controller -> renderer -> device -> robot -> worker, recorded into
-    ``rec``; the worker sees the robot only through ``see`` (its perception
-    model, perception.eyes_of). Returns the steps on which the device's cue
-    health was not OK."""
+    ``rec``; the worker sees the robot only through ``see`` (perception.py).
+    Returns the steps on which the device's cue health was not OK."""
     empty = np.zeros((0, 3))
     hand = worker.position.copy() if worker is not None else None
     guiding = hasattr(worker, "push_velocity")  # a worker that pushes the arm in free drive
