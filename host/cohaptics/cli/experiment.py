@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from cohaptics.errors import CohapticsError
+from ._args import output_dir, seed
 
 __all__ = ["register", "run", "execute", "add_sim_options", "resolve_seed"]
 
@@ -101,8 +102,7 @@ def _check(args: argparse.Namespace) -> None:
         raise CohapticsError("--jobs must be >= 1, got %d" % args.jobs)
     if args.seed is None:
         args.seed = 0
-    if args.seed < 0:
-        raise CohapticsError("--seed must be >= 0, got %d" % args.seed)
+    seed("--seed", args.seed)
 
 
 def resolve_seed(args: argparse.Namespace, number: int) -> None:
@@ -166,11 +166,9 @@ def execute(number: int, args: argparse.Namespace, command: str) -> dict:
 
     _check(args)
     _check_micropython(args)
-    out = Path(args.out) if args.out else default_out_dir(number)
-    if out.exists() and not out.is_dir():
-        raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
     seeds = list(range(args.seed, args.seed + args.runs))
     _refuse_training_seeds(number, seeds)
+    out = output_dir(args.out, default_out_dir(number))
     args.record_path = _record_path(args, out)
     result = _run_with_progress(number, seeds, args)
     if getattr(args, "power", False):
@@ -338,10 +336,7 @@ def experiment4(args: argparse.Namespace, command: str) -> dict:
 def _out_dir(args: argparse.Namespace, tag: str) -> Path:
     from datetime import datetime
 
-    out = Path(args.out) if args.out else Path("cohaptics-out") / ("%s-%s" % (tag, datetime.now().strftime("%Y%m%d-%H%M%S")))
-    if out.exists() and not out.is_dir():
-        raise CohapticsError("--out %s exists and is not a folder: pick another path" % out)
-    return out
+    return output_dir(args.out, Path("cohaptics-out") / ("%s-%s" % (tag, datetime.now().strftime("%Y%m%d-%H%M%S"))))
 
 
 def _print_files(files: dict) -> None:

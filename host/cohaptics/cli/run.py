@@ -80,12 +80,13 @@ def _tracker_key(name):
     return TrackerKey(*KeyStore().tracker(name))
 
 
-def _print_pose_stream(tracker) -> None:
-    """What the UDP pose source saw: faults stopped the robot, so show them."""
+def _print_pose_stream(tracker) -> str | None:
+    """What the pose source saw: faults stopped the robot, so show them.
+    Returns the line naming a followed body that never appeared, if any."""
     summary = getattr(tracker.source, "summary", None)  # vendor sources (natnet:, qtm:, motioncapture:)
     if summary is not None:
         print(summary())
-        return
+        return tracker.source.never_seen()
     st = getattr(tracker.source, "stats", None)
     if st is None:
         return
@@ -93,6 +94,7 @@ def _print_pose_stream(tracker) -> None:
         "bad_mac", "other_sender", "second_sender", "jumps", "dropped_old", "stale_counter", "malformed", "floods")
         if getattr(st, k))
     print("pose stream: %d datagrams, %d accepted; faults: %s" % (st.received, st.accepted, faults or "none"))
+    return None
 
 
 
@@ -142,7 +144,8 @@ def _run_fields(args: argparse.Namespace) -> dict:
 
 async def _run(args: argparse.Namespace, recorder=None) -> int:
     from cohaptics.device import connect
-    from cohaptics.live import ControllerClock, GoalCycler, check_slow_fraction, default_goals, run_live
+    from cohaptics.live import (ControllerClock, GoalCycler, LiveHooks, LiveSpec, check_slow_fraction, default_goals,
+                                run_live)
     from cohaptics.mocap import open_tracker
     from cohaptics.robot import open_robot
 
@@ -177,19 +180,24 @@ async def _run(args: argparse.Namespace, recorder=None) -> int:
             print("WARNING: --haptics-lost ignore-unsafe: the robot keeps full speed while the worker "
                   "is not being cued", file=sys.stderr)
         stop = stop_event()  # Ctrl-C ends the loop like --duration: robot stopped, summary printed
-        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals, clock=clock.tick,
-                                              rate_hz=args.rate, duration=args.duration, stop=stop,
-                                              haptics_lost=args.haptics_lost, slow_fraction=args.slow_fraction,
-                                              on_haptics=_haptics_line(args), telemetry=telemetry or None,
-                                              run_fields=_run_fields(args)))
+        spec = LiveSpec(rate_hz=args.rate, duration=args.duration, haptics_lost=args.haptics_lost,
+                        slow_fraction=args.slow_fraction, run_fields=_run_fields(args))
+        hooks = LiveHooks(on_haptics=_haptics_line(args), telemetry=telemetry or None)
+        task = asyncio.ensure_future(run_live(robot, tracker, device, goals=goals, spec=spec, clock=clock.tick,
+                                              stop=stop, hooks=hooks))
         try:
             stats = await task
         except asyncio.CancelledError:
             stats = None
+        missing = None
         if stats is not None:
             print(stats.summary(), flush=True)
-            _print_pose_stream(tracker)
-        return interrupted(stop, "run")
+            missing = _print_pose_stream(tracker)
+        code = interrupted(stop, "run")
+        if missing and not code:
+            print("cohaptics run: error: %s" % missing, file=sys.stderr)
+            return 1
+        return code
     finally:
         if telemetry is not None:
             telemetry.close()

@@ -28,14 +28,16 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from cohaptics.control.apf import BRANCH_CODES, BRANCH_NAMES  # beside Branch; re-exported for the metrics' readers
+
 from .effects import (
     PAPER_EXP3,
     P_VALUE_NOTE,
     bootstrap_effects,
     exp1_per_seed_claims,
-    power_analysis,
     exp3_effects,
     exp3_per_seed_claims,
+    power_analysis,
 )
 
 __all__ = [
@@ -61,8 +63,6 @@ __all__ = [
 ]
 
 ENCOUNTER_M = 0.15  # m: "the hand within 15 cm of the TCP", the encounter rate's threshold (issue 23 §2)
-BRANCH_CODES = {"position": 0, "collision_I": 1, "collision_II": 2, "fdcm": 3, "protective_stop": 4}
-BRANCH_NAMES = {v: k for k, v in BRANCH_CODES.items()}
 AVOID_CODES = (1, 2)
 
 
