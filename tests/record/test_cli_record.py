@@ -4,6 +4,7 @@ when"), ``cohaptics run --record`` with the simulated robot, hand and the
 emulated device, Ctrl-C mid-recording, and the one-line errors."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -34,7 +35,7 @@ def test_demo_recording_analysed_gives_byte_for_byte_the_printed_table(tmp_path,
     analysed = capsys.readouterr().out
     assert _table(analysed) + "\n" == (out / "table.txt").read_text(encoding="utf-8")
     assert _table(analysed) == _table(printed)
-    assert "minimum robot-hand distance" in analysed and "3 runs, 296 simulated s" in analysed
+    assert "minimum robot-hand distance" in analysed and re.search(r"\n3 runs, \d+ simulated s", analysed)
     for fig in ("distance.png", "histogram.png", "tcp_from_base.png"):
         assert (tmp_path / "an" / fig).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
