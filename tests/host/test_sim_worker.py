@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cohaptics.errors import ConfigError
+from cohaptics.sim.perception import Sighting
 from cohaptics.sim.worker import (
     MODEL_NOTICE,
     CirclingWorker,
@@ -70,12 +71,18 @@ def _worker(feedback=True, visual=False, seed=0, **kw):
                       rng_task=np.random.default_rng(seed + 100), rng_react=rng, start_index=0)
 
 
+def _seen(t, tcp):
+    """A sighting of the TCP exactly where it is, now: these tests check what
+    the worker decides on a given percept (the perception model has its own)."""
+    return None if tcp is None else Sighting(t, tuple(np.asarray(tcp, float).tolist()), 0.0)
+
+
 def _run(w, seconds, percept=None, tcp=FAR_TCP, t0=0.0):
     xs = []
     for k in range(int(round(seconds / DT))):
         t = t0 + (k + 1) * DT
         pc = percept(t) if callable(percept) else percept
-        xs.append(w.step(t, DT, pc, tcp(t) if callable(tcp) else tcp).copy())
+        xs.append(w.step(t, DT, pc, _seen(t, tcp(t) if callable(tcp) else tcp)).copy())
     return np.array(xs)
 
 
@@ -142,7 +149,8 @@ def test_lifted_contact_is_not_felt():
 
 
 def test_visual_notice_only_when_close():
-    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=20.0, visual_notice_prob=1.0)
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, dwell_scale=20.0, visual_notice_prob=1.0,
+              visual_notice_distance=0.15)
     hand0 = np.array(_task().points["a"])
     w = _worker(feedback=False, visual=True, **kw)
     _run(w, 2.0, None, hand0 + [0.2, 0, 0])
@@ -259,7 +267,8 @@ def _miss_once(seed, kw):
 def test_no_approach_retreat_oscillation_at_a_blocked_reach():
     # The TCP parks 8 cm from task point b, always noticed (visual_notice_prob
     # = 1): the worker must not keep reaching into it after every retreat.
-    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, visual_notice_prob=1.0)
+    kw = dict(point_scatter=0.0, jitter_sd=0.0, direction_noise_deg=0.0, visual_notice_prob=1.0,
+              visual_notice_distance=0.15)
     b = np.array(_task().points["b"])
     w = _worker(feedback=False, visual=True, **kw)
     _run(w, 40.0, None, b + [0.08, 0.0, 0.0])

@@ -27,6 +27,7 @@ from cohaptics.control.ssm import SSMConfig, SSMLayer, protective_distance
 from .metrics import path_length, summarize
 from .runner import DT, Progress, RunSpec, RunTrace, _robot_loop, open_device, run_exp3, run_jobs, seed_streams
 from .scenarios import Exp3Scenario, collab_waypoints, collab_worker_task
+from .perception import Vision, eyes_of
 from .worker import TaskWorker
 
 __all__ = ["CONDITIONS", "Exp4Scenario", "run_exp4", "exp4_run_metrics", "run_experiment4"]
@@ -59,7 +60,7 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
     if condition not in CONDITIONS:
         raise ValueError("experiment 4 condition must be one of %s, got %r" % (", ".join(CONDITIONS), condition))
     e3 = scn.exp3
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)  # the same streams as experiment 3
+    rng_task, rng_react, rng_tracker, _, rng_vision = seed_streams(seed, 5)  # the same streams as experiment 3
     worker = TaskWorker(e3.worker, collab_worker_task(), feedback=condition.endswith("+haptics"),
                         rng_task=rng_task, rng_react=rng_react)
     ssm_on = "ssm" in condition
@@ -67,17 +68,18 @@ def run_exp4(condition: str, seed: int = 0, scenario: Exp4Scenario | None = None
     try:
         spec = RunSpec("exp4", condition, seed, e3.apf, e3.render, e3.cell.home, collab_waypoints(e3.cell, e3.objects),
                        e3.v_ref, e3.max_time, settle=0.0, tracker_noise=e3.tracker_noise,
-                       position_only=condition.startswith("ssm"))
-        return _robot_loop(spec, worker, dev, rng_tracker, ssm=SSMLayer(scn.ssm) if ssm_on else None)
+                       position_only=condition.startswith("ssm"),
+                       whole_body=ssm_on,  # ISO/TS 15066: SSM's separation is to any robot part
+                       tool=e3.tool())
+        return _robot_loop(spec, worker, dev, rng_tracker, ssm=SSMLayer(scn.ssm) if ssm_on else None,
+                           see=eyes_of(Vision(e3.vision, rng_vision), worker))
     finally:
         dev.close()
 
 
 def _sp_vec(v: np.ndarray, cfg: SSMConfig) -> np.ndarray:
-    """S_p for an array of robot speeds (same formula as ssm.separation_terms)."""
-    t_s = v / cfg.a_stop
-    return (cfg.v_human * (cfg.t_reaction + t_s) + v * cfg.t_reaction + v * v / (2.0 * cfg.a_stop)
-            + cfg.intrusion + cfg.z_human + cfg.z_robot)
+    """S_p for an array of robot speeds (ssm.protective_distance, the one formula)."""
+    return np.array([protective_distance(x, cfg) for x in np.asarray(v, float).tolist()])
 
 
 def exp4_run_metrics(tr: RunTrace, cfg: SSMConfig, ref: dict | None = None) -> dict:
@@ -106,12 +108,19 @@ def exp4_run_metrics(tr: RunTrace, cfg: SSMConfig, ref: dict | None = None) -> d
         m["idle_extra_s"] = idle - ref["idle_s"]
         m["extra_path_m"] = path - ref["path_m"]
         m["task_time_extra_s"] = m["task_time_s"] - ref["task_time_s"]
+    wb = tr.info.get("whole_body", {})
+    for key in COMMON:  # the criteria every controller is scored on (whole body, from the runner's log)
+        m[key] = float(wb.get(_COMMON_SRC[key], math.nan))
     m["worker"] = dict(tr.info)
     return m
 
 
+# Every controller on the same criteria (issue 23 §5), not on SSM's own rule.
+COMMON = ("min_whole_body_m", "time_within_0_1_m_s", "speed_within_0_3_m_mps")
+_COMMON_SRC = {"min_whole_body_m": "min_whole_body_m", "time_within_0_1_m_s": "time_within_close_s",
+               "speed_within_0_3_m_mps": "speed_within_near_mps"}
 KEYS = ("min_distance_m", "violation_s", "violation_episodes", "halted_s", "task_time_s", "task_time_extra_s",
-        "idle_extra_s", "extra_path_m")
+        "idle_extra_s", "extra_path_m") + COMMON
 
 
 def run_experiment4(seeds: Sequence[int] = (0,), *, scenario: Exp4Scenario | None = None, jobs: int = 1,

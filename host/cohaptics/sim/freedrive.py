@@ -145,6 +145,13 @@ class GuidingWorker:
         return self._vel.copy() if self.phase == "push" else None
 
 
+def _held_tcp(t: float, tcp: np.ndarray) -> np.ndarray:
+    """The scripted hand of this experiment is told where the arm is (it
+    reaches for it and then holds it: the grip, not vision, tells it). It is
+    not the task worker: the task worker sees only through perception.py."""
+    return tcp
+
+
 def run_freedrive(condition: str, seed: int = 0, scenario: FreeDriveScenario | None = None) -> RunTrace:
     """One run (``with`` / ``without`` the display)."""
     if condition not in ("with", "without"):
@@ -157,7 +164,7 @@ def run_freedrive(condition: str, seed: int = 0, scenario: FreeDriveScenario | N
     try:
         spec = RunSpec("freedrive", condition, seed, e2.apf, e2.render, e2.A, [Waypoint(tuple(e2.B), 0.0, True, 1, "B")],
                        e2.v_ref, scn.max_time, settle=e2.settle, tracker_noise=e2.tracker_noise)
-        tr = _robot_loop(spec, worker, dev, rng_tracker)
+        tr = _robot_loop(spec, worker, dev, rng_tracker, see=_held_tcp)
     finally:
         dev.close()
     tr.info["events"] = dict(worker.events)

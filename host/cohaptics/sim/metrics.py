@@ -30,7 +30,15 @@ import numpy as np
 
 from cohaptics.control.apf import BRANCH_CODES, BRANCH_NAMES  # beside Branch; re-exported for the metrics' readers
 
-from .effects import PAPER_EXP3, P_VALUE_NOTE, exp1_per_seed_claims, exp3_effects, exp3_per_seed_claims
+from .effects import (
+    PAPER_EXP3,
+    P_VALUE_NOTE,
+    bootstrap_effects,
+    exp1_per_seed_claims,
+    exp3_effects,
+    exp3_per_seed_claims,
+    power_analysis,
+)
 
 __all__ = [
     "BRANCH_CODES",
@@ -50,8 +58,11 @@ __all__ = [
     "PAPER_EXP3",
     "experiment_metrics",
     "exp1_metrics",
+    "encounter_rates",
+    "ENCOUNTER_M",
 ]
 
+ENCOUNTER_M = 0.15  # m: "the hand within 15 cm of the TCP", the encounter rate's threshold (issue 23 §2)
 AVOID_CODES = (1, 2)
 
 
@@ -122,6 +133,9 @@ def collab_metrics(t: np.ndarray, tcp: np.ndarray, d: np.ndarray, branch: np.nda
         "time_protective_stop_s": time_in(branch, (4,), dt),
         "path_m": path,
         "task_time_s": float(task_time),
+        # the designed encounter (scenarios.collab_worker_task): how often and how long the hand was close
+        "encounter": bool(min_distance(d) < ENCOUNTER_M),
+        "time_within_15cm_s": float(np.count_nonzero(np.asarray(d, float) < ENCOUNTER_M) * dt),
     }
     out["extra_path_m"] = path - reference_path if reference_path is not None else math.nan
     return out
@@ -234,7 +248,7 @@ def paired_test(metric: str, a: Sequence[float], b: Sequence[float], *, larger_i
 
 EXP3_KEYS = ("min_distance_m", "share_under_d_at", "share_under_d_at_all_samples", "samples_under_window",
              "time_avoiding_s", "time_collision_I_s", "time_collision_II_s", "time_fdcm_s", "extra_path_m",
-             "path_m", "task_time_s")
+             "path_m", "task_time_s", "encounter", "time_within_15cm_s")
 EXP2_KEYS = ("min_distance_m", "time_avoiding_s", "time_fdcm_s", "extra_path_m", "path_m", "task_time_s")
 
 # Paired tests reported when there are several seeds: (metric, larger is better).
@@ -326,6 +340,18 @@ def exp1_metrics(traces: dict, seeds: Sequence[int], scn) -> dict:
     }
 
 
+def encounter_rates(runs: Sequence[dict]) -> dict:
+    """Per condition: the share of runs with the hand within ENCOUNTER_M of
+    the TCP, and the mean time (s) it was (the designed encounter's size)."""
+    out = {}
+    for c in ("without", "with"):
+        hits = [bool(r[c].get("encounter", False)) for r in runs]
+        out[c] = {"share_of_runs": float(np.mean(hits)) if hits else math.nan,
+                  "time_within_s": summarize([r[c].get("time_within_15cm_s", math.nan) for r in runs]),
+                  "threshold_m": ENCOUNTER_M}
+    return out
+
+
 def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> dict:
     """Metrics of a whole experiment from its traces, keyed (condition, seed)
     (experiment 1: (d_SR, seed))."""
@@ -336,6 +362,10 @@ def experiment_metrics(number: int, traces: dict, seeds: Sequence[int], scn) -> 
         out["whole_body"] = {c: summarize([r[c]["worker"].get("whole_body", {}).get("not_tcp_share", math.nan)
                                            for r in out["runs"]]) for c in ("without", "with")}
         out["per_seed_claims"] = exp3_per_seed_claims(out["runs"])
+        if len(seeds) >= 2:
+            out["bootstrap"] = bootstrap_effects(out["runs"])
+            out["power"] = power_analysis(out["runs"])
+        out["encounters"] = encounter_rates(out["runs"])
         out["p_value_note"] = P_VALUE_NOTE
         return out
     if number == 2:

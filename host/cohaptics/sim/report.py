@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import plots
-from .effects import CALIBRATED, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, RATIO_BAND, STRUCTURAL
+from .effects import CALIBRATED, DIRECTION_GOAL, EFFECT_METRICS, P_VALUE_NOTE, PAPER_EXP3, RATIO_BAND, STRUCTURAL
 from .worker import MODEL_NOTICE
 
 __all__ = ["format_table", "write_outputs", "default_out_dir", "TITLES"]
@@ -77,8 +77,22 @@ def _header(m: dict, number: int) -> list[str]:
         "CoHaptics " + TITLES[number],
         BANNER,
         "seed %s (%s); emulated RecyGlide: %s" % (seed_txt, runs, emu_txt),
-        "",
-    ]
+    ] + (_seed_note(seeds) if number == 3 else []) + [""]
+
+
+def _seed_note(seeds: list) -> list[str]:
+    """Which seed range the table is on (issue 23 §7: never the fit's), and
+    that a few seeds are a small sample."""
+    from .fit import HELD_OUT_SEEDS, TRAINING_SEEDS
+
+    held = all(s in HELD_OUT_SEEDS for s in seeds)
+    lines = ["seeds %s the worker model was fitted on (training seeds %d..%d)%s" % (
+        "held out from those" if held else "outside those", TRAINING_SEEDS.start, TRAINING_SEEDS.stop - 1,
+        "" if held else "; the declared held-out range is %d..%d" % (HELD_OUT_SEEDS.start, HELD_OUT_SEEDS.stop - 1))]
+    if len(seeds) < 100:
+        lines.append("a small sample (%d seed%s): the README's table is on 100 held-out seeds with 95 %% intervals"
+                     % (len(seeds), "" if len(seeds) == 1 else "s"))
+    return lines
 
 
 def _table_exp3(m: dict) -> list[str]:
@@ -151,7 +165,49 @@ def _effects_block(m: dict) -> list[str]:
     for c in m.get("per_seed_claims", []):
         if c["seeds"] > 1:
             lines.append("per seed: %s in %d/%d seeds" % (c["claim"], c["seeds_holding"], c["seeds"]))
+    return lines + _goal_block(m) + _encounter_block(m) + (_power_block(m) if m.get("show_power") else [])
+
+
+def _power_block(m: dict) -> list[str]:
+    """--power: the MODEL-BASED sample sizes (effects.power_analysis)."""
+    P = m.get("power") or {}
+    lines = ["power (MODEL-BASED: from the model's between-seed spread, not from people): paired trials needed "
+             "for alpha 0.05 (two-sided), power 0.8"]
+    for key, label, *_ in EFFECT_METRICS:
+        if key in P:
+            lines.append("  %-28s n = %s for the model's D, %s for the paper's D (sd of the difference over %d seeds)"
+                         % (label, P[key]["n_for_model_effect"], P[key]["n_for_paper_effect"], P[key]["seeds"]))
     return lines
+
+
+def _goal_block(m: dict) -> list[str]:
+    """The goal per metric: D / paper's D with its 95 % bootstrap interval,
+    the share of seeds with the paper's direction, the verdict."""
+    B = m.get("bootstrap")
+    if not B:
+        return []
+    lines = ["goal: D within %.1f-%.0fx of the paper's and its direction in >= %.0f %% of seeds (95 %% bootstrap "
+             "intervals over %d seeds)" % (RATIO_BAND[0], RATIO_BAND[1], 100 * DIRECTION_GOAL, len(m["seeds"]))]
+    for key, label, *_ in EFFECT_METRICS:
+        b = B[key]
+        if not b.get("n"):
+            continue
+        lo, hi = b["ratio_ci95"]
+        v = b["verdict"]
+        lines.append("  %-28s D/paper %5.2fx [%5.2f, %5.2f]  direction %3.0f %%  %s" % (
+            label, b["ratio"], lo, hi, 100 * b["direction_share"], v.upper() if v == "not reproduced" else v))
+    return lines
+
+
+def _encounter_block(m: dict) -> list[str]:
+    enc = m.get("encounters")
+    if not enc:
+        return []
+    parts = ["%s: %.0f %% of runs, %.2f s" % (c, 100 * enc[c]["share_of_runs"], enc[c]["time_within_s"]["mean"])
+             for c in ("without", "with")]
+    return ["encounters (hand within %.0f cm of the TCP; designed, scenarios.collab_worker_task): %s "
+            "(the paper reports no such rate; its closest without haptics: 12.4 cm)"
+            % (100 * enc["without"]["threshold_m"], "; ".join(parts))]
 
 
 def _delta(side: dict, unit: str, sc: float, dg: int) -> str:

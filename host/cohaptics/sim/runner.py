@@ -66,6 +66,7 @@ from .scenarios import (
     collab_worker_task,
     ik_pose,
 )
+from .perception import Vision, eyes_of
 from .worker import CirclingWorker, Percept, TaskWorker
 from cohaptics.telemetry import Cycle, Event
 
@@ -90,6 +91,8 @@ __all__ = [
 
 DT = PERIOD_S  # s, controller and device period (100 Hz)
 TICK_MS = int(round(DT * 1000.0))  # the device's clock advances one control period per step
+WB_CLOSE_M = 0.10  # m of whole-body distance: "time within 0.1 m" (issue 23 §5, every controller)
+WB_NEAR_M = 0.30  # m: "robot speed while within 0.3 m"
 NOISE_BLOCK = 1024  # control steps of tracker noise drawn at once
 EMULATORS = ("in-process", "micropython")
 _BRANCH_CODE = {b: b.code for b in Branch}
@@ -572,7 +575,7 @@ class RunSpec:
     display takes its mode from the distance. whole_body: the renderer and
     the SSM layer use the whole-body distance (robot link capsules to the
     forearm capsule; the smaller of it and the TCP distance); it is logged
-    at 10 Hz either way."""
+    at 10 Hz either way. tool: the configured tool's TCP offset."""
 
     experiment: str
     condition: str
@@ -589,6 +592,7 @@ class RunSpec:
     log_hz: float = 10.0
     position_only: bool = False
     whole_body: bool = False
+    tool: Any = None  # TCP offset (4x4, flange frame) of the configured tool; None: the flange
 
     @property
     def label(self) -> str:
@@ -608,15 +612,20 @@ class RunSinks:
 
 
 def _robot_loop(spec: RunSpec, worker: TaskWorker | None, device: DeviceLink, rng_tracker: np.random.Generator, *,
-                ssm: SSMLayer | None = None, sinks: RunSinks = RunSinks()) -> RunTrace:
+                ssm: SSMLayer | None = None, sinks: RunSinks = RunSinks(),
+                see: Callable[[float, np.ndarray], Any] | None = None) -> RunTrace:
     """One run of the 100 Hz loop (:func:`_run_steps`), traced. ssm: an SSM
     layer limiting the controller's output. The device may be a radio link
-    model around the emulated RecyGlide (:mod:`cohaptics.sim.link`)."""
-    kin_robot = SimRobot()
-    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, np.asarray(spec.start, float), TOOL_DOWN))
+    model around the emulated RecyGlide (:mod:`cohaptics.sim.link`). see:
+    what the worker gets of the robot each step, from (t, true TCP): its
+    perception model (:func:`cohaptics.sim.perception.eyes_of`; None: it
+    sees nothing)."""
+    kin_robot = SimRobot(tcp=spec.tool)
+    robot = SimRobot(q0=ik_pose(kin_robot.kinematics, np.asarray(spec.start, float), TOOL_DOWN), tcp=spec.tool)
     apf = spec.apf.replace(allow_empty=True) if worker is None or spec.position_only else spec.apf
     x0 = robot.read_state().tcp_position.copy()
-    via = ViaPointTracker(x0, spec.waypoints, v_ref=spec.v_ref, orientation=TOOL_DOWN)
+    via = ViaPointTracker(x0, spec.waypoints, v_ref=spec.v_ref, orientation=TOOL_DOWN,
+                          on_waypoint=getattr(worker, "cell_signal", None))  # the cell's "part arriving" light
     rec = _Recorder(sinks.recorder)
     rec.begin(spec.experiment, spec.condition, spec.seed, 0 if worker is None else 1, log_hz=spec.log_hz,
               d_at=apf.d_at, d_act=apf.d_act, window_far=spec.render.window_far, device=device.name)
@@ -625,6 +634,7 @@ def _robot_loop(spec: RunSpec, worker: TaskWorker | None, device: DeviceLink, rn
     noise = _noise_rows(rng_tracker, spec.tracker_noise).__next__ if spec.tracker_noise > 0 else None
     run = _SimCycle(spec, robot, APFController(apf, robot.kinematics), _ViaGoals(via, Goal(x0, None, TOOL_DOWN),
                     spec.settle, spec.tail), device, worker, noise, ssm)
+    run.see = see or eyes_of(None, None)
     _run_steps(run, rec, sinks.progress, _StepReport(sinks.telemetry) if sinks.telemetry else None)
     completed = via.done
     trace = rec.trace(spec.experiment, spec.condition, spec.seed,
@@ -632,7 +642,8 @@ def _robot_loop(spec: RunSpec, worker: TaskWorker | None, device: DeviceLink, rn
                       completed=completed, wall_s=time.perf_counter() - wall0, device=device.name,
                       frames_sent=getattr(device, "frames", 0) - frames0,
                       device_errors=len(getattr(device, "errors", ())),
-                      info=_run_info(worker, ssm, device, run.wb_log), haptics_lost_steps=run.guard.books.cycles)
+                      info=_run_info(worker, ssm, device, run.wb_log, DT if spec.whole_body else 10 * DT),
+                      haptics_lost_steps=run.guard.books.cycles)
     if sinks.progress is not None:
         sinks.progress.finish_run(trace.sim_s)
     return trace
@@ -703,7 +714,7 @@ class _WholeBody:
     def __call__(self, state: Any, sample: np.ndarray, out: Any) -> Any:
         k, self.k = self.k, self.k + 1
         if self.always or k % 10 == 0:
-            return _whole_body_step(self.robot, self.worker, state.q, self.hands.hand, out, self.always, self.log)
+            return _whole_body_step(self.robot, self.worker, state, self.hands.hand, out, self.always, self.log)
         return out
 
 
@@ -768,7 +779,8 @@ class _SimCycle:
                  worker: TaskWorker | None, noise: Callable[[], np.ndarray] | None, ssm: SSMLayer | None) -> None:
         self.spec, self.goals, self.worker, self.ssm = spec, goals, worker, ssm
         self.hands = _SimHands(worker, noise)
-        self.wb_log: list[tuple[float, float, int]] = []
+        self.wb_log: list[tuple[float, float, int, float]] = []
+        self.see: Callable[[float, np.ndarray], Any] = eyes_of(None, None)  # the worker's perception
         stages: list = []
         if worker is not None:
             stages.append(_WholeBody(robot, worker, self.hands, spec.whole_body, self.wb_log))
@@ -788,7 +800,7 @@ def _run_steps(run: _SimCycle, rec: _Recorder, progress: Progress | None, report
     worker feels what the device rendered and moves its hand."""
     step, goals, hands, worker, display, cues = (run.cycle.step, run.goals, run.hands, run.worker, run.display,
                                                  run.cues)
-    ssm, label = run.ssm, run.spec.label
+    ssm, label, see = run.ssm, run.spec.label, run.see
     row = rec.sink_row if rec.sink is not None else rec.list_row
     for k in range(int(round(run.spec.max_time / DT))):
         t = k * DT
@@ -800,8 +812,8 @@ def _run_steps(run: _SimCycle, rec: _Recorder, progress: Progress | None, report
             report.step(t, cyc.state, cyc.hand, cyc.out, cyc.setpoint, pc, health)
         code = _BRANCH_CODE[cyc.out.branch] if ssm is None or not ssm.stopped else _BRANCH_CODE[Branch.PROTECTIVE_STOP]
         row(t, cyc, code, goals.via.label if goals.tracking else 0, pc, health, hands.hand)
-        if worker is not None:  # the worker's one seam: it feels pc and sees the TCP the step decided on
-            hands.hand = worker.step(t + DT, DT, pc, cyc.state.tcp_position)
+        if worker is not None:  # the worker's one seam: it feels pc and sees the robot only through `see`
+            hands.hand = worker.step(t + DT, DT, pc, see(t + DT, cyc.state.tcp_position))
         if progress is not None and k % 50 == 0:
             progress.update(t, "%s t=%5.1f s" % (label, t))
 
@@ -840,18 +852,21 @@ def _noise_rows(rng: np.random.Generator, sd: float) -> Iterator[np.ndarray]:
         yield from block
 
 
-def _whole_body_step(robot: SimRobot, worker: TaskWorker, q: np.ndarray, hand: np.ndarray, out: Any,
+def _whole_body_step(robot: SimRobot, worker: TaskWorker, state: Any, hand: np.ndarray, out: Any,
                      whole_body: bool, wb_log: list) -> Any:
-    """Log the whole-body distance (robot capsules to the forearm) and, with
-    ``whole_body``, hand the controller output the smaller distance."""
-    wb = whole_body_distance(robot.kinematics, q, hand, elbow_point(worker.shoulder, hand))
-    wb_log.append((wb.distance, wb.tcp_distance, wb.link))
+    """Log the whole-body distance (robot capsules to the forearm) and the
+    robot's TCP speed and, with ``whole_body``, hand the controller output
+    the smaller distance."""
+    wb = whole_body_distance(robot.kinematics, state.q, hand, elbow_point(worker.shoulder, hand))
+    v = state.tcp_velocity
+    wb_log.append((wb.distance, wb.tcp_distance, wb.link, math.sqrt(float(v[:3].dot(v[:3])))))
     if whole_body and wb.distance < out.d_ro:
         return replace(out, d_ro=wb.distance)
     return out
 
 
-def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLink, wb_log: list) -> dict:
+def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLink, wb_log: list,
+              wb_period: float = 10 * DT) -> dict:
     """A run's ``info``: the worker's reactions, the SSM layer's and the
     link's counts, whichever took part."""
     info: dict[str, Any] = {}
@@ -861,7 +876,7 @@ def _run_info(worker: TaskWorker | None, ssm: SSMLayer | None, device: DeviceLin
                 "median_reaction_time_s": float(np.median(worker.reaction_times)) if worker.reaction_times else math.nan,
                 "missed_cues": getattr(worker, "missed_cues", 0), "distractions": getattr(worker, "distractions", 0),
                 "skipped_actions": getattr(worker, "skipped_actions", 0)}
-        info["whole_body"] = _whole_body_stats(wb_log)
+        info["whole_body"] = _whole_body_stats(wb_log, period=wb_period)
     if ssm is not None:
         info["ssm_stopped_s"] = ssm.stopped_steps * DT
         info["ssm_scaled_s"] = ssm.scaled_steps * DT
@@ -881,10 +896,12 @@ def _guide(robot: SimRobot, v: np.ndarray | None) -> None:
     robot.guide(dls_solve(J, np.concatenate([np.asarray(v, float), np.zeros(3)]), 0.05, 0.08).qd, DT)
 
 
-def _whole_body_stats(log: list, window: float = 0.40) -> dict:
+def _whole_body_stats(log: list, window: float = 0.40, period: float = 10 * DT) -> dict:
     """How often the closest robot part was not the TCP end but an arm link
-    (base, upper arm, forearm), of the 10 Hz samples with the forearm within
-    ``window`` of the robot's surface."""
+    (base, upper arm, forearm), of the samples (every ``period`` s) with the
+    forearm within ``window`` of the robot's surface; and the criteria every
+    controller is scored on (experiment 4): the minimum whole-body distance,
+    the time within WB_CLOSE_M and the robot's TCP speed while within WB_NEAR_M."""
     if not log:
         return {"samples": 0}
     a = np.array(log, dtype=float)
@@ -892,10 +909,14 @@ def _whole_body_stats(log: list, window: float = 0.40) -> dict:
     not_tcp = near & np.isin(a[:, 2], ARM_LINKS)  # an arm link, not the wrist / tool end, was closest
     n = int(np.count_nonzero(near))
     links = {int(k): int(np.count_nonzero(near & (a[:, 2] == k))) for k in np.unique(a[near, 2])} if n else {}
+    close = a[:, 0] < WB_NEAR_M
     return {"samples": n, "not_tcp": int(np.count_nonzero(not_tcp)),
             "not_tcp_share": float(np.count_nonzero(not_tcp) / n) if n else math.nan,
             "min_whole_body_m": float(a[:, 0].min()), "min_tcp_forearm_m": float(a[:, 1].min()),
-            "closest_link_counts": links}
+            "closest_link_counts": links,
+            "time_within_close_s": float(np.count_nonzero(a[:, 0] < WB_CLOSE_M) * period),
+            "speed_within_near_mps": float(a[close, 3].mean()) if np.any(close) else 0.0,
+            "max_speed_within_near_mps": float(a[close, 3].max()) if np.any(close) else 0.0}
 
 
 def _distance(x: np.ndarray, sample: np.ndarray) -> float:
@@ -915,7 +936,7 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
     if condition not in ("none", "without", "with"):
         raise CohapticsError("experiment 3 condition must be none, without or with, got %r" % (condition,))
     scn = scenario or Exp3Scenario()
-    rng_task, rng_react, rng_tracker, rng_link = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, rng_link, rng_vision = seed_streams(seed, 5)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker, collab_worker_task(), feedback=(condition == "with"),
@@ -930,8 +951,9 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
         spec = RunSpec("exp3", condition, seed, scn.apf, scn.render, scn.cell.home,
                        collab_waypoints(scn.cell, scn.objects), scn.v_ref, scn.max_time, settle=0.0,
                        tracker_noise=scn.tracker_noise, log_hz=scn.log_hz,
-                       whole_body=bool(getattr(scn, "whole_body", False)))
-        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder, telemetry))
+                       whole_body=bool(getattr(scn, "whole_body", False)), tool=scn.tool())
+        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder, telemetry),
+                           see=eyes_of(Vision(scn.vision, rng_vision), worker))
     finally:
         if own:
             dev.close()
@@ -944,7 +966,7 @@ def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None
     if condition not in ("none", "static", "with"):
         raise CohapticsError("experiment 2 condition must be none, static or with, got %r" % (condition,))
     scn = scenario or Exp2Scenario()
-    rng_task, rng_react, rng_tracker, _ = seed_streams(seed)
+    rng_task, rng_react, rng_tracker, _, rng_vision = seed_streams(seed, 5)
     worker = None
     if condition != "none":
         worker = TaskWorker(scn.worker.replace(jitter_sd=0.0 if condition == "static" else scn.worker.jitter_sd),
@@ -955,7 +977,8 @@ def run_exp2(condition: str, seed: int = 0, scenario: Exp2Scenario | None = None
     try:
         spec = RunSpec("exp2", condition, seed, scn.apf, scn.render, scn.A, [Waypoint(tuple(scn.B), 0.0, True, 1, "B")],
                        scn.v_ref, scn.max_time, settle=scn.settle, tracker_noise=scn.tracker_noise, log_hz=scn.log_hz)
-        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder))
+        return _robot_loop(spec, worker, dev, rng_tracker, sinks=RunSinks(progress, recorder),
+                           see=eyes_of(Vision(scn.vision, rng_vision), worker))
     finally:
         if own:
             dev.close()

@@ -27,14 +27,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from cohaptics.control import APFConfig, Goal, RenderConfig
 from cohaptics.robot import HOME_Q, Kinematics
-from cohaptics.robot.kinematics import dls_solve, orientation_error
+from cohaptics.robot.kinematics import dls_solve, orientation_error, tcp_offset
 
+from .perception import VisionParams
 from .worker import TaskAction, WorkerParams, WorkerTask
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "ViaPointTracker",
     "ik_pose",
     "TOOL_DOWN",
+    "TOOL_LENGTH",
     "CollabCell",
     "collab_waypoints",
     "collab_worker_task",
@@ -51,6 +53,12 @@ __all__ = [
     "path_of_waypoints",
     "sim_apf_config",
 ]
+
+# The configured tool of the simulated cell (ours; the paper does not name its
+# gripper): a parallel gripper, flange to fingertip 0.15 m (the class of a
+# Robotiq 2F-85 on its coupling). The TCP is its tip, so the task's via-points
+# are fingertip positions and the tool capsule (robot/capsules.py) is this long.
+TOOL_LENGTH = 0.15
 
 # Tool pointing down (z of the TCP along -z of the base), as at HOME_Q.
 TOOL_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -107,7 +115,8 @@ class ViaPointTracker:
     def __init__(self, start: Sequence[float], waypoints: Sequence[Waypoint], *, v_ref: float = 0.2,
                  a_ref: float = 0.5, lookahead: float | None = None, tol: float = 0.003, blend: float = 0.03,
                  settle_tol: float = 0.01, settle_speed: float = 0.005, settle_time: float = 0.5,
-                 orientation: np.ndarray | None = None) -> None:
+                 orientation: np.ndarray | None = None,
+                 on_waypoint: Callable[[float, str], None] | None = None) -> None:
         if not waypoints:
             raise ValueError("ViaPointTracker needs at least one waypoint")
         self.wps = list(waypoints)
@@ -116,6 +125,7 @@ class ViaPointTracker:
         self._still_since: float | None = None
         self._last: tuple[float, np.ndarray] | None = None
         self.R = orientation
+        self.on_waypoint = on_waypoint  # told (t, name) when the move to a via-point starts (the cell's signal)
         self.i = 0
         self._start(np.asarray(start, dtype=float))
         self._dwell_until: float | None = None
@@ -194,6 +204,8 @@ class ViaPointTracker:
         prev = self.E
         self.i += 1
         self._start(prev)
+        if self.on_waypoint is not None:
+            self.on_waypoint(t, self.wps[self.i].name)
 
 
 def path_of_waypoints(start: Sequence[float], wps: Sequence[Waypoint]) -> float:
@@ -272,7 +284,13 @@ def collab_worker_task() -> WorkerTask:
     pattern, dropped into the shared cube box) and measure two cylinders
     (pick one, measure it with a caliper in front of the body, drop it into
     the shared cylinder box). Points are where the right wrist (the tracker)
-    is; one cycle of the list takes about 35 s."""
+    is; one cycle of the list takes about 35 s.
+
+    The encounter is designed, not left to the seed: the cell signals each
+    part the robot brings to a shared box (a stack light as the TCP starts
+    down into the box) and the worker reaches into that box to take it out
+    (``takt``, after ``takt_delay_min..max``): four crossings of the robot's
+    path per run, at the box, while the TCP comes down, releases and leaves."""
     points = {
         "bin": (-1.00, 0.24, 0.08),
         "assemble": (-0.93, 0.05, 0.13),
@@ -289,7 +307,9 @@ def collab_worker_task() -> WorkerTask:
         TaskAction("rest", 2.0), TaskAction("cylinders", 1.5), TaskAction("measure", 5.0),
         TaskAction("cylinder box", 1.0), TaskAction("rest", 2.0),
     )
-    return WorkerTask(points, actions, "rest", shoulder=(-1.35, -0.15, 0.45))
+    takt = (("release cube 1", "cube box"), ("release cube 2", "cube box"),
+            ("release cylinder 1", "cylinder box"), ("release cylinder 2", "cylinder box"))
+    return WorkerTask(points, actions, "rest", shoulder=(-1.35, -0.15, 0.45), takt=takt)
 
 
 def sim_apf_config(**changes: Any) -> APFConfig:
@@ -313,15 +333,21 @@ class Exp3Scenario:
     apf: APFConfig = field(default_factory=lambda: sim_apf_config())
     render: RenderConfig = field(default_factory=RenderConfig)  # 0.40 -> 0.20 m window
     worker: WorkerParams = field(default_factory=WorkerParams)
+    vision: VisionParams = field(default_factory=VisionParams)  # what the worker sees of the robot
     v_ref: float = 0.2  # m/s cruise speed of the task (paper: max TCP speed 0.2 m/s)
     log_hz: float = 10.0  # paper: data collected at 10 Hz
     tracker_noise: float = 0.001  # m, sd of the simulated tracker (per axis)
     max_time: float = 400.0  # s, a run that has not finished by then is reported as such
     link: Any = None  # a cohaptics.sim.link.LinkParams: radio link between renderer and device (None: ideal)
     whole_body: bool = False  # renderer uses the link-capsule to forearm distance (always logged at 10 Hz)
+    tool_length: float = TOOL_LENGTH  # m, flange -> TCP of the configured gripper (the tool capsule's length)
 
     def replace(self, **kw: Any) -> "Exp3Scenario":
         return replace(self, **kw)
+
+    def tool(self) -> np.ndarray | None:
+        """The TCP offset of the configured tool: along the flange's z."""
+        return tcp_offset((0.0, 0.0, self.tool_length)) if self.tool_length > 0 else None
 
 
 @dataclass(frozen=True)
@@ -337,6 +363,7 @@ class Exp2Scenario:
     # The worker has nothing else to do and was told to avoid the TCP by the
     # feel of the display: every felt cue is acted on (react_cue = 0).
     worker: WorkerParams = field(default_factory=lambda: WorkerParams(react_cue=0.0))
+    vision: VisionParams = field(default_factory=VisionParams)
     v_ref: float = 0.2
     settle: float = 1.0  # s before the robot starts
     log_hz: float = 10.0

@@ -23,10 +23,16 @@ the reason for the choice. The model has three parts:
    While reacting the task is suspended; once nothing has been felt for a
    resume delay, or after ``suspend_max`` with only a mild cue left
    (habituation), the hand goes back to its task.
-3. **Without haptics.** The worker does not perceive the robot's distance; only
-   when the TCP comes within ``visual_notice_distance`` may they notice it
-   (with a probability per approach, after a longer visual reaction time)
-   and pull back by a fixed amount.
+3. **Vision (both conditions; the only channel without haptics).** The worker
+   sees the robot only through :mod:`cohaptics.sim.perception` (latency,
+   one percept per fixation, a field of view around where it looks, a
+   localisation error): :meth:`TaskWorker.step` takes a
+   :class:`~cohaptics.sim.perception.Sighting`, never the true TCP. Only when
+   the SEEN TCP is within ``visual_notice_distance`` of the hand may the
+   worker notice it (with a probability per approach, after a longer visual
+   reaction time) and pull back by a fixed amount. It looks where its hand
+   is going (its task target); after an alarming cue it looks at its own
+   hand (a "look-up"), and a sighting from that look is its visual fix.
 
 The blindfolded circling worker of experiment 1 is :class:`CirclingWorker`.
 
@@ -44,6 +50,8 @@ import numpy as np
 
 from cohaptics.errors import ConfigError
 from cohaptics.params import DictParams
+
+from .perception import Sighting
 
 __all__ = [
     "MODEL_NOTICE",
@@ -132,10 +140,16 @@ class WorkerParams(DictParams):
     max_retries: int = 2  # retreats from the same reach after which the worker skips it
     wait_while_cued: bool = True  # with feedback: a new reach waits while a cue is felt
     wait_max: float = 2.0  # s, longest such wait
+    # --- the designed encounter (experiment 3, scenarios.collab_worker_task) -----------------
+    takt_delay_min: float = 0.5  # geom.: s from the cell's "part arriving" signal to the reach for
+    takt_delay_max: float = 2.5  # the part: the hand arrives while the TCP comes down, releases and
+    # leaves (descent 2 s at 0.2 m/s, release 0.5 s), so the reach crosses the robot's path by design
 
     # --- late visual notice (both conditions; the only channel without haptics) ------------
-    visual_notice_distance: float = 0.15  # calib.: the TCP is noticed only this close
-    visual_notice_prob: float = 0.5  # calib.: chance per approach (attention on the task)
+    # FITTED (sim/fit.py, cohaptics/data/exp3_fit.json: training seeds 100-109, the paper's
+    # without-haptics row): a SEEN TCP is noticed this close, with this chance per approach
+    visual_notice_distance: float = 0.35
+    visual_notice_prob: float = 0.6
     rt_visual_median: float = 0.60  # s; lit.: visual choice RT with divided attention
     rt_visual_min: float = 0.40
     rt_visual_max: float = 1.00
@@ -217,9 +231,19 @@ class WorkerTask:
     actions: tuple
     start: str
     shoulder: tuple = (-1.35, -0.15, 0.45)
+    # The cell's "part arriving" signal (a stack light as the robot starts down
+    # into a box): robot waypoint name -> the task point the worker reaches
+    # for, to take the part out. Empty: no such signal (the worker's own schedule only).
+    takt: tuple = ()  # ((waypoint name, task point), ...)
+    takt_dwell: float = 1.5  # s at the box taking the part out
+    eye_above_shoulder: float = 0.27  # geom.: m from the shoulder up to the eyes (adult, seated at a table)
 
     def point(self, name: str) -> np.ndarray:
         return np.asarray(self.points[name], dtype=float)
+
+    @property
+    def eye(self) -> np.ndarray:
+        return np.asarray(self.shoulder, dtype=float) + np.array([0.0, 0.0, self.eye_above_shoulder])
 
 
 def min_jerk(tau: float) -> float:
@@ -271,6 +295,7 @@ class TaskWorker:
         self.rt = rng_task
         self.rr = rng_react
         self.shoulder = np.asarray(task.shoulder, dtype=float)
+        self.eye = task.eye
         n = len(task.actions)
         self.idx = int(self.rt.integers(n)) if start_index is None else int(start_index) % n
         p0 = task.point(task.start)
@@ -300,6 +325,8 @@ class TaskWorker:
         # (time, TCP position), the own task motion (filtered velocity of the
         # planned hand path) and the retreat direction of this episode
         self._fix: tuple[float, np.ndarray] | None = None
+        self._sighting: Sighting | None = None  # what the worker sees of the robot now (perception.py)
+        self._look_since: float | None = None  # looking at its own hand since (a look-up after a cue)
         self._vel = np.zeros(3)
         self._prev_base = p0.copy()
         self._away: np.ndarray | None = None
@@ -307,6 +334,9 @@ class TaskWorker:
         self._missed = 0.0  # a cue level that went unnoticed: only a stronger one is noticed
         self._retries = 0  # retreats from the current action
         self._redo = False
+        self._takt_due: list[tuple[float, str]] = []  # (time, task point) of signalled reaches
+        self._interrupt: TaskAction | None = None  # the signalled action under way
+        self.takt_reaches = 0
         # jitter (OU) state, 3 floats; its coefficients (a, c) for the step dt _jit_dt
         self._jit = (0.0, 0.0, 0.0)
         self._jit_dt = math.nan
@@ -324,6 +354,29 @@ class TaskWorker:
         self.skipped_actions = 0
 
     # --- task ---------------------------------------------------------------------------
+    def cell_signal(self, t: float, waypoint_name: str) -> None:
+        """The cell signals that the robot starts the move to ``waypoint_name``
+        (a stack light, not the robot's position): for a "part arriving" the
+        worker plans to reach for the part after a delay drawn in
+        [takt_delay_min, takt_delay_max] (its task schedule stream)."""
+        for name, point in self.task.takt:
+            if name == waypoint_name:
+                delay = float(self.rt.uniform(self.p.takt_delay_min, self.p.takt_delay_max))
+                self._takt_due.append((t + delay, point))
+
+    def _takt_reach(self, t: float) -> bool:
+        """Start a signalled reach that is due (at a task point or dwelling:
+        the dwell is cut short and the interrupted action redone after)."""
+        if not self._takt_due or self._takt_due[0][0] > t:
+            return False
+        _, point = self._takt_due.pop(0)
+        self._interrupt = TaskAction(point, self.task.takt_dwell)
+        self.idx = (self.idx - 1) % len(self.task.actions)  # redo the interrupted action afterwards
+        self._redo = True
+        self.takt_reaches += 1
+        self._start_reach(t, self._to, self.task.point(point))
+        return True
+
     def _draw_dwell(self, action: TaskAction, t: float) -> float:
         mean = action.dwell * self.p.dwell_scale
         return t + _lognormal(self.rt, mean, _cv_sigma(self.p.dwell_cv)) if mean > 0 else t
@@ -410,16 +463,27 @@ class TaskWorker:
         return _lognormal(self.rr, p.rt_tactile_median, p.rt_sigma, p.rt_tactile_min, p.rt_tactile_max)
 
     # --- one step ----------------------------------------------------------------------------------
-    def step(self, t: float, dt: float, percept: Percept | None, tcp: np.ndarray | None) -> np.ndarray:
+    def gaze_point(self) -> np.ndarray:
+        """Where the worker looks (base frame): its own hand during a
+        look-up, else the target of its task motion (gaze leads the hand to
+        the next action's target, Land & Hayhoe 2001)."""
+        return self.position if self._look_since is not None else self._to
+
+    def step(self, t: float, dt: float, percept: Percept | None, sighting: Sighting | None) -> np.ndarray:
         """Advance to time t (s) and return the hand position (base frame, m).
 
         percept: the device's rendering now (ignored without feedback);
-        tcp: the TCP position the worker may see (late visual notice)."""
-        felt, want, alarm, visual = self._perceive(t, dt, percept, tcp)
+        sighting: what the worker sees of the robot (perception.Vision), or
+        None when it is out of view. The true robot state is refused: the
+        worker perceives only through the perception model."""
+        if sighting is not None and not isinstance(sighting, Sighting):
+            raise TypeError("TaskWorker.step takes a perception.Sighting (what the worker sees), not %s: "
+                            "pass the true state through cohaptics.sim.perception.Vision" % type(sighting).__name__)
+        felt, want, alarm, visual = self._perceive(t, dt, percept, sighting)
         if self._pending is None and felt and want > 0.0:
             self._decide(t, want, alarm, visual)
         if self._pending is not None and t >= self._pending[0]:
-            self._react(t, tcp)
+            self._react(t)
         off = self._offset(t)
         if self._suspended:
             self.suspended_time += dt
@@ -429,7 +493,7 @@ class TaskWorker:
         return self._place_hand(t, dt, off)
 
     def _perceive(self, t: float, dt: float, percept: Percept | None,
-                  tcp: np.ndarray | None) -> tuple[bool, float, bool, bool]:
+                  sighting: Sighting | None) -> tuple[bool, float, bool, bool]:
         """What the worker notices now: (felt, want, alarm, visual) -- a cue
         felt (or the robot seen), the retreat it asks for (m), whether it is
         an alarm, whether the retreat comes from seeing the robot."""
@@ -440,15 +504,17 @@ class TaskWorker:
         visual = False
         if self.feedback and percept is not None:
             felt, want, alarm = self._felt(percept)
-        if self.visual and tcp is not None:
-            v = self.position - tcp
+        self._sighting = sighting if self.visual else None
+        if self.visual and sighting is not None:
+            seen = sighting.vector()
+            v = self.position - seen
             d = math.sqrt(float(v.dot(v)))  # = np.linalg.norm(v), without its overhead
             if d < p.visual_notice_distance:
                 if not self._visual_episode:
                     self._visual_episode = True
                     self._visual_noticed = bool(self.rr.uniform() < p.visual_notice_prob)
                 if self._visual_noticed:
-                    self._fix = (t, np.array(tcp, dtype=float))  # seen: a visual fix
+                    self._fix = (sighting.t, seen)  # seen (with its error and latency): a visual fix
                     felt = alarm = True
                     if p.visual_retreat > want:
                         want = p.visual_retreat
@@ -463,14 +529,18 @@ class TaskWorker:
             self._missed = 0.0
         return felt, want, alarm, visual
 
-    def _react(self, t: float, tcp: np.ndarray | None) -> None:
+    def _react(self, t: float) -> None:
         """The pending reaction fires: suspend the task (once per episode)
         and add a retreat submovement for what the cue asks beyond the
-        retreat already planned."""
+        retreat already planned. After a look-up, a sighting taken since the
+        look began is a visual fix (none if the robot was out of view)."""
         _, want_c, was_visual, look = self._pending
         self._pending = None
-        if look and tcp is not None:
-            self._fix = (t, np.array(tcp, dtype=float))  # it looked up: a visual fix
+        if look:
+            s = self._sighting
+            if s is not None and self._look_since is not None and s.t >= self._look_since:
+                self._fix = (s.t, s.vector())
+            self._look_since = None
         if not self._suspended:
             here = self._base(t)
             self._from = here.copy()
@@ -567,6 +637,8 @@ class TaskWorker:
             rt += float(self.rr.uniform(p.distraction_delay_min, p.distraction_delay_max))
             self.distractions += 1
         self._pending = (t + rt, target, visual, look)
+        if look:
+            self._look_since = t  # eyes to the own hand until the reaction fires
         self.reaction_times.append(rt)
         if not self._suspended:
             self._resume_after = _lognormal(self.rr, p.resume_delay_median, p.resume_delay_sigma)
@@ -611,7 +683,10 @@ class TaskWorker:
                 self._at_target = True
                 self._from = self._to.copy()
                 self._T = 0.0
-                self._dwell_until = self._draw_dwell(self.task.actions[self.idx], t)
+                action, self._interrupt = self._interrupt or self.task.actions[self.idx], None
+                self._dwell_until = self._draw_dwell(action, t)
+            return
+        if self._takt_reach(t):
             return
         if t < self._dwell_until:
             return
