@@ -148,3 +148,15 @@ def test_run_without_a_device_does_not_claim_haptics_were_confirmed():
     proc = _cli("run", "--mocap", "sim", "--device", "none", "--duration", "0.5")
     assert proc.returncode == 0, proc.stderr
     assert "haptics confirmed" not in proc.stdout and "the worker was never cued" in proc.stdout
+
+
+def test_node_kind_help_shows_that_kinds_options_only(capsys):
+    with pytest.raises(SystemExit):
+        main(["node", "robot", "--help"])
+    out = capsys.readouterr().out
+    assert out.startswith("usage: cohaptics node robot")
+    assert "--haptics-lost" in out and "--hand" not in out and "--device-id" not in out
+    with pytest.raises(SystemExit):
+        main(["node", "tracker", "--help"])
+    out = capsys.readouterr().out
+    assert "--hand" in out and "--haptics-lost" not in out

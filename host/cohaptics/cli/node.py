@@ -25,47 +25,92 @@ from ._node_parts import Part, name_list, recorder_part
 KINDS = ("router", "tracker", "robot", "haptics", "device-service", "recorder")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
-EPILOG = """examples:
-  cohaptics node router --listen tcp/127.0.0.1:7447
-  cohaptics node tracker --hand w1=udp:9000 --hand w2=sim:walk
-  cohaptics node robot --name r1 --workers w1,w2 --robot sim
-  cohaptics node haptics --worker w1 --robots r1 --device emu:
-  cohaptics node device-service --worker w1 --device emu: --device-id 0123abcd
-  cohaptics node recorder --robots r1 --workers w1,w2 --out cell_log.npz
-Bus keys come from the key store (cohaptics keys tracker new robot.r1 ...);
+EXAMPLES = {
+    "router": "cohaptics node router --listen tcp/127.0.0.1:7447",
+    "tracker": "cohaptics node tracker --hand w1=udp:9000 --hand w2=sim:walk",
+    "robot": "cohaptics node robot --name r1 --workers w1,w2 --robot sim",
+    "haptics": "cohaptics node haptics --worker w1 --robots r1 --device emu:",
+    "device-service": "cohaptics node device-service --worker w1 --device emu: --device-id 0123abcd",
+    "recorder": "cohaptics node recorder --robots r1 --workers w1,w2 --out cell_log.npz",
+}
+KEYS_NOTE = """Bus keys come from the key store (cohaptics keys tracker new robot.r1 ...);
 --create-keys makes missing ones (a simulated cell only).
 """
 
 
-def register(sub: "argparse._SubParsersAction") -> None:
-    p = sub.add_parser("node", help="run one cell node (tracker, robot, haptics...) on the Zenoh bus",
-                       description=__doc__, epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("kind", choices=KINDS, help="which node")
-    b = p.add_argument_group("bus")
+def _epilog(kinds) -> str:
+    return "examples:\n" + "".join("  %s\n" % EXAMPLES[k] for k in kinds) + KEYS_NOTE
+
+
+# The node options, each once: flags, then argparse keywords. Every kind
+# takes the options it names in KIND_OPTIONS (so `node robot --help` shows
+# the robot's, and a typo such as `node robot --hand ...` is refused); the
+# others keep their defaults.
+NODE_OPTIONS: Dict[str, tuple] = {
+    "name": (("--name",), dict(default=None, help="robot: its name in the roster; tracker, recorder: the node's name")),
+    "workers": (("--workers",), dict(default="", help="the roster's workers, comma-separated")),
+    "robots": (("--robots",), dict(default="", help="the robots, comma-separated")),
+    "worker": (("--worker",), dict(default="", help="the worker (haptics with --layout: comma-separated)")),
+    "hand": (("--hand",), dict(action="append", default=[], metavar="W=SOURCE",
+                               help="worker W's mocap source (udp:PORT, replay:FILE, sim:walk); repeat per worker")),
+    "robot": (("--robot",), dict(default="sim", help="sim or ur:HOST (default sim)")),
+    "haptics_lost": (("--haptics-lost",), dict(default="slow", choices=("slow", "stop"),
+                                               help="the haptics-lost policy (default slow)")),
+    "device": (("--device",), dict(default="emu:", help="the RecyGlide's connection string (default emu:)")),
+    "device_id": (("--device-id",), dict(default=None, help="the device id (hex) in the key store")),
+    "out": (("--out",), dict(default="cell_log.npz", help="the log file (default cell_log.npz)")),
+    "t0": (("--t0",), dict(type=float, default=None, help="the cell clock's zero (monotonic s)")),
+}
+KIND_OPTIONS = {
+    "router": (),
+    "tracker": ("name", "hand"),
+    "robot": ("name", "workers", "robot", "haptics_lost"),
+    "haptics": ("worker", "robots", "device"),
+    "device-service": ("worker", "device", "device_id"),
+    "recorder": ("name", "robots", "workers", "out", "t0"),
+}
+KIND_HELP = {
+    "router": "the cell's Zenoh router (--listen EP)",
+    "tracker": "publishes every worker's hand points (--hand W=SOURCE ...)",
+    "robot": "one robot's control loop (--name R --workers W1,W2)",
+    "haptics": "renders one worker's cues on its RecyGlide (--worker W --robots R1)",
+    "device-service": "serves one worker's RecyGlide to the bus (--worker W --device-id ID)",
+    "recorder": "logs every verified robot state (--robots ... --workers ...)",
+}
+
+
+def _common_options() -> argparse.ArgumentParser:
+    """The options every kind takes (bus, run), as a parent parser."""
+    c = argparse.ArgumentParser(add_help=False)
+    b = c.add_argument_group("bus")
     b.add_argument("--connect", action="append", default=None, metavar="EP",
                    help="router endpoint (default %s)" % DEFAULT_ENDPOINT)
     b.add_argument("--listen", action="append", default=None, metavar="EP", help="router only: listen endpoint")
     b.add_argument("--cell-name", default="cell", help="the cell's name in every key (default: cell)")
     b.add_argument("--allow-remote", action="store_true", help="allow non-loopback endpoints (a real cell)")
-    p.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
-    p.add_argument("--rate", type=float, default=RATE_HZ, help="step rate, Hz (default %g)" % RATE_HZ)
-    p.add_argument("--create-keys", action="store_true", help="make missing bus keys in the key store")
-    p.add_argument("--layout", default=None, metavar="FILE", help="play this part of a simulated cell (cell.json)")
-    p.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
-    n = p.add_argument_group("node")
-    n.add_argument("--name", default=None, help="robot: its name; tracker/recorder: the node's name")
-    n.add_argument("--workers", default="", help="robot, recorder: the roster's workers, comma-separated")
-    n.add_argument("--robots", default="", help="haptics, recorder: the robots, comma-separated")
-    n.add_argument("--worker", default="", help="haptics, device-service: the worker (haptics: comma-separated)")
-    n.add_argument("--hand", action="append", default=[], metavar="W=SOURCE",
-                   help="tracker: worker W's mocap source (udp:PORT, replay:FILE, sim:walk)")
-    n.add_argument("--robot", default="sim", help="robot: sim or ur:HOST (default sim)")
-    n.add_argument("--haptics-lost", default="slow", choices=("slow", "stop"), help="robot: the haptics-lost policy")
-    n.add_argument("--device", default="emu:", help="haptics, device-service: the RecyGlide (default emu:)")
-    n.add_argument("--device-id", default=None, help="device-service: the device id (hex) in the key store")
-    n.add_argument("--out", default="cell_log.npz", help="recorder: the log file (default cell_log.npz)")
-    n.add_argument("--t0", type=float, default=None, help="recorder: the cell clock's zero (monotonic s)")
-    p.set_defaults(func=run)
+    c.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
+    c.add_argument("--rate", type=float, default=RATE_HZ, help="step rate, Hz (default %g)" % RATE_HZ)
+    c.add_argument("--create-keys", action="store_true", help="make missing bus keys in the key store")
+    c.add_argument("--layout", default=None, metavar="FILE", help="play this part of a simulated cell (cell.json)")
+    c.add_argument("--supervised", action="store_true", help=argparse.SUPPRESS)
+    return c
+
+
+def register(sub: "argparse._SubParsersAction") -> None:
+    p = sub.add_parser("node", help="run one cell node (tracker, robot, haptics...) on the Zenoh bus",
+                       description=__doc__, epilog=_epilog(KINDS), formatter_class=argparse.RawDescriptionHelpFormatter)
+    kinds = p.add_subparsers(dest="kind", metavar="KIND", required=True)
+    common = _common_options()
+    for kind in KINDS:
+        k = kinds.add_parser(kind, parents=[common], help=KIND_HELP[kind], description="cohaptics node %s: %s"
+                             % (kind, KIND_HELP[kind]), epilog=_epilog((kind,)),
+                             formatter_class=argparse.RawDescriptionHelpFormatter)
+        own = k.add_argument_group(kind)
+        for dest in KIND_OPTIONS[kind]:
+            flags, kw = NODE_OPTIONS[dest]
+            own.add_argument(*flags, dest=dest, **kw)
+        k.set_defaults(func=run, **{d: kw.get("default") for d, (_, kw) in NODE_OPTIONS.items()
+                                    if d not in KIND_OPTIONS[kind]})
 
 
 def _bus(args: argparse.Namespace) -> Any:
