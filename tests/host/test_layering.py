@@ -49,15 +49,6 @@ LAYERS: Tuple[Tuple[str, ...], ...] = (
     ("cohaptics.__main__",),
 )
 
-# TEMPORARY, removed by the coordinator when the owning branch merges: the
-# import edges other branches are taking out while this test lands. Each
-# entry must still exist (a stale one fails), so the list only shrinks.
-IN_FLIGHT: Dict[Tuple[str, str], str] = {
-    # sim.runner <-> its experiment modules, inside sim/runner.py's loop (branch cycle)
-    ("cohaptics.sim.runner", "cohaptics.sim.exp4"): "cycle",
-    ("cohaptics.sim.runner", "cohaptics.sim.freedrive"): "cycle",
-    ("cohaptics.sim.runner", "cohaptics.sim.link"): "cycle",
-}
 
 SOURCES = ((ROOT / "host", ""), (ROOT / "protocol", ""), (ROOT / "firmware", "cohaptics.firmware"))
 
@@ -163,10 +154,6 @@ def _cycles(graph: Dict[str, Set[str]]) -> List[List[str]]:
     return out
 
 
-def _without_in_flight(graph: Dict[str, Set[str]]) -> Dict[str, Set[str]]:
-    return {m: {d for d in deps if (m, d) not in IN_FLIGHT} for m, deps in graph.items()}
-
-
 @pytest.fixture(scope="module")
 def graph() -> Dict[str, Set[str]]:
     return _graph()
@@ -177,22 +164,17 @@ def test_every_module_has_a_layer(graph):
 
 
 def test_no_import_cycles(graph):
-    assert _cycles(_without_in_flight(graph)) == []
+    assert _cycles(graph) == []
 
 
 def test_no_upward_or_sideways_imports(graph):
     bad = []
-    for module, deps in sorted(_without_in_flight(graph).items()):
+    for module, deps in sorted(graph.items()):
         for dep in sorted(deps):
             a, b = _unit(module), _unit(dep)
             if a != b and RANK[b] >= RANK[a]:
                 bad.append("%s -> %s (%s is not below %s)" % (module, dep, b, a))
     assert bad == []
-
-
-def test_in_flight_edges_are_still_there(graph):
-    # A branch that removed its edge merged: take its entry out of IN_FLIGHT.
-    assert sorted((m, d, owner) for (m, d), owner in IN_FLIGHT.items() if d not in graph.get(m, ())) == []
 
 
 def test_the_checks_can_fail():

@@ -128,7 +128,7 @@ def run_experiment4(seeds: Sequence[int] = (0,), *, scenario: Exp4Scenario | Non
     """All conditions for every seed; per-seed metrics and summaries."""
     scn = scenario or Exp4Scenario()
     seeds = [int(s) for s in seeds]
-    plan = [(4, "none", seeds[0], scn)] + [(4, c, s, scn) for s in seeds for c in CONDITIONS]
+    plan = [(run_exp4, "none", seeds[0], scn)] + [(run_exp4, c, s, scn) for s in seeds for c in CONDITIONS]
     bar = Progress(100.0 * len(plan), "exp4", enabled=progress)
     traces = run_jobs(plan, jobs, bar)
     bar.close()

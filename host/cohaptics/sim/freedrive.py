@@ -198,7 +198,7 @@ def run_freedrive_experiment(seeds=(0,), *, scenario: FreeDriveScenario | None =
 
     scn = scenario or FreeDriveScenario()
     seeds = [int(s) for s in seeds]
-    plan = [(21, c, s, scn) for s in seeds for c in ("without", "with")]
+    plan = [(run_freedrive, c, s, scn) for s in seeds for c in ("without", "with")]
     traces = run_jobs(plan, jobs)
     runs = []
     for i, s in enumerate(seeds):

@@ -60,6 +60,11 @@ class LinkParams(DictParams):
         if self.queue < 1:
             raise ConfigError("LinkParams.queue must be >= 1, got %r" % self.queue)
 
+    def wrap(self, device: DeviceLink, rng: Any) -> "RadioLink":
+        """``device`` behind this link (what the simulator calls, so the
+        runner needs no import of this module)."""
+        return RadioLink(device, self, rng)
+
 
 class RadioLink(DeviceLink):
     """Wraps a virtual-clock device link (:class:`InProcessDevice`) with the

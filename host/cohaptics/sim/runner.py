@@ -944,9 +944,7 @@ def run_exp3(condition: str, seed: int = 0, scenario: Exp3Scenario | None = None
     own = device is None
     dev = device if device is not None else open_device("in-process")
     if getattr(scn, "link", None) is not None:
-        from .link import RadioLink
-
-        dev = RadioLink(dev, scn.link, rng_link)
+        dev = scn.link.wrap(dev, rng_link)  # a cohaptics.sim.link.LinkParams
     try:
         spec = RunSpec("exp3", condition, seed, scn.apf, scn.render, scn.cell.home,
                        collab_waypoints(scn.cell, scn.objects), scn.v_ref, scn.max_time, settle=0.0,
@@ -1102,22 +1100,13 @@ def _job(args: tuple) -> RunTrace:
 
 
 def _job_run(args: tuple, recorder: Any) -> RunTrace:
+    # A job names experiment 1, 2 or 3 by number, or carries the run function
+    # itself (exp4, free drive: modules above this one, so never imported here).
     number, cond, seed, scenario = args
+    run = number if callable(number) else {3: run_exp3, 2: run_exp2, 1: run_exp1}[number]
     if recorder is not None:
-        return {3: run_exp3, 2: run_exp2, 1: run_exp1}[number](cond, seed, scenario, recorder=recorder)
-    if number == 4:
-        from .exp4 import run_exp4
-
-        return run_exp4(cond, seed, scenario)
-    if number == 21:
-        from .freedrive import run_freedrive
-
-        return run_freedrive(cond, seed, scenario)
-    if number == 3:
-        return run_exp3(cond, seed, scenario)
-    if number == 2:
-        return run_exp2(cond, seed, scenario)
-    return run_exp1(cond, seed, scenario)
+        return run(cond, seed, scenario, recorder=recorder)
+    return run(cond, seed, scenario)
 
 
 def run_jobs(plan: Sequence[tuple], jobs: int = 1, bar: Progress | None = None) -> list[RunTrace]:
