@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from cohaptics.robot import HOME_Q, ProtectiveStopError, RobotError, SimRobot
 from cohaptics.robot.kinematics import UR10, UR10E, fk, jacobian, scale_joint_speeds
-from cohaptics.robot.rtde import URRTDEBackend, load_ur_rtde
+from cohaptics.robot.rtde import LinkPolicy, URRTDEBackend, load_ur_rtde
 
 
 def test_initial_state_matches_fk():
@@ -259,6 +259,9 @@ class FakeRTDEReceive:
     def getRobotMode(self):
         return 7
 
+    def isConnected(self):
+        return not self.disconnected
+
     def disconnect(self):
         self.disconnected = True
 
@@ -296,6 +299,9 @@ class FakeRTDEControl:
     def stopScript(self):
         self._rec("stopScript")
 
+    def isConnected(self):
+        return "disconnect" not in self.names()
+
     def disconnect(self):
         self._rec("disconnect")
 
@@ -315,7 +321,10 @@ def fake_robot():
         made["r"] = FakeRTDEReceive(host)
         return made["r"]
 
-    b = URRTDEBackend("10.0.0.2", control_factory=ctrl, receive_factory=recv)
+    # The fake's controller clock stands still at 12.5 s, and so does the
+    # host clock the state age is measured on (tests/robot checks the age
+    # against the real library and a stalling stream).
+    b = URRTDEBackend("10.0.0.2", control_factory=ctrl, receive_factory=recv, link=LinkPolicy(clock=lambda: 12.5))
     return b, made["c"], made["r"]
 
 
@@ -338,9 +347,12 @@ def test_rtde_missing_gives_one_line_install_hint(monkeypatch):
         URRTDEBackend("10.0.0.2")
 
 
-def test_rtde_connect_sets_watchdog(fake_robot):
+def test_rtde_first_kick_sets_watchdog(fake_robot):
     b, c, r = fake_robot
-    assert c.calls[0] == ("setWatchdog", 10.0)
+    assert c.calls == []  # connecting arms nothing: the loop may start much later
+    b.kick_watchdog()
+    b.kick_watchdog()
+    assert c.calls == [("setWatchdog", 10.0), ("kickWatchdog",), ("kickWatchdog",)]
 
 
 def test_rtde_read_state(fake_robot):

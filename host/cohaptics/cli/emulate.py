@@ -34,6 +34,11 @@ over BLE instead of a pty (bumble; no Bluetooth hardware needed):
   cohaptics info -d bumble:tcp-client:127.0.0.1:9100
   cohaptics emulate --ble --micropython  # the firmware's own BLE module (link_ble)
   cohaptics emulate --ble usb:0          # advertise a virtual RecyGlide over a USB dongle
+
+an emulated UR controller instead (RTDE, script ports, dashboard; docs/ur-emulator.md):
+  cohaptics emulate --ur                 # UR10 e-Series on 127.0.0.1, RTDE at 500 Hz
+  cohaptics emulate --ur --ur-host 127.0.0.2 --series cb3
+  cohaptics run --robot ur:127.0.0.1 --mocap sim --device emu: --duration 5
 """
 
 
@@ -53,10 +58,22 @@ def register(sub: "argparse._SubParsersAction") -> None:
     p.add_argument("--hci-bridge", default="tcp-server:127.0.0.1:9100", metavar="SPEC",
                    help="with --ble virtual: bumble HCI transport that exposes the virtual link to other "
                         "programs (default: %(default)s; connect with -d bumble:tcp-client:127.0.0.1:9100)")
+    p.add_argument("--ur", action="store_true",
+                   help="be a UR controller instead (a UR10 behind RTDE, the script ports and the dashboard) for "
+                        "the real ur_rtde library; what it does and does not reproduce: docs/ur-emulator.md")
+    p.add_argument("--ur-host", default="127.0.0.1", metavar="ADDR",
+                   help="with --ur: the loopback address to serve on (ur_rtde fixes the ports, so controllers "
+                        "side by side take 127.0.0.2, 127.0.0.3, ...; default: %(default)s)")
+    p.add_argument("--series", choices=("e-series", "cb3"), default="e-series",
+                   help="with --ur: controller generation (RTDE at 500 or 125 Hz; default: %(default)s)")
+    p.add_argument("--rtde-hz", type=float, default=None, metavar="HZ",
+                   help="with --ur: controller frequency instead of the series' own")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "ur", False):
+        return run_ur(args)
     _require_extras(args)
     if getattr(args, "ble", None):
         return run_ble(args)
@@ -122,6 +139,40 @@ def run_ble(args: argparse.Namespace) -> int:
                              % (args.hci_bridge if args.ble == "virtual" else args.ble,
                                 e.strerror or e)) from None
     return 0
+
+
+def run_ur(args: argparse.Namespace) -> int:
+    """--ur: an emulated UR controller until Ctrl-C; its events as they come."""
+    from cohaptics.uremu import ControllerConfig, URController
+
+    if not args.ur_host.startswith("127."):
+        raise CohapticsError("--ur-host %s: the emulated controller serves loopback only (127.x.y.z), as it has "
+                             "no authentication of its own" % args.ur_host)
+    try:
+        config = ControllerConfig(series=args.series, frequency=args.rtde_hz)
+    except ValueError as e:
+        raise CohapticsError("--rtde-hz: %s" % e) from None
+    ctl = URController(args.ur_host, config)
+    signal.signal(signal.SIGTERM, _on_term)
+    ctl.start()
+    try:
+        print("emulated UR controller (%s %s, %g Hz) on %s: RTDE 30004, dashboard 29999, script 30001-30003"
+              % (config.model.name, args.series, config.rate_hz, args.ur_host))
+        print("try:  cohaptics run --robot ur:%s --mocap sim --device emu: --duration 5" % args.ur_host)
+        print("Ctrl-C to stop.", flush=True)
+        seen = 0
+        while ctl.alive:
+            time.sleep(0.2)
+            for ev in ctl.robot.events_since(seen):
+                print("%9.3f s  %s: %s" % (ev.t, ev.kind, ev.text), flush=True)
+                seen += 1
+        return 1
+    except KeyboardInterrupt as e:
+        print("controller time %.1f s, %d late periods, %d data packages sent"
+              % (ctl.robot.time, ctl.late_ticks, ctl.packages_sent), file=sys.stderr)
+        return _stopped(e)
+    finally:
+        ctl.close()
 
 
 class _Terminated(KeyboardInterrupt):

@@ -1,14 +1,34 @@
 """Real UR robot over ``ur_rtde`` (optional extra: ``pip install cohaptics[ur]``).
 
 * motion: ``speedJ(qd, acceleration, dt)`` once per control cycle;
-* watchdog: ``setWatchdog(min_hz)`` at connect, ``kickWatchdog()`` every cycle
-  (in :meth:`RobotBackend.apply`, whatever the branch, and on every speedj),
-  so the robot stops by itself if the host loop dies;
+* watchdog: ``setWatchdog(min_hz)`` at the first kick (the loop's first
+  cycle, not at connect: a CLI still opening its device and sinks would
+  starve it before the loop runs, and no speedJ moves the arm before then),
+  ``kickWatchdog()`` every cycle (in :meth:`RobotBackend.apply`, whatever the
+  branch, and on every speedj), so the robot stops by itself if the host
+  loop dies;
 * FDCM: ``speedStop`` then ``teachMode()``; leaving: ``endTeachMode()``;
 * protective / emergency stop: detected from RTDE receive, reported in
   :class:`RobotState` and raised as :class:`ProtectiveStopError` by speedj;
 * exit: ``speedStop``, ``endTeachMode`` if needed, ``stopScript`` and both
   interfaces disconnected, every step attempted even if one fails.
+
+The link (:class:`LinkPolicy`), checked on every :meth:`read_state`:
+
+* a robot state older than ``max_state_age_periods`` control periods is a
+  protective stop (:class:`ProtectiveStopError`). The age is measured on
+  ur_rtde's ``getTimestamp()`` (the controller's clock): host time minus
+  controller time, less the smallest such difference seen (the link's
+  latency at its best), so an RTDE stream that stalls is seen within that
+  many periods and a clock offset does not matter;
+* either interface disconnected (the controller died, the cable went) is a
+  :class:`RobotError` at once. Reconnecting is not supported: the run ends
+  with one line and the operator starts it again once the robot answers.
+* after a stale or lost link nothing more is sent (a blocking speedStop to a
+  controller that does not answer would hang the exit): the controller's
+  own watchdog stops the arm once the kicks stop;
+* a speedJ or kick refused after the host loop stalled longer than the
+  watchdog period is reported as the watchdog having stopped the script.
 
 The TCP pose and velocity in :meth:`read_state` come from our kinematics
 (DH model + ``tcp`` offset) applied to the measured joints, so that they
@@ -19,14 +39,18 @@ agree with the controller's Jacobian; set ``tcp`` to the robot's TCP setting.
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
 from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
+from cohaptics.timing import PERIOD_S
+
 from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
 
-__all__ = ["URRTDEBackend", "load_ur_rtde"]
+__all__ = ["URRTDEBackend", "LinkPolicy", "load_ur_rtde"]
 
 _INSTALL_HINT = "pip install cohaptics[ur]"
 
@@ -43,6 +67,31 @@ def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
     return RTDEControlInterface, RTDEReceiveInterface
 
 
+@dataclass(frozen=True)
+class LinkPolicy:
+    """How old a robot state may be, and the clock that measures it.
+
+    period_s: the control period the age is counted in (the loop's);
+    max_state_age_periods: states older than this many periods are a
+    protective stop (5 x 10 ms: ur_rtde's 500 Hz stream has ~25 packages
+    of slack, a loaded host still passes); clock: host seconds, monotonic.
+    """
+
+    period_s: float = PERIOD_S
+    max_state_age_periods: float = 5.0
+    clock: Callable[[], float] = time.monotonic
+
+    def __post_init__(self) -> None:
+        for nm in ("period_s", "max_state_age_periods"):
+            v = getattr(self, nm)
+            if not (math.isfinite(v) and v > 0):
+                raise RobotError("LinkPolicy %s must be > 0, got %r" % (nm, v))
+
+    @property
+    def max_age_s(self) -> float:
+        return self.period_s * self.max_state_age_periods
+
+
 class URRTDEBackend(RobotBackend):
     """A UR10/UR10e driven through ur_rtde.
 
@@ -51,7 +100,8 @@ class URRTDEBackend(RobotBackend):
     watchdog_hz: minimum kick rate before the robot stops on its own (0
     disables). rtde_frequency: ur_rtde's frequency (-1: robot default).
     control_factory / receive_factory: callables ``f(host)`` building the two
-    interfaces (tests pass fakes); default: ur_rtde's classes.
+    interfaces (tests pass fakes); default: ur_rtde's classes. link: the
+    state-age and clock policy (:class:`LinkPolicy`).
     """
 
     def __init__(
@@ -66,6 +116,7 @@ class URRTDEBackend(RobotBackend):
         rtde_frequency: float = -1.0,
         control_factory: Callable[[str], Any] | None = None,
         receive_factory: Callable[[str], Any] | None = None,
+        link: LinkPolicy | None = None,
     ) -> None:
         for nm, v in (("speedj_accel", speedj_accel), ("stop_decel", stop_decel)):
             if not (math.isfinite(v) and v > 0):
@@ -80,6 +131,10 @@ class URRTDEBackend(RobotBackend):
         self.watchdog_hz = float(watchdog_hz)
         self._free_drive = False
         self._closed = False
+        self.link = link or LinkPolicy()
+        self._offset = math.inf  # smallest host-minus-controller time seen
+        self._last_kick = self.link.clock()
+        self.link_fault: str | None = None  # why the link is down (stale or lost); nothing more is sent
         self.close_errors: list[str] = []
         if control_factory is None or receive_factory is None:
             ctrl_cls, recv_cls = load_ur_rtde()
@@ -98,14 +153,13 @@ class URRTDEBackend(RobotBackend):
             self._safe(self.receive.disconnect)
             raise RobotError("cannot open RTDE control on %s (%s): put the robot in remote control and "
                              "release any protective stop" % (host, _one_line(e))) from None
-        if self.watchdog_hz > 0 and not self.control.setWatchdog(self.watchdog_hz):
-            self.close()
-            raise RobotError("the robot refused setWatchdog(%g Hz)" % self.watchdog_hz)
+        self._watchdog_armed = False
 
     # --- state -------------------------------------------------------------------
 
     def read_state(self) -> RobotState:
         self._check_open()
+        self._check_link()
         q = np.array(self.receive.getActualQ(), dtype=float)
         qd = np.array(self.receive.getActualQd(), dtype=float)
         if q.shape != (6,) or qd.shape != (6,):
@@ -119,6 +173,14 @@ class URRTDEBackend(RobotBackend):
             info={"safety_mode": self.receive.getSafetyMode(), "robot_mode": self.receive.getRobotMode()},
             jacobian=J, kinematics=self.kinematics,
         )
+
+    def apply(self, qd: np.ndarray, dt: float, *, free_drive: bool = False, stop: bool = False) -> None:
+        """As :meth:`RobotBackend.apply`, after a safety check whatever the
+        branch: a protective or emergency stop is raised in the cycle it is
+        seen, also while the controller asks for a stop or free drive."""
+        self._check_open()
+        self._check_safety()
+        super().apply(qd, dt, free_drive=free_drive, stop=stop)
 
     # --- commands ------------------------------------------------------------------
 
@@ -136,19 +198,38 @@ class URRTDEBackend(RobotBackend):
         self.kick_watchdog()
         if not self.control.speedJ([float(x) for x in qd], self.speedj_accel, float(dt)):
             self._check_safety()
-            raise RobotError("the robot rejected speedJ (control script not running?): check the pendant, "
-                             "then reconnect")
+            raise RobotError(self._refused("speedJ"))
 
     def kick_watchdog(self) -> None:
         if self._closed or self.watchdog_hz <= 0:
             return
+        now = self.link.clock()
+        if not self._watchdog_armed:
+            if not self.control.setWatchdog(self.watchdog_hz):
+                raise RobotError("the robot refused setWatchdog(%g Hz): check the pendant, then start again"
+                                 % self.watchdog_hz)
+            self._watchdog_armed = True
+            self._last_kick = now
         if not self.control.kickWatchdog():
-            raise RobotError("watchdog kick failed: the RTDE control connection is down")
+            raise RobotError(self._refused("the watchdog kick", now))
+        self._last_kick = now
+
+    def _refused(self, what: str, now: float | None = None) -> str:
+        """Why the control script refused a command, in one line."""
+        gap = (self.link.clock() if now is None else now) - self._last_kick
+        if self.watchdog_hz > 0 and gap > 1.0 / self.watchdog_hz:
+            return ("the robot's RTDE watchdog stopped the control script: the host loop stalled %.0f ms "
+                    "(the watchdog allows %.0f ms at %g Hz); the arm was stopped, start the run again"
+                    % (gap * 1000.0, 1000.0 / self.watchdog_hz, self.watchdog_hz))
+        return "the robot rejected %s (control script not running?): check the pendant, then start again" % what
 
     def free_drive(self, on: bool) -> None:
         self._check_open()
         on = bool(on)
         if on == self._free_drive:
+            return
+        if not on and self.link_fault is not None:
+            self._free_drive = False  # nothing reaches the robot; its watchdog ends teach mode with the script
             return
         if on:
             self._check_safety()
@@ -161,8 +242,8 @@ class URRTDEBackend(RobotBackend):
         self._free_drive = on
 
     def stop(self) -> None:
-        if self._closed:
-            return
+        if self._closed or self.link_fault is not None:
+            return  # no answer would come: the controller's watchdog stops the arm
         self.control.speedStop(self.stop_decel)
 
     def close(self) -> None:
@@ -172,12 +253,13 @@ class URRTDEBackend(RobotBackend):
             return
         self._closed = True
         ctrl = getattr(self, "control", None)
-        if ctrl is not None:
+        if ctrl is not None and self.link_fault is None:
             self._safe(ctrl.speedStop, self.stop_decel)
             if self._free_drive:
                 self._safe(ctrl.endTeachMode)
-                self._free_drive = False
             self._safe(ctrl.stopScript)
+        self._free_drive = False
+        if ctrl is not None:
             self._safe(ctrl.disconnect)
         recv = getattr(self, "receive", None)
         if recv is not None:
@@ -192,6 +274,26 @@ class URRTDEBackend(RobotBackend):
     def _check_open(self) -> None:
         if self._closed:
             raise RobotError("robot back-end is closed")
+
+    def _check_link(self) -> None:
+        """Connected, and the newest state young enough (module docstring)."""
+        if self.link_fault is not None:
+            raise RobotError(self.link_fault)
+        for name, iface in (("receive", self.receive), ("control", self.control)):
+            if not iface.isConnected():
+                self.link_fault = ("lost the connection to the robot at %s (RTDE %s closed); reconnecting is not "
+                                   "supported: check the robot and the network, then start the run again"
+                                   % (self.host, name))
+                raise RobotError(self.link_fault)
+        lag = self.link.clock() - float(self.receive.getTimestamp())
+        self._offset = min(self._offset, lag)
+        age = lag - self._offset
+        if age > self.link.max_age_s:
+            self.link_fault = ("protective stop: the robot state is %.0f ms old (limit %.0f ms, %g control periods): "
+                               "the RTDE stream from %s stalled; check the network, then start the run again"
+                               % (age * 1000.0, self.link.max_age_s * 1000.0, self.link.max_state_age_periods,
+                                  self.host))
+            raise ProtectiveStopError(self.link_fault)
 
     def _check_safety(self) -> None:
         if self.receive.isEmergencyStopped():

@@ -30,8 +30,7 @@ def _state(robot: EmulatedRobot) -> dict:
 
 
 def _events(robot: EmulatedRobot, after: int = 0) -> list:
-    skipped = robot.event_count() - len(robot.events)
-    return [(i + skipped, e.t, e.kind, e.text) for i, e in enumerate(list(robot.events)) if i + skipped >= after]
+    return [(e.t, e.kind, e.text) for e in robot.events_since(after)]
 
 
 def _wait_for(robot: EmulatedRobot, kind: str, timeout: float, after: int = 0):

@@ -278,6 +278,12 @@ class EmulatedRobot:
         with self._lock:
             return self._event_total
 
+    def events_since(self, n: int) -> list:
+        """The events numbered ``n`` and later that are still kept."""
+        with self._lock:
+            skipped = self._event_total - len(self.events)
+            return list(self.events)[max(0, n - skipped):]
+
     # --- internals ------------------------------------------------------------------------------
 
     _event_total = 0

@@ -260,7 +260,7 @@ class URController:
             s.close()
             self._close_all()
             raise URControllerError("cannot open %s:%d for the emulated UR controller (%s): another controller "
-                                    "(or URSim) runs there; pick another loopback address, e.g. --host 127.0.0.2"
+                                    "(or URSim) runs there; pick another loopback address (emulate --ur --ur-host 127.0.0.2)"
                                     % (self.host, port, e.strerror or e)) from None
         s.listen(8)
         s.setblocking(False)
