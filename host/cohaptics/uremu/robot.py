@@ -26,7 +26,7 @@ import numpy as np
 from cohaptics.robot.kinematics import UR10, Kinematics, URModel, matrix_to_pose
 from cohaptics.robot.sim import HOME_Q
 
-from .arm import JointArm
+from .arm import SPEED, TEACH, JointArm
 from .program import RegisterProgram, is_control_script, register_offset
 
 __all__ = ["ControllerConfig", "EmulatedRobot", "SERIES", "ControllerEvent"]
@@ -320,8 +320,8 @@ class EmulatedRobot:
         self.program = None
         self._watchdog_hz = 0.0
         self._watchdog_reg = ""
-        if self.arm.mode != "hold" or self.arm.moving:
-            self.arm.teach(False)
+        if self.arm.mode in (SPEED, TEACH):  # a safety stop already brakes harder
+            self.arm.push = np.zeros(6)
             self.arm.stop(self.config.program_stop_decel)
         self._event("program_stopped", why)
 
