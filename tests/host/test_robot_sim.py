@@ -262,6 +262,9 @@ class FakeRTDEReceive:
     def isConnected(self):
         return not self.disconnected
 
+    def getRuntimeState(self):
+        return 2  # playing
+
     def disconnect(self):
         self.disconnected = True
 

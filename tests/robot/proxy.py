@@ -4,10 +4,12 @@ It listens on one loopback address and forwards every controller port to
 another, byte for byte. :meth:`PausingProxy.pause` stops forwarding the
 controller's RTDE data to the host (the connection stays open, as when a
 switch buffers or a cable is half dead); :meth:`resume` lets it through.
+It runs in a process of its own: ur_rtde's constructors hold the GIL, so
+a proxy thread beside them could not forward their handshake.
 """
+import multiprocessing
 import selectors
 import socket
-import threading
 
 from cohaptics.uremu import PORTS
 from cohaptics.uremu.server import RTDE_PORT
@@ -15,10 +17,40 @@ from cohaptics.uremu.server import RTDE_PORT
 
 class PausingProxy:
     def __init__(self, listen_host, target_host):
+        ctx = multiprocessing.get_context("spawn")
+        self._paused = ctx.Event()
+        self._stop = ctx.Event()
+        ready = ctx.Event()
+        self._proc = ctx.Process(target=_serve, args=(listen_host, target_host, self._paused, self._stop, ready),
+                                 daemon=True)
+        self._proc.start()
+        if not ready.wait(60.0):
+            self._proc.kill()
+            raise RuntimeError("the proxy did not start")
+
+    def pause(self):
+        self._paused.set()
+
+    def resume(self):
+        self._paused.clear()
+
+    def close(self):
+        self._stop.set()
+        self._proc.join(10.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+
+
+def _serve(listen_host, target_host, paused, stop, ready):
+    _Forwarder(listen_host, target_host, paused, stop).run(ready)
+
+
+class _Forwarder:
+    def __init__(self, listen_host, target_host, paused, stop):
         self.listen_host, self.target_host = listen_host, target_host
         self._sel = selectors.DefaultSelector()
-        self._paused = threading.Event()
-        self._stop = threading.Event()
+        self._paused = paused
+        self._stop = stop
         self._held = {}  # socket -> bytes held back while paused
         self._listeners = []
         for port in PORTS:
@@ -29,22 +61,9 @@ class PausingProxy:
             s.setblocking(False)
             self._sel.register(s, selectors.EVENT_READ, ("listen", port))
             self._listeners.append(s)
-        self._thread = threading.Thread(target=self._run, daemon=True, name="pausing proxy")
-        self._thread.start()
 
-    def pause(self):
-        self._paused.set()
-
-    def resume(self):
-        self._paused.clear()
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(5.0)
-        for key in list(self._sel.get_map().values()):
-            key.fileobj.close()
-
-    def _run(self):
+    def run(self, ready):
+        ready.set()
         while not self._stop.is_set():
             for key, _ in self._sel.select(0.01):
                 kind = key.data[0]

@@ -53,6 +53,7 @@ from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
 __all__ = ["URRTDEBackend", "LinkPolicy", "load_ur_rtde"]
 
 _INSTALL_HINT = "pip install cohaptics[ur]"
+_PLAYING = 2  # RTDE runtime_state of a running program (UR's RTDE guide)
 
 
 def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
@@ -236,9 +237,9 @@ class URRTDEBackend(RobotBackend):
             self.control.speedStop(self.stop_decel)
             if not self.control.teachMode():
                 raise RobotError("the robot refused teachMode (free drive): check the pendant")
-        else:
-            if not self.control.endTeachMode():
-                raise RobotError("the robot refused endTeachMode")
+        elif not self.control.endTeachMode() and self.receive.getRuntimeState() == _PLAYING:
+            # (a control script that stopped, by a safety stop or the watchdog, took teach mode with it)
+            raise RobotError("the robot refused endTeachMode: check the pendant")
         self._free_drive = on
 
     def stop(self) -> None:
