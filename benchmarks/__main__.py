@@ -42,6 +42,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "scaling": ("control_step:scaling_rows",),
     "experiment": ("sim_speed:experiment_rows",),
     "instructions": ("instructions:rows",),
+    "ur": ("ur_emulator:rows",),  # issue 27: the real ur_rtde against the emulated controller
 }
 if importlib.util.find_spec("benchmarks.recording") is not None:  # the recording rows (issue 15), when present
     GROUPS["recording"] = ("recording:rows",)

@@ -42,6 +42,9 @@ class PausingProxy:
 
 
 def _serve(listen_host, target_host, paused, stop, ready):
+    from cohaptics.uremu.process import raise_priority
+
+    raise_priority()  # the network between host and controller is not what stalls here
     _Forwarder(listen_host, target_host, paused, stop).run(ready)
 
 

@@ -19,9 +19,22 @@ from cohaptics.uremu import ControllerConfig
 from cohaptics.uremu.process import ControllerProcess
 
 
+# Each test injects one fault. The thresholds of the others are set loose
+# (watchdog 1 Hz, states up to 1 s old) where a test is not about them, so
+# that this loaded machine's own stalls do not stand in for the fault.
+LOOSE = LinkPolicy(max_state_age_periods=100)
+
+
 @pytest.fixture
 def backend(controller, address):
-    b = URRTDEBackend(address)
+    b = URRTDEBackend(address, watchdog_hz=1.0, link=LOOSE)
+    yield b
+    b.close()
+
+
+@pytest.fixture
+def strict_watchdog(controller, address):
+    b = URRTDEBackend(address, watchdog_hz=10.0, link=LOOSE)
     yield b
     b.close()
 
@@ -107,7 +120,8 @@ def _live(backend, on_cycle, device=None, duration=20.0):
         tracker.close()
 
 
-def test_host_loop_stall_trips_the_controller_watchdog_and_is_reported(controller, backend):
+def test_host_loop_stall_trips_the_controller_watchdog_and_is_reported(controller, strict_watchdog):
+    backend = strict_watchdog
     cycles, stalled = [], []
 
     def on_cycle(out):
@@ -121,7 +135,7 @@ def test_host_loop_stall_trips_the_controller_watchdog_and_is_reported(controlle
     assert "\n" not in str(ei.value) and len(cycles) == stalled[0]  # reported on the first cycle after the stall
     ev = controller.wait_for("watchdog", 1.0)
     gap_ms = float(re.search(r"for (\d+) ms", ev[2]).group(1))
-    assert 100 < gap_ms <= 100 + 2 * 2  # within the watchdog's period (10 Hz) and one 2 ms tick
+    assert 100 < gap_ms <= 100 + 2 * 2  # within the watchdog's period (10 Hz) and one 2 ms tick of controller time
     wait_until(lambda: not any(controller.state()["qd"]), 5.0, "the arm stopped by the watchdog")
 
 
@@ -178,7 +192,7 @@ def test_rtde_stall_behind_a_proxy_is_a_protective_stop():
     with ControllerProcess(target) as ctl:
         proxy = PausingProxy(front, target)
         link = LinkPolicy(period_s=0.01, max_state_age_periods=5)
-        b = URRTDEBackend(front, link=link)
+        b = URRTDEBackend(front, watchdog_hz=1.0, link=link)
         try:
             for _ in range(20):
                 b.read_state()
@@ -195,6 +209,7 @@ def test_rtde_stall_behind_a_proxy_is_a_protective_stop():
             assert "stalled" in str(ei.value) and "\n" not in str(ei.value)
             # seen on the first read past the limit: older by at most the last read interval
             assert 50 < age_ms <= 50 + (reads[-1] - reads[-2]) * 1000 + 5
+            assert len(reads) >= 3  # it was not the first read after the pause: a stall, not load
             assert ctl.state()["program_running"]  # the controller itself saw nothing wrong
         finally:
             proxy.resume()

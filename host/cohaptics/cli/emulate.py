@@ -152,6 +152,9 @@ def run_ur(args: argparse.Namespace) -> int:
         config = ControllerConfig(series=args.series, frequency=args.rtde_hz)
     except ValueError as e:
         raise CohapticsError("--rtde-hz: %s" % e) from None
+    from cohaptics.uremu.process import raise_priority
+
+    raise_priority()  # a controller's loop runs ahead of ordinary work
     ctl = URController(args.ur_host, config)
     signal.signal(signal.SIGTERM, _on_term)
     ctl.start()

@@ -39,6 +39,7 @@ agree with the controller's Jacobian; set ``tcp`` to the robot's TCP setting.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -74,16 +75,21 @@ class LinkPolicy:
 
     period_s: the control period the age is counted in (the loop's);
     max_state_age_periods: states older than this many periods are a
-    protective stop (5 x 10 ms: ur_rtde's 500 Hz stream has ~25 packages
-    of slack, a loaded host still passes); clock: host seconds, monotonic.
+    protective stop (10 x 10 ms = 100 ms: what the controller's 10 Hz
+    watchdog allows the host, the host allows the controller; at 1 m/s that
+    is 10 cm the host did not see); clock: host seconds, monotonic.
     """
 
     period_s: float = PERIOD_S
-    max_state_age_periods: float = 5.0
+    max_state_age_periods: float = 10.0
     clock: Callable[[], float] = time.monotonic
+    # ur_rtde waits up to 300 s for a 'done' from a controller that died
+    # mid-command (speedStop, teachMode, stopScript): we wait this long, then
+    # the link is down. A stopj from full speed takes < 1 s on a real arm.
+    command_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for nm in ("period_s", "max_state_age_periods"):
+        for nm in ("period_s", "max_state_age_periods", "command_timeout_s"):
             v = getattr(self, nm)
             if not (math.isfinite(v) and v > 0):
                 raise RobotError("LinkPolicy %s must be > 0, got %r" % (nm, v))
@@ -151,7 +157,7 @@ class URRTDEBackend(RobotBackend):
         try:
             self.control = control_factory(host)
         except Exception as e:
-            self._safe(self.receive.disconnect)
+            self._safe(self.receive.disconnect, direct=True)
             raise RobotError("cannot open RTDE control on %s (%s): put the robot in remote control and "
                              "release any protective stop" % (host, _one_line(e))) from None
         self._watchdog_armed = False
@@ -197,7 +203,7 @@ class URRTDEBackend(RobotBackend):
             raise RobotError("dt must be a finite time step > 0 s, got %r" % (dt,))
         qd, _ = scale_joint_speeds(qd, self.model.qd_max)  # never ask for more than the limits
         self.kick_watchdog()
-        if not self.control.speedJ([float(x) for x in qd], self.speedj_accel, float(dt)):
+        if not self._realtime(self.control.speedJ, [float(x) for x in qd], self.speedj_accel, float(dt)):
             self._check_safety()
             raise RobotError(self._refused("speedJ"))
 
@@ -206,17 +212,22 @@ class URRTDEBackend(RobotBackend):
             return
         now = self.link.clock()
         if not self._watchdog_armed:
-            if not self.control.setWatchdog(self.watchdog_hz):
+            if not self._command(self.control.setWatchdog, self.watchdog_hz):
                 raise RobotError("the robot refused setWatchdog(%g Hz): check the pendant, then start again"
                                  % self.watchdog_hz)
             self._watchdog_armed = True
             self._last_kick = now
-        if not self.control.kickWatchdog():
+        if not self._realtime(self.control.kickWatchdog):
             raise RobotError(self._refused("the watchdog kick", now))
         self._last_kick = now
 
     def _refused(self, what: str, now: float | None = None) -> str:
-        """Why the control script refused a command, in one line."""
+        """Why the control script refused a command, in one line: the link
+        first (a dead controller refuses everything), then the watchdog."""
+        try:
+            self._check_link()
+        except RobotError as e:
+            return str(e)
         gap = (self.link.clock() if now is None else now) - self._last_kick
         if self.watchdog_hz > 0 and gap > 1.0 / self.watchdog_hz:
             return ("the robot's RTDE watchdog stopped the control script: the host loop stalled %.0f ms "
@@ -234,10 +245,10 @@ class URRTDEBackend(RobotBackend):
             return
         if on:
             self._check_safety()
-            self.control.speedStop(self.stop_decel)
-            if not self.control.teachMode():
+            self._command(self.control.speedStop, self.stop_decel)
+            if not self._command(self.control.teachMode):
                 raise RobotError("the robot refused teachMode (free drive): check the pendant")
-        elif not self.control.endTeachMode() and self.receive.getRuntimeState() == _PLAYING:
+        elif not self._command(self.control.endTeachMode) and self.receive.getRuntimeState() == _PLAYING:
             # (a control script that stopped, by a safety stop or the watchdog, took teach mode with it)
             raise RobotError("the robot refused endTeachMode: check the pendant")
         self._free_drive = on
@@ -245,7 +256,7 @@ class URRTDEBackend(RobotBackend):
     def stop(self) -> None:
         if self._closed or self.link_fault is not None:
             return  # no answer would come: the controller's watchdog stops the arm
-        self.control.speedStop(self.stop_decel)
+        self._command(self.control.speedStop, self.stop_decel)
 
     def close(self) -> None:
         """Stop, leave teach mode, stop the control script, disconnect. Every
@@ -254,17 +265,16 @@ class URRTDEBackend(RobotBackend):
             return
         self._closed = True
         ctrl = getattr(self, "control", None)
-        if ctrl is not None and self.link_fault is None:
+        if ctrl is not None:
             self._safe(ctrl.speedStop, self.stop_decel)
             if self._free_drive:
                 self._safe(ctrl.endTeachMode)
             self._safe(ctrl.stopScript)
+            self._safe(ctrl.disconnect, direct=True)
         self._free_drive = False
-        if ctrl is not None:
-            self._safe(ctrl.disconnect)
         recv = getattr(self, "receive", None)
         if recv is not None:
-            self._safe(recv.disconnect)
+            self._safe(recv.disconnect, direct=True)
 
     @property
     def in_free_drive(self) -> bool:
@@ -302,9 +312,61 @@ class URRTDEBackend(RobotBackend):
         if self.receive.isProtectiveStopped():
             raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
 
-    def _safe(self, fn: Callable[..., Any], *args: Any) -> None:
+    def _bounded(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Call a ur_rtde command that waits for the controller's answer,
+        for at most ``link.command_timeout_s`` (it releases the GIL, so it
+        runs on a daemon thread that may be left behind). A timeout marks the
+        link down. ur_rtde's exceptions are raised as they are."""
+        box: dict = {}
+
+        def call() -> None:
+            try:
+                box["result"] = fn(*args)
+            except Exception as e:  # handed to the caller
+                box["error"] = e
+
+        name = getattr(fn, "__name__", "command")
+        t = threading.Thread(target=call, daemon=True, name="ur_rtde " + name)
+        t.start()
+        t.join(self.link.command_timeout_s)
+        if t.is_alive():
+            self.link_fault = ("lost the connection to the robot at %s (no answer to %s within %g s); reconnecting "
+                               "is not supported: check the robot and the network, then start the run again"
+                               % (self.host, name, self.link.command_timeout_s))
+            raise RobotError(self.link_fault)
+        if "error" in box:
+            raise box["error"]
+        return box.get("result")
+
+    def _command(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """A waiting command (:meth:`_bounded`), failures as one-line RobotError."""
+        if self.link_fault is not None:
+            raise RobotError(self.link_fault)
         try:
-            fn(*args)
+            return self._bounded(fn, *args)
+        except RobotError:
+            raise
+        except Exception as e:  # ur_rtde's RuntimeError after a failed reconnect
+            raise RobotError("ur_rtde %s failed (%s): check the robot, then start the run again"
+                             % (getattr(fn, "__name__", "command"), _one_line(e))) from None
+
+    def _realtime(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """speedJ, kickWatchdog: sent without waiting for 'done' (ur_rtde
+        waits at most 3 s for 'ready'), so called directly, every cycle."""
+        try:
+            return fn(*args)
+        except Exception as e:
+            self.link_fault = ("lost the connection to the robot at %s (%s failed: %s); reconnecting is not "
+                               "supported: check the robot and the network, then start the run again"
+                               % (self.host, getattr(fn, "__name__", "command"), _one_line(e)))
+            raise RobotError(self.link_fault) from None
+
+    def _safe(self, fn: Callable[..., Any], *args: Any, direct: bool = False) -> None:
+        """Cleanup: every step is tried, bounded; nothing is sent on a dead link."""
+        if self.link_fault is not None and not direct:
+            return
+        try:
+            fn(*args) if direct else self._bounded(fn, *args)
         except Exception as e:  # cleanup must go on
             self.close_errors.append("%s: %s" % (getattr(fn, "__name__", fn), _one_line(e)))
 

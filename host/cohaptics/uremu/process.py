@@ -13,6 +13,7 @@ SIGKILL: the controller dies as a real one would, sockets and all.
 from __future__ import annotations
 
 import multiprocessing
+import os
 from typing import Any
 
 from .robot import ControllerConfig, EmulatedRobot
@@ -58,7 +59,18 @@ HOOKS = {
 }
 
 
+def raise_priority(niceness: int = -10) -> bool:
+    """Run ahead of ordinary processes, as a controller's real-time loop
+    does (a real one has a real-time kernel); False where not permitted."""
+    try:
+        os.nice(niceness)
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
 def _serve(conn, host: str, config: ControllerConfig) -> None:
+    raise_priority()
     try:
         ctl = URController(host, config).start()
     except URControllerError as e:

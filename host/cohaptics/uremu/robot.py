@@ -123,6 +123,7 @@ class EmulatedRobot:
         self._watchdog_hz = 0.0
         self._watchdog_reg = ""
         self._watchdog_seen = 0.0
+        self._fresh = False
         self.events: collections.deque = collections.deque(maxlen=config.events_kept)
         self._lock = threading.RLock()
         self._changed = threading.Condition(self._lock)
@@ -134,15 +135,24 @@ class EmulatedRobot:
     def time(self) -> float:
         return self.ticks * self.period
 
-    def tick(self) -> None:
-        """One controller period: the program's pass, the watchdog, the arm."""
+    def tick(self, late: bool = False) -> None:
+        """One controller period: the program's pass, the watchdog, the arm.
+
+        late: a period the emulator runs after its time (its process was not
+        scheduled): inputs that waited in the socket meanwhile arrived at an
+        unknown moment, so they count from the first period run on time, and
+        the watchdog is judged there too (a real controller is never late)."""
         with self._lock:
             self._outputs = None
+            if not late and self._fresh:
+                self._watchdog_seen = self.time
+                self._fresh = False
             if self.program is not None:
                 ended = self.program.step(self, self.registers)
                 if ended is not None:
                     self._end_program(ended)
-            self._check_watchdog()
+            if not late:
+                self._check_watchdog()
             fault = self.arm.step(self.period)
             if fault is not None:
                 self.protective_stop(fault)
@@ -154,7 +164,7 @@ class EmulatedRobot:
         """An RTDE input package: registers and the speed slider."""
         with self._lock:
             if self._watchdog_reg in values:
-                self._watchdog_seen = self.time
+                self._fresh = True  # stamped by the next period run on time
             mask = int(values.get("speed_slider_mask", 0))
             if mask & 1 and "speed_slider_fraction" in values:
                 self.set_speed_slider(values["speed_slider_fraction"])

@@ -318,8 +318,8 @@ class URController:
         if n <= 0:
             return
         self.late_ticks += n - 1
-        for _ in range(n):
-            self.robot.tick()
+        for i in range(n):
+            self.robot.tick(late=i < n - 1)
         values = self.robot.outputs()
         for c in self._conns:
             if isinstance(c, _RTDEConn):
