@@ -16,6 +16,9 @@ loop achieve here; they are not a real controller's figures (a UR runs its
   received ``actual_qd`` is non-zero (the controller carried it out and a
   data package came back); baseline: two controller periods (one to act,
   one to report), the floor on any controller.
+
+The back-end runs with loose link limits here (watchdog 1 Hz, states up to
+10 s old): the rows measure; tests/robot checks the limits.
 """
 
 from __future__ import annotations
@@ -95,7 +98,7 @@ def _latency_row(backend, repeats: int, period: float, load: dict) -> Row:
         t0 = time.perf_counter()
         backend.speedj(np.array(SPEEDJ), 0.01)
         while not backend.receive.getActualQd()[0]:
-            pass  # ur_rtde's receive thread fills it; the call releases the GIL
+            time.sleep(0.0001)  # ur_rtde's receive thread fills it
         lat.append((time.perf_counter() - t0) * 1000.0)
         backend.stop()
     floor = 2 * period * 1000.0
@@ -106,7 +109,7 @@ def _latency_row(backend, repeats: int, period: float, load: dict) -> Row:
 
 
 def rows(quick: bool = False) -> list[Row]:
-    from cohaptics.robot.rtde import URRTDEBackend
+    from cohaptics.robot.rtde import LinkPolicy, URRTDEBackend
     from cohaptics.uremu import ControllerConfig
     from cohaptics.uremu.process import ControllerProcess
 
@@ -117,7 +120,10 @@ def rows(quick: bool = False) -> list[Row]:
         cfg = ControllerConfig(series=series)
         host = _free_host()
         with ControllerProcess(host, cfg) as ctl:
-            backend = URRTDEBackend(host)
+            # Loose link limits: these rows measure, a stale state or a slow
+            # kick on this loaded machine must not end them (tests/robot
+            # checks the limits themselves).
+            backend = URRTDEBackend(host, watchdog_hz=1.0, link=LinkPolicy(max_state_age_periods=1000))
             try:
                 load["end"] = list(os.getloadavg())
                 out.append(_rate_row(backend.receive, ctl, series, cfg.rate_hz, seconds, load))

@@ -355,7 +355,7 @@ def test_rtde_first_kick_sets_watchdog(fake_robot):
     assert c.calls == []  # connecting arms nothing: the loop may start much later
     b.kick_watchdog()
     b.kick_watchdog()
-    assert c.calls == [("setWatchdog", 10.0), ("kickWatchdog",), ("kickWatchdog",)]
+    assert c.calls == [("setWatchdog", 5.0), ("kickWatchdog",), ("kickWatchdog",)]
 
 
 def test_rtde_read_state(fake_robot):

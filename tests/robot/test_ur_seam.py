@@ -23,6 +23,7 @@ from cohaptics.uremu.process import ControllerProcess
 # (watchdog 1 Hz, states up to 1 s old) where a test is not about them, so
 # that this loaded machine's own stalls do not stand in for the fault.
 LOOSE = LinkPolicy(max_state_age_periods=100)
+WATCHDOG_HZ = 4.0  # the stall test's watchdog: 250 ms, well above this machine's own scheduling stalls
 
 
 @pytest.fixture
@@ -34,7 +35,7 @@ def backend(controller, address):
 
 @pytest.fixture
 def strict_watchdog(controller, address):
-    b = URRTDEBackend(address, watchdog_hz=10.0, link=LOOSE)
+    b = URRTDEBackend(address, watchdog_hz=WATCHDOG_HZ, link=LOOSE)
     yield b
     b.close()
 
@@ -130,12 +131,14 @@ def test_host_loop_stall_trips_the_controller_watchdog_and_is_reported(controlle
             stalled.append(len(cycles))
             assert controller.wait_for("watchdog", 10.0) is not None  # the host blocks until the robot reacts
 
-    with pytest.raises(RobotError, match="watchdog stopped the control script") as ei:
+    with pytest.raises(RobotError) as ei:
         _live(backend, on_cycle)
+    assert "watchdog stopped the control script" in str(ei.value), (str(ei.value), controller.events())
     assert "\n" not in str(ei.value) and len(cycles) == stalled[0]  # reported on the first cycle after the stall
     ev = controller.wait_for("watchdog", 1.0)
     gap_ms = float(re.search(r"for (\d+) ms", ev[2]).group(1))
-    assert 100 < gap_ms <= 100 + 2 * 2  # within the watchdog's period (10 Hz) and one 2 ms tick of controller time
+    limit_ms = 1000.0 / WATCHDOG_HZ
+    assert limit_ms < gap_ms <= limit_ms + 2 * 2  # within the watchdog's period and one 2 ms tick of controller time
     wait_until(lambda: not any(controller.state()["qd"]), 5.0, "the arm stopped by the watchdog")
 
 
@@ -170,8 +173,9 @@ def test_controller_killed_mid_run_stops_the_loop_and_the_device_goes_safe(contr
         points = default_goals(backend)
         tracker = open_tracker("sim", sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1])
         try:
-            with pytest.raises(RobotError, match="lost the connection") as ei:
+            with pytest.raises(RobotError) as ei:
                 await run_live(backend, tracker, device, goals=GoalCycler(points), duration=20.0, on_cycle=on_cycle)
+            assert "lost the connection" in str(ei.value), (str(ei.value), len(cycles))
             st = await device.get_status()
             return ei.value, st
         finally:

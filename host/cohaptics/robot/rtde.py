@@ -75,13 +75,15 @@ class LinkPolicy:
 
     period_s: the control period the age is counted in (the loop's);
     max_state_age_periods: states older than this many periods are a
-    protective stop (10 x 10 ms = 100 ms: what the controller's 10 Hz
-    watchdog allows the host, the host allows the controller; at 1 m/s that
-    is 10 cm the host did not see); clock: host seconds, monotonic.
+    protective stop (20 x 10 ms = 200 ms: what the controller's 5 Hz
+    watchdog allows the host, the host allows the controller; both are the
+    backstop behind the 10 ms loop, wide enough that a Python host on a
+    loaded machine does not trip them in normal running); clock: host
+    seconds, monotonic.
     """
 
     period_s: float = PERIOD_S
-    max_state_age_periods: float = 10.0
+    max_state_age_periods: float = 20.0
     clock: Callable[[], float] = time.monotonic
     # ur_rtde waits up to 300 s for a 'done' from a controller that died
     # mid-command (speedStop, teachMode, stopScript): we wait this long, then
@@ -119,7 +121,7 @@ class URRTDEBackend(RobotBackend):
         *,
         speedj_accel: float = 1.5,
         stop_decel: float = 4.0,
-        watchdog_hz: float = 10.0,
+        watchdog_hz: float = 5.0,
         rtde_frequency: float = -1.0,
         control_factory: Callable[[str], Any] | None = None,
         receive_factory: Callable[[str], Any] | None = None,
@@ -219,7 +221,7 @@ class URRTDEBackend(RobotBackend):
             self._last_kick = now
         if not self._realtime(self.control.kickWatchdog):
             raise RobotError(self._refused("the watchdog kick", now))
-        self._last_kick = now
+        self._last_kick = self.link.clock()  # sent by now (ur_rtde may first wait for 'ready')
 
     def _refused(self, what: str, now: float | None = None) -> str:
         """Why the control script refused a command, in one line: the link
@@ -229,7 +231,9 @@ class URRTDEBackend(RobotBackend):
         except RobotError as e:
             return str(e)
         gap = (self.link.clock() if now is None else now) - self._last_kick
-        if self.watchdog_hz > 0 and gap > 1.0 / self.watchdog_hz:
+        # Half the period: the robot times the gap between arrivals, the
+        # host between calls; a loaded host's scheduling sits in between.
+        if self.watchdog_hz > 0 and gap > 0.5 / self.watchdog_hz:
             return ("the robot's RTDE watchdog stopped the control script: the host loop stalled %.0f ms "
                     "(the watchdog allows %.0f ms at %g Hz); the arm was stopped, start the run again"
                     % (gap * 1000.0, 1000.0 / self.watchdog_hz, self.watchdog_hz))

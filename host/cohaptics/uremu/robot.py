@@ -339,7 +339,7 @@ class EmulatedRobot:
         if self._watchdog_hz <= 0 or self.program is None:
             return
         gap = self.time - self._watchdog_seen
-        if gap > 1.0 / self._watchdog_hz:
+        if gap > 1.0 / self._watchdog_hz + 1e-9:  # strictly later than its period (times are period multiples)
             self._event("watchdog", "RTDE watchdog: %s not updated for %.0f ms (minimum %g Hz): program stopped"
                         % (self._watchdog_reg, gap * 1000.0, self._watchdog_hz))
             self._end_program("watchdog")
