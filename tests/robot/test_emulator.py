@@ -211,3 +211,51 @@ def test_config_is_validated():
     with pytest.raises(ValueError, match="frequency"):
         ControllerConfig(frequency=0.0)
     assert ControllerConfig(series="cb3").rate_hz == 125.0
+
+
+def _rtde_client(host):
+    import socket
+
+    s = socket.create_connection((host, 30004), timeout=10)
+
+    def ask(t, payload=b""):
+        s.sendall(frame(t, payload))
+        head = s.recv(3)
+        size, typ = struct.unpack(">HB", head)
+        body = b""
+        while len(body) < size - 3:
+            body += s.recv(size - 3 - len(body))
+        return typ, body
+    return s, ask
+
+
+def test_a_malformed_client_is_dropped_and_changes_nothing_else():
+    from conftest import free_address
+
+    from cohaptics.uremu import URController
+
+    host = free_address()
+    with URController(host) as ctl:
+        good, ask = _rtde_client(host)
+        assert ask(86, struct.pack(">H", 2)) == (86, b"\x01")
+        assert ask(79, struct.pack(">d", 125.0) + b"timestamp,actual_q,")[1] == b"\x01DOUBLE,VECTOR6D"
+        assert ask(73, b"input_int_register_0,")[1] == b"\x01INT32"
+        assert ask(83) == (83, b"\x01")
+        bad, _ = _rtde_client(host)
+        bad.sendall(struct.pack(">HB", 1, 85))  # a size smaller than its own header
+        assert bad.recv(10) == b""  # that client is dropped
+        good.sendall(frame(85, struct.pack(">Bi", 7, 99)))  # an input package for a recipe never set up
+        good.sendall(frame(85, struct.pack(">Bi", 1, 5)))  # and a good one
+        t_before = None
+        for _ in range(5):  # the good client keeps getting fresh packages
+            size, typ = struct.unpack(">HB", good.recv(3))
+            body = b""
+            while len(body) < size - 3:
+                body += good.recv(size - 3 - len(body))
+            t = struct.unpack(">Bd", body[:9])[1]
+            assert typ == 85 and (t_before is None or t > t_before)
+            t_before = t
+        good.close()
+        bad.close()
+        assert ctl.rejected_packages == 1 and ctl.robot.registers.get("input_int_register_0") == 5
+        assert ctl.error is None

@@ -169,7 +169,8 @@ def run_ur(args: argparse.Namespace) -> int:
             for ev in ctl.robot.events_since(seen):
                 print("%9.3f s  %s: %s" % (ev.t, ev.kind, ev.text), flush=True)
                 seen += 1
-        return 1
+        raise CohapticsError("the emulated controller stopped (%s): please report it with the lines above"
+                             % (ctl.error or "unknown"))
     except KeyboardInterrupt as e:
         print("controller time %.1f s, %d late periods, %d data packages sent"
               % (ctl.robot.time, ctl.late_ticks, ctl.packages_sent), file=sys.stderr)

@@ -220,6 +220,7 @@ class URRTDEBackend(RobotBackend):
             self._watchdog_armed = True
             self._last_kick = now
         if not self._realtime(self.control.kickWatchdog):
+            self._check_safety()
             raise RobotError(self._refused("the watchdog kick", now))
         self._last_kick = self.link.clock()  # sent by now (ur_rtde may first wait for 'ready')
 
@@ -311,10 +312,13 @@ class URRTDEBackend(RobotBackend):
             raise ProtectiveStopError(self.link_fault)
 
     def _check_safety(self) -> None:
-        if self.receive.isEmergencyStopped():
-            raise ProtectiveStopError("UR emergency stop is active: release it on the robot, then restart")
-        if self.receive.isProtectiveStopped():
-            raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
+        """Both interfaces' newest state: each has its own RTDE stream, and a
+        command refused because of a stop may be the first to show it."""
+        for iface in (self.receive, self.control):
+            if iface.isEmergencyStopped():
+                raise ProtectiveStopError("UR emergency stop is active: release it on the robot, then restart")
+            if iface.isProtectiveStopped():
+                raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
 
     def _bounded(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Call a ur_rtde command that waits for the controller's answer,

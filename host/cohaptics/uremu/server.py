@@ -207,6 +207,7 @@ class URController:
         self.late_ticks = 0
         self.packages_sent = 0
         self.rejected_packages = 0
+        self.error: str | None = None  # why the loop ended, if not by close()
         self._sel = selectors.DefaultSelector()
         self._conns: list[_Conn] = []
         self._listeners: list[socket.socket] = []
@@ -269,16 +270,21 @@ class URController:
 
     def _run(self) -> None:
         try:
-            while not self._stop.is_set():
-                timeout = self._t0 + self.robot.ticks * self.robot.period - self.clock()
-                for key, _ in self._sel.select(max(0.0, timeout)):
-                    self._ready(key)
-                self._run_due_ticks()
-                for c in self._conns:
-                    c.flush()
-                self._drop_closed()
+            self._loop()
+        except Exception as e:  # a bug: say so where the CLI and the tests look (self.error), then close
+            self.error = "%s: %s" % (type(e).__name__, e)
         finally:
             self._close_all()
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            timeout = self._t0 + self.robot.ticks * self.robot.period - self.clock()
+            for key, _ in self._sel.select(max(0.0, timeout)):
+                self._ready(key)
+            self._run_due_ticks()
+            for c in self._conns:
+                c.flush()
+            self._drop_closed()
 
     def _ready(self, key: selectors.SelectorKey) -> None:
         if key.data is None:
