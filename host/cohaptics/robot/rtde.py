@@ -1,4 +1,4 @@
-"""Real UR robot over ``ur_rtde`` (optional extra: ``pip install cohaptics[ur]``).
+"""Real UR robot over ``ur_rtde`` (optional extra: ``pip install 'cohaptics[ur]'``).
 
 * motion: ``speedJ(qd, acceleration, dt)`` once per control cycle;
 * watchdog: ``setWatchdog(min_hz)`` at the first kick (the loop's first
@@ -46,14 +46,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
+from cohaptics.extras import install_hint
 from cohaptics.timing import PERIOD_S
 
+from .base import ProtectiveStopError, RobotBackend, RobotError, RobotState
 from .kinematics import UR10, Kinematics, URModel, scale_joint_speeds
 
 __all__ = ["URRTDEBackend", "LinkPolicy", "load_ur_rtde"]
 
-_INSTALL_HINT = "pip install cohaptics[ur]"
 _PLAYING = 2  # RTDE runtime_state of a running program (UR's RTDE guide)
 
 
@@ -65,7 +65,7 @@ def load_ur_rtde() -> tuple[Callable[..., Any], Callable[..., Any]]:
         from rtde_receive import RTDEReceiveInterface
     except ImportError as e:
         raise RobotError("the real-robot back-end needs ur_rtde, which is not installed (%s): %s"
-                         % (e.name or e, _INSTALL_HINT)) from None
+                         % (e.name or e, install_hint("ur"))) from None
     return RTDEControlInterface, RTDEReceiveInterface
 
 
