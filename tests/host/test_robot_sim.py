@@ -302,12 +302,6 @@ class FakeRTDEControl:
     def stopScript(self):
         self._rec("stopScript")
 
-    def isProtectiveStopped(self):  # the control interface's own stream: the receive fake's flags say it
-        return False
-
-    def isEmergencyStopped(self):
-        return False
-
     def isConnected(self):
         return "disconnect" not in self.names()
 

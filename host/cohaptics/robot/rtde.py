@@ -206,7 +206,7 @@ class URRTDEBackend(RobotBackend):
         qd, _ = scale_joint_speeds(qd, self.model.qd_max)  # never ask for more than the limits
         self.kick_watchdog()
         if not self._realtime(self.control.speedJ, [float(x) for x in qd], self.speedj_accel, float(dt)):
-            self._check_safety()
+            self._check_safety_after_refusal()
             raise RobotError(self._refused("speedJ"))
 
     def kick_watchdog(self) -> None:
@@ -220,7 +220,7 @@ class URRTDEBackend(RobotBackend):
             self._watchdog_armed = True
             self._last_kick = now
         if not self._realtime(self.control.kickWatchdog):
-            self._check_safety()
+            self._check_safety_after_refusal()
             raise RobotError(self._refused("the watchdog kick", now))
         self._last_kick = self.link.clock()  # sent by now (ur_rtde may first wait for 'ready')
 
@@ -312,13 +312,23 @@ class URRTDEBackend(RobotBackend):
             raise ProtectiveStopError(self.link_fault)
 
     def _check_safety(self) -> None:
-        """Both interfaces' newest state: each has its own RTDE stream, and a
-        command refused because of a stop may be the first to show it."""
-        for iface in (self.receive, self.control):
-            if iface.isEmergencyStopped():
-                raise ProtectiveStopError("UR emergency stop is active: release it on the robot, then restart")
-            if iface.isProtectiveStopped():
-                raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
+        if self.receive.isEmergencyStopped():
+            raise ProtectiveStopError("UR emergency stop is active: release it on the robot, then restart")
+        if self.receive.isProtectiveStopped():
+            raise ProtectiveStopError("UR protective stop: clear it on the teach pendant before moving again")
+
+    def _check_safety_after_refusal(self) -> None:
+        """A command refused because of a stop: the control interface's own
+        RTDE stream saw it first (ur_rtde does not expose its safety bits to
+        Python). Wait for the receive stream's next package (at most
+        ``link.command_timeout_s``), then check there."""
+        t0 = self.receive.getTimestamp()
+        deadline = self.link.clock() + self.link.command_timeout_s
+        for _ in range(int(self.link.command_timeout_s / 0.0005)):  # bounded even on a clock that stands still
+            if self.receive.getTimestamp() > t0 + 1e-4 or not self.receive.isConnected() or self.link.clock() > deadline:
+                break
+            time.sleep(0.0005)
+        self._check_safety()
 
     def _bounded(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Call a ur_rtde command that waits for the controller's answer,
