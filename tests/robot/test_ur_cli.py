@@ -89,7 +89,11 @@ def test_emulate_ur_serves_until_terminated():
     assert "data packages sent" in err and "Traceback" not in err
 
 
-def test_emulate_ur_refuses_a_non_loopback_address():
-    proc = subprocess.run([sys.executable, "-m", "cohaptics", "emulate", "--ur", "--ur-host", "0.0.0.0"],
+@pytest.mark.parametrize("args, says", [(["--ur-host", "0.0.0.0"], "loopback only"),
+                                        (["--micropython"], "not of --ur"),
+                                        (["--rtde-hz", "5000"], "--rtde-hz")])
+def test_emulate_ur_refuses_bad_options_in_one_line(args, says):
+    proc = subprocess.run([sys.executable, "-m", "cohaptics", "emulate", "--ur", *args],
                           capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2 and "loopback only" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and says in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1

@@ -145,6 +145,11 @@ def run_ur(args: argparse.Namespace) -> int:
     """--ur: an emulated UR controller until Ctrl-C; its events as they come."""
     from cohaptics.uremu import ControllerConfig, URController
 
+    other = [flag for flag, on in (("--ble", args.ble), ("--micropython", args.micropython), ("--link", args.link),
+                                   ("--config-dir", args.config_dir)) if on]
+    if other:
+        raise CohapticsError("%s: options of the RecyGlide emulator, not of --ur (a UR controller); drop them or "
+                             "run two emulators" % ", ".join(other))
     if not args.ur_host.startswith("127."):
         raise CohapticsError("--ur-host %s: the emulated controller serves loopback only (127.x.y.z), as it has "
                              "no authentication of its own" % args.ur_host)
