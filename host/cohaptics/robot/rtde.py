@@ -9,7 +9,9 @@
   loop dies;
 * FDCM: ``speedStop`` then ``teachMode()``; leaving: ``endTeachMode()``;
 * protective / emergency stop: detected from RTDE receive, reported in
-  :class:`RobotState` and raised as :class:`ProtectiveStopError` by speedj;
+  :class:`RobotState` and raised as :class:`ProtectiveStopError` by
+  :meth:`apply` in every branch (so in the cycle it is first seen) and by
+  speedj;
 * exit: ``speedStop``, ``endTeachMode`` if needed, ``stopScript`` and both
   interfaces disconnected, every step attempted even if one fails.
 
@@ -27,7 +29,10 @@ The link (:class:`LinkPolicy`), checked on every :meth:`read_state`:
 * after a stale or lost link nothing more is sent (a blocking speedStop to a
   controller that does not answer would hang the exit): the controller's
   own watchdog stops the arm once the kicks stop;
-* a speedJ or kick refused after the host loop stalled longer than the
+* every command that waits for the controller's answer (speedStop, teach
+  mode, stopScript) is bounded by ``command_timeout_s``: ur_rtde itself
+  would wait 300 s for a controller that died mid-command;
+* a speedJ or kick refused after the host loop stalled longer than half the
   watchdog period is reported as the watchdog having stopped the script.
 
 The TCP pose and velocity in :meth:`read_state` come from our kinematics
