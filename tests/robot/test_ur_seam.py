@@ -11,7 +11,7 @@ import pytest
 from conftest import free_address, wait_until
 from proxy import PausingProxy
 
-from cohaptics.live import GoalCycler, default_goals, run_live
+from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, default_goals, run_live
 from cohaptics.mocap import open_tracker
 from cohaptics.robot import HOME_Q, ProtectiveStopError, RobotError
 from cohaptics.robot.rtde import LinkPolicy, URRTDEBackend
@@ -115,8 +115,8 @@ def _live(backend, on_cycle, device=None, duration=20.0):
     points = default_goals(backend)
     tracker = open_tracker("sim", sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1])
     try:
-        return asyncio.run(run_live(backend, tracker, device, goals=GoalCycler(points), duration=duration,
-                                    on_cycle=on_cycle))
+        return asyncio.run(run_live(backend, tracker, device, goals=GoalCycler(points), spec=LiveSpec(duration=duration),
+                                    hooks=LiveHooks(on_cycle=on_cycle)))
     finally:
         tracker.close()
 
@@ -174,7 +174,8 @@ def test_controller_killed_mid_run_stops_the_loop_and_the_device_goes_safe(contr
         tracker = open_tracker("sim", sim_center=sum(points) / len(points) + [0.0, 0.0, -0.1])
         try:
             with pytest.raises(RobotError) as ei:
-                await run_live(backend, tracker, device, goals=GoalCycler(points), duration=20.0, on_cycle=on_cycle)
+                await run_live(backend, tracker, device, goals=GoalCycler(points), spec=LiveSpec(duration=20.0),
+                               hooks=LiveHooks(on_cycle=on_cycle))
             assert "lost the connection" in str(ei.value), (str(ei.value), len(cycles))
             st = await device.get_status()
             return ei.value, st

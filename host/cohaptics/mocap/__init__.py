@@ -11,7 +11,7 @@ Typical use, once per control tick::
 
 HandTracker keeps the safety-relevant order in one place: every sample, and
 every fault the source saw on its input (bad MAC, second sender, counter
-jump, flood), goes through the SampleGuard first (tracker clock, tracker frame), is then
+jump, flood, a missing or slow echo), goes through the SampleGuard first (tracker clock, tracker frame), is then
 transformed to the base frame and filtered; any fault resets the filter so
 it never smooths across a gap or glitch. ``position`` is None whenever ok is
 False: there is no stale "last known" position to mistake for the hand.
@@ -34,7 +34,7 @@ from .calibration import CalibrationError, CalibrationWarning, RigidFit, fit_rig
 from .guard import SampleGuard, Verdict
 from .bodies import BodySource
 from .one_euro import OneEuroFilter
-from .pose_auth import PoseSigner, TrackerKey
+from .pose_auth import PoseSender, PoseSigner, TrackerKey
 from .vendors import VENDOR_KINDS
 from .sources import (
     PoseSample,
@@ -56,6 +56,7 @@ __all__ = [
     "MultiHandTracker",
     "OneEuroFilter",
     "PoseSample",
+    "PoseSender",
     "PoseSigner",
     "PoseSource",
     "PoseSourceError",
@@ -101,13 +102,18 @@ class HandTracker:
     fit: tracker->base transform (``RigidFit.identity()`` for a source that
     already reports in the base frame, such as the simulated hand).
     filter: the OneEuroFilter to use (default parameters if None).
+    guard: the SampleGuard (default: one whose max_age is the source's, when
+    the source declares one, e.g. a CHP3 UDP source's freshness policy).
     """
 
     def __init__(self, source: PoseSource, fit: RigidFit | None = None, guard: SampleGuard | None = None,
                  filter: OneEuroFilter | None = None) -> None:
         self.source = source
         self.fit = fit if fit is not None else RigidFit.identity()
-        self.guard = guard if guard is not None else SampleGuard()
+        if guard is None:
+            max_age = getattr(source, "max_age", None)
+            guard = SampleGuard() if max_age is None else SampleGuard(max_age=max_age)
+        self.guard = guard
         self.filter = filter if filter is not None else OneEuroFilter()
         self.verdict: Verdict | None = None
 
@@ -173,7 +179,8 @@ class MultiHandTracker:
 def open_tracker(spec: str, calibration: Optional[str] = None,
                  sim_center: Optional[Sequence[float]] = None, *, tracker_key: Optional[TrackerKey] = None,
                  insecure_unauthenticated: bool = False,
-                 clock: Callable[[], float] = time.monotonic) -> "HandTracker | MultiHandTracker":
+                 clock: Callable[[], float] = time.monotonic,
+                 period: Optional[float] = None) -> "HandTracker | MultiHandTracker":
     """Open a pose source behind the guard, calibration and 1€ filter. A
     simulated hand (``sim``, ``sim:MODE``) wanders around ``sim_center``.
     ``tracker_key``: accept only UDP poses signed with it (CHP2); without it
@@ -181,7 +188,9 @@ def open_tracker(spec: str, calibration: Optional[str] = None,
     Every source reads ``clock`` (sim and replay sample at it, UDP and the
     vendor sources stamp a sample when the loop takes it): pass the loop's
     :class:`cohaptics.live.ControllerClock` so they share the controller's time;
-    those return a :class:`MultiHandTracker`, one point per named body."""
+    those return a :class:`MultiHandTracker`, one point per named body.
+    ``period``: the loop's control period, from which a signed UDP source
+    derives its age bounds (FreshnessPolicy.for_period; default 100 Hz)."""
     kind = spec.partition(":")[0].strip().lower()
     fit = RigidFit.load(calibration) if calibration else RigidFit.identity()  # first: a bad file opens nothing
     if kind == "sim" and sim_center is not None and tracker_key is None:
@@ -193,7 +202,8 @@ def open_tracker(spec: str, calibration: Optional[str] = None,
         source = open_source(spec, clock=clock, key=tracker_key)
     else:
         # A UDP source stamps a sample when read() takes it: at the loop's clock too.
-        source = open_source(spec, clock=clock, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated)
+        source = open_source(spec, clock=clock, key=tracker_key, insecure_unauthenticated=insecure_unauthenticated,
+                             period=period)
     if isinstance(source, BodySource):
         return MultiHandTracker(source, fit)
     return HandTracker(source, fit)
