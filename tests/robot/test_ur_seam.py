@@ -20,7 +20,7 @@ from cohaptics.uremu.process import ControllerProcess
 
 
 # Each test injects one fault. The thresholds of the others are set loose
-# (watchdog 1 Hz, states up to 1 s old) where a test is not about them, so
+# (no watchdog, states up to 1 s old) where a test is not about them, so
 # that this loaded machine's own stalls do not stand in for the fault.
 LOOSE = LinkPolicy(max_state_age_periods=100)
 WATCHDOG_HZ = 4.0  # the stall test's watchdog: 250 ms, well above this machine's own scheduling stalls
@@ -28,13 +28,18 @@ WATCHDOG_HZ = 4.0  # the stall test's watchdog: 250 ms, well above this machine'
 
 @pytest.fixture
 def backend(controller, address):
-    b = URRTDEBackend(address, watchdog_hz=1.0, link=LOOSE)
+    b = URRTDEBackend(address, watchdog_hz=0.0, link=LOOSE)
     yield b
     b.close()
 
 
 @pytest.fixture
 def strict_watchdog(controller, address):
+    # a first short run loads what the loop loads lazily: its first cycles
+    # can stall for a second on this machine, which is not the stall tested
+    warm = URRTDEBackend(address, watchdog_hz=0.0, link=LOOSE)
+    _live(warm, None, duration=1.0)
+    warm.close()
     b = URRTDEBackend(address, watchdog_hz=WATCHDOG_HZ, link=LOOSE)
     yield b
     b.close()
