@@ -718,15 +718,19 @@ class Cmac:
 
 def default_aes():
     """cryptolib.aes on MicroPython; on CPython (host SDK, firmware run
-    in-process) the host module's stand-in, which a board never imports."""
+    in-process) the stand-in in cohaptics_cpython_aes, which a board never
+    holds (a leaf: the core imports no host module)."""
     try:
         from cryptolib import aes
 
         return aes
     except ImportError:
-        from cohaptics_protocol import _CpythonAes
-
-        return _CpythonAes
+        pass
+    try:
+        from cohaptics_cpython_aes import CpythonAes
+    except ImportError:  # an editable install made before the module existed
+        raise ImportError("cohaptics_cpython_aes is missing: reinstall cohaptics (pip install -e .)") from None
+    return CpythonAes
 
 
 def encode_challenge(seq, dev_id, dev_nonce):
