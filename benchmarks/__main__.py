@@ -43,6 +43,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "experiment": ("sim_speed:experiment_rows",),
     "instructions": ("instructions:rows", "bus_latency:ir_rows"),
     "bus": ("bus_latency:rows",),
+    "ur": ("ur_emulator:rows",),  # issue 27: the real ur_rtde against the emulated controller
     "memory": ("live_memory:rows",),
 }
 if importlib.util.find_spec("benchmarks.recording") is not None:  # the recording rows (issue 15), when present
