@@ -39,7 +39,8 @@ LAYERS: Tuple[Tuple[str, ...], ...] = (
     ("cohaptics.extras", "cohaptics.timing", "cohaptics.numeric", "cohaptics.params", "cohaptics.firmware_files",
      "cohaptics.freshness"),
     ("cohaptics.ble", "cohaptics.robot", "cohaptics.mocap", "cohaptics.telemetry"),
-    ("cohaptics.device", "cohaptics.control", "cohaptics.publisher"),
+    ("cohaptics.device", "cohaptics.control", "cohaptics.publisher",
+     "cohaptics.uremu"),  # uremu: the emulated UR controller, on the robot kinematics
     ("cohaptics.emu", "cohaptics.patterns", "cohaptics.liveview", "cohaptics.lsl",
      "cohaptics.cycle"),  # cycle: the one control cycle and pacer, below the loops that run it
     ("cohaptics.record",),  # recordings hold the live view's channels, written through liveview.channels

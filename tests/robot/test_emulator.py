@@ -230,7 +230,7 @@ def _rtde_client(host):
 
 
 def test_a_malformed_client_is_dropped_and_changes_nothing_else():
-    from conftest import free_address
+    from ur_fixtures import free_address
 
     from cohaptics.uremu import URController
 

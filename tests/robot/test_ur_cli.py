@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import free_address, wait_until
+from ur_fixtures import address, controller, free_address, wait_until  # noqa: F401  (fixtures)
 
 from cohaptics.robot import HOME_Q
 from cohaptics.robot.rtde import URRTDEBackend

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import free_address, wait_until
+from ur_fixtures import address, controller, free_address, wait_until  # noqa: F401  (fixtures)
 from proxy import PausingProxy
 
 from cohaptics.live import GoalCycler, LiveHooks, LiveSpec, default_goals, run_live

@@ -350,8 +350,8 @@ class Device:
         return await self._send_now(frame_units(setpoint))
 
     async def _send_now(self, units: Tuple[int, int, int]) -> int:
-        self._streamer.latest = units
         await self._link.wait_up(self._link.now() + self.timeout, "SETPOINT")
+        self._streamer.latest = units  # after the wait: a stop() meanwhile withdraws only what was posted before it
         return self._streamer.send()
 
     # --- commands --------------------------------------------------------------------------------
@@ -381,7 +381,9 @@ class Device:
         await self._requests.request(P.OP_PLAY, slot, check_scale(scale), loops_byte(loops), timeout=timeout)
 
     async def stop(self, timeout: Optional[float] = None) -> None:
-        """Stop patterns and vibration and move the contact home."""
+        """Stop patterns and vibration and move the contact home. A setpoint
+        posted but not yet streamed is dropped, so none follows the STOP."""
+        self._streamer.withdraw()
         await self._requests.request(P.OP_STOP, timeout=timeout)
 
     async def define_pattern(self, slot: Union[int, str], segments: Sequence[Sequence[int]],

@@ -77,6 +77,13 @@ class Streamer:
         elif self._posted is not None:
             self._posted.set()
 
+    def withdraw(self) -> None:
+        """Drop a posted setpoint not sent yet (before a STOP: a setpoint the
+        stream loop sent after it would put the contact back on the skin)."""
+        self.latest = None
+        if self._posted is not None:
+            self._posted.clear()
+
     def send(self) -> int:
         """Send the newest setpoint now; returns its sequence number."""
         ln = self._link
@@ -105,6 +112,8 @@ class Streamer:
                 if ln.failed is not None or ln.closed:
                     return
                 continue
+            if not ev.is_set() or self.latest is None:
+                continue  # withdrawn during the wait (a STOP went first)
             ev.clear()  # posts during the wait collapse into this send
             try:
                 self.send()

@@ -1,4 +1,6 @@
-"""Fixtures for the real ur_rtde library against the emulated controller.
+"""Fixtures for the real ur_rtde library against the emulated controller
+(imported by the test modules: a conftest.py here would take the module
+name `conftest` from tests/conftest.py; the platform skip is there).
 
 Each test gets its own loopback address (ur_rtde fixes its ports), and the
 controller runs in a process of its own (ur_rtde's constructors hold the
@@ -14,30 +16,6 @@ import pytest
 
 from cohaptics.uremu import PORTS
 from cohaptics.uremu.process import ControllerProcess
-
-# The `ur` extra's marker (pyproject.toml): where the wheel exists it must be
-# installed, so a missing library fails instead of skipping.
-WHEEL_EXISTS = sys.version_info < (3, 13) and (
-    (sys.platform == "linux" and os.uname().machine == "x86_64") or sys.platform == "win32")
-
-try:
-    import rtde_control  # noqa: F401
-    import rtde_receive  # noqa: F401
-    HAVE_UR_RTDE = True
-except ImportError:
-    HAVE_UR_RTDE = False
-
-
-def pytest_collection_modifyitems(config, items):
-    """Skip only where no wheel exists; elsewhere a missing ur_rtde fails
-    (the back-end's one-line 'pip install cohaptics[ur]')."""
-    if HAVE_UR_RTDE or WHEEL_EXISTS:
-        return
-    skip = pytest.mark.skip(reason="no ur_rtde wheel for this platform (pyproject.toml, the 'ur' extra)")
-    for item in items:
-        if "tests/robot/" in str(item.fspath).replace(os.sep, "/") and getattr(item.module, "NEEDS_UR_RTDE", True):
-            item.add_marker(skip)
-
 
 _next = itertools.count((os.getpid() * 7) % 200)
 
