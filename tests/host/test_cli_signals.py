@@ -146,7 +146,12 @@ def test_demo_with_jobs_ctrl_c_to_the_process_group_is_one_line(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (proc.returncode, err)
-    assert err.strip() == "cohaptics demo: interrupted", err
+    lines = err.strip().splitlines()
+    assert lines[-1] == "cohaptics demo: interrupted", err
+    # Before it, at most the recorder's one line saying it removed the runs'
+    # unfinished part files (issue 24: no leftovers, and say so); nothing else.
+    assert all(ln.startswith("recording: the run was interrupted; removed") for ln in lines[:-1]), err
+    assert len(lines) <= 2 and not list((tmp_path / "o").glob("*.part*")), err
 
 
 def _children(pid):
