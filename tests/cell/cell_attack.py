@@ -14,7 +14,6 @@ node (so every step is scored) at about the control rate."""
 from __future__ import annotations
 
 import collections
-import select
 import socket
 import threading
 import time
@@ -23,6 +22,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 
+from cell_faults import Proxy
 from cell_helpers import PERIOD, Cell, FixedHand, all_clear, client_bus
 
 HAND_SPEED = 0.5  # m/s, the true hand's reach (issue 22's figure)
@@ -30,34 +30,20 @@ FAST = 0.1  # m/s: "moving" for the count
 NEAR = 0.1  # m: "near the hand" for the count
 
 
-class DelayProxy:
+class DelayProxy(Proxy):
     """Forwards 127.0.0.1:port -> 127.0.0.1:target, each chunk held for
     ``delay(now)`` s (in order: a shrinking delay never reorders bytes)."""
 
     def __init__(self, target: int, delay: Callable[[float], float] = lambda t: 0.0) -> None:
-        self.target, self.delay = target, delay
-        self.listener = socket.socket()
-        self.listener.bind(("127.0.0.1", 0))
-        self.listener.listen(8)
-        self.port = self.listener.getsockname()[1]
-        self._stop = False
-        threading.Thread(target=self._accept, daemon=True).start()
+        self.delay = delay
+        super().__init__(target)
 
-    def _accept(self) -> None:
-        while not self._stop:
-            try:
-                r, _, _ = select.select([self.listener], [], [], 0.05)
-                if not r:
-                    continue
-                a, _ = self.listener.accept()
-                b = socket.create_connection(("127.0.0.1", self.target))
-            except (OSError, ValueError):
-                return
-            for src, dst in ((a, b), (b, a)):
-                q: collections.deque = collections.deque()
-                cv = threading.Condition()
-                threading.Thread(target=self._read, args=(src, q, cv), daemon=True).start()
-                threading.Thread(target=self._write, args=(dst, q, cv), daemon=True).start()
+    def _serve(self, a: socket.socket, b: socket.socket) -> None:
+        for src, dst in ((a, b), (b, a)):
+            q: collections.deque = collections.deque()
+            cv = threading.Condition()
+            threading.Thread(target=self._read, args=(src, q, cv), daemon=True).start()
+            threading.Thread(target=self._write, args=(dst, q, cv), daemon=True).start()
 
     def _read(self, s: socket.socket, q: collections.deque, cv: threading.Condition) -> None:
         due = 0.0
@@ -95,11 +81,6 @@ class DelayProxy:
                 s.sendall(data)
             except OSError:
                 return
-
-    def close(self) -> None:
-        self._stop = True
-        time.sleep(0.06)
-        self.listener.close()
 
 
 class TrueHand(FixedHand):

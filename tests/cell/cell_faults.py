@@ -76,7 +76,11 @@ class Proxy:
             except (OSError, ValueError):  # closed under us: the proxy is shutting down
                 return
             self._pairs.append((a, b))
-            threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+            self._serve(a, b)
+
+    def _serve(self, a: socket.socket, b: socket.socket) -> None:
+        """Forward one accepted connection (a subclass may hold its bytes)."""
+        threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
 
     def _pump(self, a: socket.socket, b: socket.socket) -> None:
         peer = {a: b, b: a}

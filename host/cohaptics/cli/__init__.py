@@ -52,9 +52,11 @@ def _plain_help(parser: argparse.ArgumentParser) -> None:
     parser.description = plain_text(parser.description)
     parser.epilog = plain_text(parser.epilog)
     for action in parser._actions:
-        action.help = plain_text(action.help) if isinstance(action.help, str) else action.help
-        for child in getattr(action, "choices", None).values() if isinstance(action, argparse._SubParsersAction) else ():
-            _plain_help(child)
+        if isinstance(action.help, str):
+            action.help = plain_text(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _plain_help(child)
 
 
 def build_parser() -> argparse.ArgumentParser:
